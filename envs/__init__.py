@@ -1,0 +1,1 @@
+"""Simulated Tactile-AIRL tasks (installed as ``tactile_airl_envs``)."""
