@@ -1,0 +1,185 @@
+"""TorchRL transforms of Tactile-AIRL."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Composite, TensorSpec, Unbounded
+from torchrl.envs.transforms import Transform
+
+from torchrl_airl.tactile import (
+    DEPTH_FEATURES,
+    FEATURE_NAMES,
+    FLOW_BIN_WIDTH_PX,
+    TactileFeatureExtractor,
+    _validate_features,
+    depth_moments,
+)
+
+__all__ = ["TactileFeatures"]
+
+
+class TactileFeatures(Transform):
+    """Tactile features of the paper (mu, Sigma, H(x), H(y)) as an observation entry.
+
+    Reads a tactile depth image ``tactile_depth`` ``[*B, H, W]`` (indentation, >= 0) and, when a
+    flow feature is asked for, a GelSight-like image ``tactile_rgb`` ``[*B, H, W, 3]`` uint8; writes
+    ``tactile_features`` ``[*B, k]`` float32 in the order of
+    :data:`torchrl_airl.tactile.FEATURE_NAMES` restricted to ``features``:
+
+    .. math:: \\mu = (m_{10}/m_{00},\\ m_{01}/m_{00}),\\quad \\Sigma = m_{00},\\quad
+        H(x) = -\\int p(x) \\log p(x)\\,dx,\\quad H(y) = -\\int p(y) \\log p(y)\\,dy
+
+    The flow is measured from the gel's state at the last reset: every batch element keeps its own
+    reference frame and tracked markers (:class:`~torchrl_airl.tactile.TactileFeatureExtractor`),
+    renewed for the elements that a (partial) reset restarts. Because of that state, flow features
+    exist only inside an env (``TransformedEnv``); called on a replay-buffer sample, the transform
+    computes depth features only.
+
+    Args:
+        features: subset of ``("mu_x", "mu_y", "sigma", "h_x", "h_y")``; default all five.
+        depth_key: input entry of the depth image.
+        rgb_key: input entry of the RGB tactile image (read only for flow features).
+        out_key: output entry.
+        bin_width: histogram bin width of the flow entropy, pixels.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> import numpy as np
+        >>> from torchrl.envs import GymWrapper, TransformedEnv
+        >>> class Pad(gym.Env):
+        ...     observation_space = gym.spaces.Dict(
+        ...         {"tactile_depth": gym.spaces.Box(0.0, 5.0, (16, 16), np.float32)}
+        ...     )
+        ...     action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        ...     def reset(self, *, seed=None, options=None):
+        ...         super().reset(seed=seed)
+        ...         return {"tactile_depth": np.zeros((16, 16), np.float32)}, {}
+        ...     def step(self, action):
+        ...         depth = np.zeros((16, 16), np.float32)
+        ...         depth[:, 12:] = 1.0  # a contact on the right quarter
+        ...         return {"tactile_depth": depth}, 0.0, False, False, {}
+        >>> env = TransformedEnv(GymWrapper(Pad()), TactileFeatures(features=("mu_x", "sigma")))
+        >>> env.rollout(2)["next", "tactile_features"]
+        tensor([[ 0.8750, 64.0000],
+                [ 0.8750, 64.0000]])
+    """
+
+    def __init__(
+        self,
+        features: Sequence[str] = FEATURE_NAMES,
+        depth_key: NestedKey = "tactile_depth",
+        rgb_key: NestedKey = "tactile_rgb",
+        out_key: NestedKey = "tactile_features",
+        bin_width: float = FLOW_BIN_WIDTH_PX,
+    ):
+        self.features = _validate_features(features)
+        self.needs_depth = any(f in DEPTH_FEATURES for f in self.features)
+        self.needs_flow = len(self.features) > sum(f in DEPTH_FEATURES for f in self.features)
+        in_keys = ([depth_key] if self.needs_depth else []) + ([rgb_key] if self.needs_flow else [])
+        super().__init__(in_keys=in_keys, out_keys=[out_key])
+        self.depth_key = depth_key
+        self.rgb_key = rgb_key
+        self.out_key = out_key
+        self.bin_width = bin_width
+        self._depth_index = [DEPTH_FEATURES.index(f) for f in self.features if f in DEPTH_FEATURES]
+        self._extractors: list[TactileFeatureExtractor] = []
+
+    def _get(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor:
+        value = tensordict.get(key, None)
+        if value is None:
+            raise KeyError(f"{type(self).__name__}: entry {key!r} not found in {tensordict}")
+        return value
+
+    def _features(self, tensordict: TensorDictBase, reset: torch.Tensor | None) -> torch.Tensor:
+        batch = tensordict.batch_size
+        parts = []
+        if self.needs_depth:
+            depth = self._get(tensordict, self.depth_key)
+            if depth.shape[: len(batch)] != batch or depth.ndim != len(batch) + 2:
+                raise ValueError(
+                    f"{self.depth_key!r} must have shape [*batch, H, W] with batch {tuple(batch)}, "
+                    f"got {tuple(depth.shape)}"
+                )
+            parts.append(depth_moments(depth.float())[..., self._depth_index])
+        if self.needs_flow:
+            parts.append(self._flow_features(self._get(tensordict, self.rgb_key), batch, reset))
+        return torch.cat(parts, dim=-1)
+
+    def _flow_features(self, rgb: torch.Tensor, batch, reset: torch.Tensor | None) -> torch.Tensor:
+        if rgb.ndim != len(batch) + 3 or rgb.shape[-1] != 3 or rgb.shape[: len(batch)] != batch:
+            raise ValueError(
+                f"{self.rgb_key!r} must have shape [*batch, H, W, 3] with batch {tuple(batch)}, "
+                f"got {tuple(rgb.shape)}"
+            )
+        frames = rgb.reshape(-1, *rgb.shape[-3:]).cpu().numpy()
+        if len(self._extractors) != len(frames):
+            flow_names = tuple(f for f in self.features if f not in DEPTH_FEATURES)
+            self._extractors = [
+                TactileFeatureExtractor(flow_names, self.bin_width) for _ in range(len(frames))
+            ]
+            reset = None  # new extractors start from their first frame anyway
+        restart = (
+            np.zeros(len(frames), dtype=bool)
+            if reset is None
+            else reset.reshape(-1).cpu().numpy().astype(bool)
+        )
+        values = np.empty((len(frames), len(self._extractors[0].features)), dtype=np.float32)
+        for i, (extractor, frame) in enumerate(zip(self._extractors, frames, strict=True)):
+            if restart[i]:
+                extractor.reset(frame)
+            # Elements that this call does not restart see their last frame again: tracking a
+            # frame into itself moves no marker, so their features are unchanged.
+            values[i] = extractor(rgb=frame)
+        return torch.as_tensor(values, device=rgb.device).reshape(*batch, -1)
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        next_tensordict.set(self.out_key, self._features(next_tensordict, reset=None))
+        return next_tensordict
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        reset = None
+        if self.needs_flow:
+            reset_key = self.parent.reset_keys[0] if self.parent is not None else "_reset"
+            # No reset mask means a full reset (TorchRL's convention for env.reset()).
+            reset = tensordict.get(reset_key, None) if tensordict is not None else None
+            if reset is None:
+                reset = torch.ones(tensordict_reset.batch_size, dtype=torch.bool)
+            elif reset.ndim > tensordict_reset.ndim:
+                reset = reset.flatten(tensordict_reset.ndim).any(-1)
+        tensordict_reset.set(self.out_key, self._features(tensordict_reset, reset=reset))
+        return tensordict_reset
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.needs_flow:
+            raise RuntimeError(
+                "TactileFeatures: flow features (h_x, h_y) follow the gel through an episode and "
+                "can only be computed inside an env; outside one, use depth features only."
+            )
+        return self._call(tensordict)
+
+    def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
+        if not isinstance(observation_spec, Composite):
+            raise TypeError(f"{type(self).__name__} needs a Composite observation spec")
+        for key in self.in_keys:
+            if key not in observation_spec.keys(True, True):
+                raise KeyError(
+                    f"{type(self).__name__}: the env has no observation {key!r}; it has "
+                    f"{list(observation_spec.keys(True, True))}"
+                )
+        batch = observation_spec.shape
+        observation_spec[self.out_key] = Unbounded(
+            shape=(*batch, len(self.features)),
+            dtype=torch.float32,
+            device=observation_spec.device,
+        )
+        return observation_spec
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(features={self.features}, out_key={self.out_key!r})"
