@@ -61,8 +61,12 @@ FEATURE_NAMES = DEPTH_FEATURES + FLOW_FEATURES
 FLOW_BIN_WIDTH_PX = 0.25
 
 # Lucas-Kanade settings: a window that covers a marker dot and its ring of background at both the
-# simulated 64x64 and the real 240x320 sizes; three pyramid levels follow a few pixels per frame.
+# simulated 64x64 and the real 240x320 sizes.
 LK_WIN_SIZE = (15, 15)
+# A pyramid level halves the image; once the dot spacing shrinks below about this many pixels the
+# regular grid aliases and markers lock onto their neighbours (measured: a 12 px grid tracked with
+# 3 levels jumped by whole spacings, with 1 level stayed exact).
+LK_MIN_SPACING_PX = 6.0
 LK_MAX_LEVEL = 3
 LK_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
 
@@ -225,7 +229,17 @@ def find_markers(grey, min_area: int = 2, max_area_fraction: float = 0.01) -> np
     return centroids[1:][keep].astype(np.float32).reshape(-1, 2)
 
 
-def _lucas_kanade(previous: np.ndarray, current: np.ndarray, points: np.ndarray):
+def _pyramid_levels(points: np.ndarray) -> int:
+    """Pyramid levels that keep the marker grid from aliasing: spacing / 2**level >= the minimum."""
+    if len(points) < 2:
+        return 0
+    dist = np.linalg.norm(points[:, None] - points[None], axis=-1)
+    np.fill_diagonal(dist, np.inf)
+    spacing = float(np.median(dist.min(axis=1)))
+    return int(np.clip(np.floor(np.log2(max(spacing, 1.0) / LK_MIN_SPACING_PX)), 0, LK_MAX_LEVEL))
+
+
+def _lucas_kanade(previous: np.ndarray, current: np.ndarray, points: np.ndarray, levels: int):
     if len(points) == 0:
         return points.copy(), np.zeros(0, dtype=bool)
     moved, status, _ = cv2.calcOpticalFlowPyrLK(
@@ -234,7 +248,7 @@ def _lucas_kanade(previous: np.ndarray, current: np.ndarray, points: np.ndarray)
         points.reshape(-1, 1, 2),
         None,
         winSize=LK_WIN_SIZE,
-        maxLevel=LK_MAX_LEVEL,
+        maxLevel=levels,
         criteria=LK_CRITERIA,
     )
     return moved.reshape(-1, 2), status.reshape(-1).astype(bool)
@@ -272,7 +286,8 @@ def track_markers(reference, current, points=None) -> tuple[np.ndarray, np.ndarr
     points = find_markers(reference) if points is None else np.asarray(points, np.float32)
     if points.ndim != 2 or points.shape[-1] != 2:
         raise ValueError(f"points must have shape [N, 2], got {points.shape}")
-    moved, ok = _lucas_kanade(reference, current, points.astype(np.float32))
+    points = points.astype(np.float32)
+    moved, ok = _lucas_kanade(reference, current, points, _pyramid_levels(points))
     return points[ok], (moved - points)[ok]
 
 
@@ -316,7 +331,7 @@ def flow_entropy(flow, bin_width: float = FLOW_BIN_WIDTH_PX) -> np.ndarray:
             values = bins[b, :, axis]
             counts = np.bincount(values - values.min())
             p = counts[counts > 0] / values.size
-            out[b, axis] = -(p * np.log(p)).sum()
+            out[b, axis] = max(0.0, float(-(p * np.log(p)).sum()))  # no -0.0 for one bin
     return out.reshape(*batch_shape, 2)
 
 
@@ -404,6 +419,7 @@ class TactileFeatureExtractor:
         self._previous = grey
         self._reference_points = find_markers(grey)
         self._points = self._reference_points.copy()
+        self._levels = _pyramid_levels(self._reference_points)
 
     def flow(self, rgb) -> tuple[np.ndarray, np.ndarray]:
         """Track the markers into ``rgb``; returns reference positions and flow, ``[N, 2]`` each."""
@@ -414,7 +430,7 @@ class TactileFeatureExtractor:
             raise ValueError(
                 f"frame size {grey.shape} differs from the reference {self._previous.shape}"
             )
-        moved, ok = _lucas_kanade(self._previous, grey, self._points)
+        moved, ok = _lucas_kanade(self._previous, grey, self._points, self._levels)
         # A marker lost in one frame keeps its last position rather than leaving the set, so the
         # flow field keeps one entry per marker of the reference.
         self._points[ok] = moved[ok]
