@@ -1,0 +1,408 @@
+"""Push a ball or a box up a slope into a goal region with a tactile finger (PushBall, PushBox)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pybullet as p
+from gymnasium import spaces
+
+from .geometry import SlopeFrame
+from .robot import Arm
+from .tactile_sensor import make_tactile_sensor
+
+# --- Scene, from the authors' published environment (issue 3, "Scene") ---------------------
+SLOPE_DEG = 10.0
+TOOL_START_X = 0.25  # plane x of the pad surface at reset (m)
+OBJECT_START_X = 0.32  # plane x of the object's centre at reset (m)
+START_Y_HALF_RANGE = 0.4  # tool and object share one lateral start y ~ U(-0.4, 0.4) (m)
+GOAL_X = (0.55, 0.65)  # goal region on the plane (m)
+GOAL_Y = (-0.1, 0.1)
+SIM_HZ = 240
+SUBSTEPS = 24  # physics substeps per env step: one env step is 0.1 s
+EPISODE_STEPS = 80  # truncation, applied by the registered TimeLimit
+# Action scale: forward, lateral (m) and yaw (rad) increments of the pad target per step.
+ACTION_SCALE = np.array([0.012, 0.012, 0.05])
+
+# --- Geometry that reaches everything (shared/notes/push-task-facts.md) ----------------------
+ARM_BASE_WORLD = (-0.10, 0.0, 0.10)  # on a pedestal ~18 cm behind the slope's low edge
+# Pad target bounds: the IK grid of the facts note (x 0.2-0.7, |y| <= 0.45, |yaw| <= 0.8) solved
+# everywhere with < 2 mm error and no arm link near the slope or walls.
+TARGET_LOW = np.array([0.20, -0.45, -0.8])
+TARGET_HIGH = np.array([0.70, 0.45, 0.8])
+SLOPE_X = (0.08, 0.85)  # plane extent of the slope surface (m)
+WALL_Y = 0.5  # inner faces of the side walls (m)
+WALL_HEIGHT = 0.08
+SLOPE_THICKNESS = 0.04
+FLOOR_Z = -0.05
+
+# --- Contact and friction (push-task-facts.md, "Ball physics") -------------------------------
+SLOPE_FRICTION = 0.8
+OBJECT_FRICTION = 0.5  # x 0.8 slope = 0.4 > tan(10 deg); 0.2 dropped a scripted success to 8/20
+BALL_ROLLING_FRICTION = 0.015  # above the ~2 r tan(10 deg) = 0.011 that keeps the ball still
+BALL_SPINNING_FRICTION = 0.002
+BALL_DAMPING = 0.04
+PAD_FRICTION = 1.0  # silicone gel grips
+# Gel softness: PyBullet's per-link contact stiffness (N/m) and damping (N s/m). With these a
+# 0.1 kg ball pushed up the slope sinks ~1-2 mm into the gel: the tactile depth image is then
+# measurable at 64 x 64 (0.34 mm pixels) without the pad passing through the object.
+PAD_CONTACT_STIFFNESS = 300.0
+PAD_CONTACT_DAMPING = 20.0
+
+BALL_RADIUS = 0.03
+BOX_SIDE = 0.05
+DEFAULT_OBJECT_MASS = 0.1  # kg
+# The pad's centre is put at the object's mid-height, where a flat pad touches a sphere at its
+# equator (push-task-facts.md).
+PAD_HEIGHT = {"ball": BALL_RADIUS, "box": BOX_SIDE / 2}
+
+
+def _validate_action(action, shape) -> np.ndarray:
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape != shape:
+        raise ValueError(f"action must have shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action must be finite, got {a.tolist()} (NaN or inf)")
+    return np.clip(a, -1.0, 1.0)
+
+
+def _parse_image_size(image_size) -> tuple[int, int]:
+    size = (image_size, image_size) if np.isscalar(image_size) else tuple(image_size)
+    if len(size) != 2 or any(int(s) != s or s < 8 for s in size):
+        raise ValueError(
+            f"image_size must be an int or (height, width) of ints >= 8, got {image_size}"
+        )
+    return int(size[0]), int(size[1])
+
+
+class _PushEnv(gym.Env):
+    """Shared implementation of PushBall and PushBox; see those classes for the documentation."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": SIM_HZ // SUBSTEPS}
+    object_kind: str = ""
+
+    def __init__(
+        self,
+        reward_type: str = "dense",
+        slope_deg: float = SLOPE_DEG,
+        object_mass: float = DEFAULT_OBJECT_MASS,
+        image_size=64,
+        tactile_backend: str = "pybullet",
+        goal_reward: float = 1.0,
+        distance_weight: float = 1.0,
+        render_mode: str | None = None,
+    ):
+        if reward_type not in ("dense", "sparse"):
+            raise ValueError(f"reward_type must be 'dense' or 'sparse', got {reward_type!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if not object_mass > 0:
+            raise ValueError(f"object_mass must be positive, got {object_mass}")
+        self.reward_type = reward_type
+        self.slope_deg = float(slope_deg)
+        self.object_mass = float(object_mass)
+        self.image_size = _parse_image_size(image_size)
+        self.goal_reward = float(goal_reward)
+        self.distance_weight = float(distance_weight)
+        self.render_mode = render_mode
+        self.frame = SlopeFrame(self.slope_deg)
+        self.goal_position = np.array([np.mean(GOAL_X), np.mean(GOAL_Y)])
+        self.pad_height = PAD_HEIGHT[self.object_kind]
+
+        n_state = 11 if self.object_kind == "box" else 10
+        h, w = self.image_size
+        gel_mm = 3.0
+        self.observation_space = spaces.Dict(
+            {
+                "state": spaces.Box(-np.inf, np.inf, (n_state,), np.float32),
+                "tactile_depth": spaces.Box(0.0, gel_mm, (h, w), np.float32),
+                "tactile_rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
+            }
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+
+        self._client = None
+        self.sensor = None
+        try:
+            self._build_world()
+            self.sensor = make_tactile_sensor(tactile_backend, self.image_size)
+            self._add_object_to_sensor()
+        except Exception:
+            self.close()
+            raise
+        self.tactile_backend = tactile_backend
+        self._target = np.zeros(3)
+        self._tactile = self.sensor.idle()
+        self._in_contact = False
+        self._prev_pose = None
+
+    # --- world ---------------------------------------------------------------------------
+    def _build_world(self) -> None:
+        c = self._client = p.connect(p.DIRECT)
+        p.setTimeStep(1.0 / SIM_HZ, physicsClientId=c)
+        p.setGravity(0, 0, -9.81, physicsClientId=c)
+        fr = self.frame
+        q = fr.quat.tolist()
+
+        def static_box(half, centre_plane, rgba, collide=True):
+            col = (
+                p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
+                if collide
+                else -1
+            )
+            vis = p.createVisualShape(
+                p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=c
+            )
+            return p.createMultiBody(
+                0, col, vis, fr.to_world(*centre_plane).tolist(), q, physicsClientId=c
+            )
+
+        length = SLOPE_X[1] - SLOPE_X[0]
+        mid_x = np.mean(SLOPE_X)
+        half_y = WALL_Y + 0.02
+        self.slope = static_box(
+            [length / 2, half_y, SLOPE_THICKNESS / 2],
+            (mid_x, 0.0, -SLOPE_THICKNESS / 2),
+            [0.75, 0.72, 0.65, 1],
+        )
+        p.changeDynamics(self.slope, -1, lateralFriction=SLOPE_FRICTION, physicsClientId=c)
+        walls = [
+            static_box(
+                [length / 2, 0.01, WALL_HEIGHT / 2],
+                (mid_x, s * (WALL_Y + 0.01), WALL_HEIGHT / 2),
+                [0.5, 0.5, 0.55, 1],
+            )
+            for s in (-1, 1)
+        ]
+        walls.append(
+            static_box(
+                [0.01, half_y, WALL_HEIGHT / 2],
+                (SLOPE_X[1] + 0.01, 0.0, WALL_HEIGHT / 2),
+                [0.5, 0.5, 0.55, 1],
+            )
+        )
+        for wall in walls:
+            p.changeDynamics(wall, -1, lateralFriction=0.3, physicsClientId=c)
+        # goal region: visual only, a hair above the surface
+        gx, gy = (GOAL_X[1] - GOAL_X[0]) / 2, (GOAL_Y[1] - GOAL_Y[0]) / 2
+        static_box(
+            [gx, gy, 0.0005],
+            (self.goal_position[0], self.goal_position[1], 0.0006),
+            [0.9, 0.1, 0.1, 1],
+            collide=False,
+        )
+        floor = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
+        p.createMultiBody(0, floor, -1, [0, 0, FLOOR_Z], physicsClientId=c)
+        ped_h = (ARM_BASE_WORLD[2] - FLOOR_Z) / 2
+        ped = p.createCollisionShape(
+            p.GEOM_CYLINDER, radius=0.08, height=2 * ped_h, physicsClientId=c
+        )
+        ped_v = p.createVisualShape(
+            p.GEOM_CYLINDER,
+            radius=0.08,
+            length=2 * ped_h,
+            rgbaColor=[0.3, 0.3, 0.3, 1],
+            physicsClientId=c,
+        )
+        p.createMultiBody(
+            0,
+            ped,
+            ped_v,
+            [ARM_BASE_WORLD[0], ARM_BASE_WORLD[1], FLOOR_Z + ped_h],
+            physicsClientId=c,
+        )
+
+        self.arm = Arm(c, ARM_BASE_WORLD)
+        p.changeDynamics(
+            self.arm.body,
+            self.arm.pad_link,
+            lateralFriction=PAD_FRICTION,
+            contactStiffness=PAD_CONTACT_STIFFNESS,
+            contactDamping=PAD_CONTACT_DAMPING,
+            physicsClientId=c,
+        )
+        self.object = self._create_object()
+        # Snapshot of the freshly built world: every reset restores it, so that an episode's
+        # physics never depends on the episodes before it (same seed, same trajectory).
+        self._snapshot = p.saveState(physicsClientId=c)
+
+    def _create_object(self) -> int:
+        c = self._client
+        if self.object_kind == "ball":
+            col = p.createCollisionShape(p.GEOM_SPHERE, radius=BALL_RADIUS, physicsClientId=c)
+            vis = p.createVisualShape(
+                p.GEOM_SPHERE, radius=BALL_RADIUS, rgbaColor=[0.95, 0.6, 0.1, 1], physicsClientId=c
+            )
+        else:
+            half = [BOX_SIDE / 2] * 3
+            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
+            vis = p.createVisualShape(
+                p.GEOM_BOX, halfExtents=half, rgbaColor=[0.2, 0.6, 0.9, 1], physicsClientId=c
+            )
+        body = p.createMultiBody(self.object_mass, col, vis, [0, 0, 1], physicsClientId=c)
+        p.changeDynamics(body, -1, lateralFriction=OBJECT_FRICTION, physicsClientId=c)
+        if self.object_kind == "ball":
+            p.changeDynamics(
+                body,
+                -1,
+                rollingFriction=BALL_ROLLING_FRICTION,
+                spinningFriction=BALL_SPINNING_FRICTION,
+                linearDamping=BALL_DAMPING,
+                angularDamping=BALL_DAMPING,
+                physicsClientId=c,
+            )
+        return body
+
+    def _add_object_to_sensor(self) -> None:
+        if self.object_kind == "ball":
+            self.sensor.add_sphere("object", BALL_RADIUS)
+        else:
+            self.sensor.add_box("object", [BOX_SIDE / 2] * 3)
+
+    # --- gym API -------------------------------------------------------------------------
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        c = self._client
+        p.restoreState(self._snapshot, physicsClientId=c)
+        y0 = float(self.np_random.uniform(-START_Y_HALF_RANGE, START_Y_HALF_RANGE))
+        obj_h = BALL_RADIUS if self.object_kind == "ball" else BOX_SIDE / 2
+        p.resetBasePositionAndOrientation(
+            self.object,
+            self.frame.to_world(OBJECT_START_X, y0, obj_h).tolist(),
+            self.frame.yaw_quat(0.0).tolist(),
+            physicsClientId=c,
+        )
+        p.resetBaseVelocity(self.object, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        self._target = np.array([TOOL_START_X, y0, 0.0])
+        self.arm.reset_to(*self._target_pose())
+        self._in_contact = False
+        self._tactile = self.sensor.idle()
+        self._prev_pose = None
+        return self._observation(), self._info(0.0, 0.0)
+
+    def step(self, action):
+        a = _validate_action(action, self.action_space.shape)
+        self._target = np.clip(self._target + a * ACTION_SCALE, TARGET_LOW, TARGET_HIGH)
+        self.arm.command(self.arm.solve_ik(*self._target_pose()))
+        for _ in range(SUBSTEPS):
+            p.stepSimulation(physicsClientId=self._client)
+        self._read_tactile()
+        obs = self._observation()
+        r_goal, r_dist = self._reward_terms()
+        x = self._object_plane()[0][0]
+        terminated = bool(x < SLOPE_X[0])  # fell off the low edge: no way back
+        return obs, r_goal + r_dist, terminated, False, self._info(r_goal, r_dist)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        fr = self.frame
+        target = fr.to_world(0.4, 0.0, 0.0)
+        view = p.computeViewMatrixFromYawPitchRoll(
+            target.tolist(), 1.25, 60.0, -35.0, 0.0, 2, physicsClientId=self._client
+        )
+        proj = p.computeProjectionMatrixFOV(45.0, 4 / 3, 0.05, 5.0, physicsClientId=self._client)
+        w, h = 320, 240
+        img = p.getCameraImage(
+            w,
+            h,
+            view,
+            proj,
+            renderer=p.ER_TINY_RENDERER,
+            flags=p.ER_NO_SEGMENTATION_MASK,
+            physicsClientId=self._client,
+        )
+        return np.asarray(img[2], dtype=np.uint8).reshape(h, w, 4)[..., :3].copy()
+
+    def close(self):
+        if self.sensor is not None:
+            self.sensor.close()
+            self.sensor = None
+        if self._client is not None:
+            if p.getConnectionInfo(self._client)["isConnected"]:
+                p.disconnect(self._client)
+            self._client = None
+
+    # --- internals -----------------------------------------------------------------------
+    def _target_pose(self):
+        x, y, yaw = self._target
+        return self.frame.to_world(x, y, self.pad_height), self.frame.pad_quat(yaw)
+
+    def _object_plane(self):
+        pos, quat = p.getBasePositionAndOrientation(self.object, physicsClientId=self._client)
+        return self.frame.to_plane(pos), quat
+
+    def _read_tactile(self) -> None:
+        c = self._client
+        contacts = p.getContactPoints(
+            self.object, self.arm.body, -1, self.arm.pad_link, physicsClientId=c
+        )
+        self._in_contact = len(contacts) > 0
+        if not self._in_contact:
+            # Skip the render: an untouched gel is a constant image.
+            self._tactile = self.sensor.idle()
+            return
+        pad_pos, pad_quat = self.arm.pad_pose()
+        obj_pos, obj_quat = p.getBasePositionAndOrientation(self.object, physicsClientId=c)
+        inv_pos, inv_quat = p.invertTransform(pad_pos.tolist(), pad_quat.tolist())
+        rel = p.multiplyTransforms(inv_pos, inv_quat, obj_pos, obj_quat)
+        # Friction is reported as the force on body A (the object); the gel feels the opposite.
+        f = np.zeros(3)
+        for cp in contacts:
+            f -= cp[10] * np.asarray(cp[11]) + cp[12] * np.asarray(cp[13])
+        rot = np.asarray(p.getMatrixFromQuaternion(pad_quat.tolist())).reshape(3, 3)
+        shear = (f @ rot[:, 1], f @ rot[:, 2])  # (image columns = pad y, image rows = pad z)
+        self._tactile = self.sensor.render({"object": rel}, shear)
+
+    def _observation(self):
+        fr = self.frame
+        pad_pos, pad_quat = self.arm.pad_pose()
+        obj_plane, obj_quat = self._object_plane()
+        pose = np.array([*fr.to_plane(pad_pos)[:2], fr.yaw_of(pad_quat), *obj_plane[:2]])
+        # Velocities are the mean over the last env step (displacement / 0.1 s): the position
+        # controller settles within a step, so PyBullet's instantaneous velocities at its end
+        # are ~0 and say nothing about the motion. Zero at reset.
+        prev = pose if self._prev_pose is None else self._prev_pose
+        vel = (pose - prev) * (SIM_HZ / SUBSTEPS)
+        self._prev_pose = pose
+        state = [*pose[:3], *vel[:3], *pose[3:5], *vel[3:5]]
+        if self.object_kind == "box":
+            state.append(fr.yaw_of(obj_quat))
+        depth, rgb = self._tactile
+        return {
+            "state": np.asarray(state, dtype=np.float32),
+            "tactile_depth": depth,
+            "tactile_rgb": rgb,
+        }
+
+    def _in_region(self, xy) -> bool:
+        return bool(GOAL_X[0] <= xy[0] <= GOAL_X[1] and GOAL_Y[0] <= xy[1] <= GOAL_Y[1])
+
+    def _reward_terms(self):
+        xy = self._object_plane()[0][:2]
+        r_goal = self.goal_reward * float(self._in_region(xy))
+        r_dist = 0.0
+        if self.reward_type == "dense":
+            r_dist = -self.distance_weight * float(np.linalg.norm(xy - self.goal_position))
+        return r_goal, r_dist
+
+    def _info(self, r_goal, r_dist):
+        obj_xy = self._object_plane()[0][:2]
+        pad_pos, _ = self.arm.pad_pose()
+        return {
+            "is_success": self._in_region(obj_xy),
+            "object_position": obj_xy.astype(np.float32),
+            "goal_position": self.goal_position.astype(np.float32),
+            "ee_position": self.frame.to_plane(pad_pos)[:2].astype(np.float32),
+            "in_contact": self._in_contact,
+            "reward_goal": r_goal,
+            "reward_distance": r_dist,
+        }
+
+
+class PushBallEnv(_PushEnv):
+    object_kind = "ball"
+
+
+class PushBoxEnv(_PushEnv):
+    object_kind = "box"

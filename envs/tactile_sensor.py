@@ -1,0 +1,250 @@
+"""Vision-based tactile sensor for the simulated tasks.
+
+Default backend ``pybullet``: the gel pad is a soft box in the physics client (its contact
+stiffness lets objects sink a few millimetres into it). A second PyBullet DIRECT client holds only
+copies of the touched objects, placed in the pad's frame each time the sensor is read, and a
+depth camera behind the gel renders how far they reach past the gel surface. The RGB image is
+GelSight-like: Lambertian shading of that indentation under three coloured lights, times a grid of
+dark marker dots that the contact's lateral (friction) force drags across the gel, so that
+optical flow between a reference frame and the current one measures shear.
+
+Optional backend ``tacto`` (Wang et al., TACTO 0.0.3): see :class:`TactoSensor`.
+
+Image axes: rows run along the pad's z axis (towards the slope, or downwards for the screw
+task), columns along the pad's y axis, as seen by a camera behind the gel looking out.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pybullet as p
+
+# Pad geometry: 22 x 22 mm face, 3 mm gel (shared/notes/push-task-facts.md, "Tool").
+PAD_SIZE_M = 0.022
+GEL_THICKNESS_M = 0.003
+# A pinhole camera this far behind the gel surface with a 22 mm field there is close to
+# orthographic: over the 3 mm of gel the scale changes by 3 %. PyBullet's TinyRenderer ignored a
+# hand-made orthographic matrix in a probe on this machine, hence the distant pinhole.
+CAMERA_DISTANCE_M = 0.1
+# Marker grid: 8 x 8 dots whatever the image size (8 px apart at 64 x 64, inside the 6-10 px that
+# pyramidal Lucas-Kanade tracks reliably with its default 21 px window).
+MARKERS_PER_SIDE = 8
+MARKER_RADIUS_FRACTION = 0.22  # dot radius as a fraction of the spacing
+MARKER_DARKNESS = 0.8  # a dot keeps 20 % of the background brightness
+# Shear: marker displacement per newton of lateral force at 64 px, capped at 40 % of the spacing
+# so that neighbouring dots are never confused by the tracker.
+SHEAR_PX_PER_N = 6.0
+MAX_SHIFT_FRACTION = 0.4
+# GelSight-like colours: a bright grey-blue background, and three lights 120 degrees apart.
+BACKGROUND_RGB = np.array([150.0, 155.0, 165.0])
+LIGHT_GAIN = 90.0  # intensity per unit surface slope (mm/mm)
+LIGHT_DIRECTIONS = np.array(
+    [
+        [np.cos(a), np.sin(a)]
+        for a in (np.pi / 2, np.pi / 2 + 2 * np.pi / 3, np.pi / 2 + 4 * np.pi / 3)
+    ]
+)
+LIGHT_COLOURS = np.eye(3)  # red, green and blue LEDs
+
+
+def _sphere_mesh(radius: float, n_lon: int = 64, n_lat: int = 32):
+    """A finely tessellated sphere: PyBullet's built-in sphere visual is too coarse, and a 2 mm
+    indentation of a 30 mm ball rendered as a thin stripe with it."""
+    lat = np.linspace(0.0, np.pi, n_lat + 1)
+    lon = np.linspace(0.0, 2 * np.pi, n_lon, endpoint=False)
+    th, ph = np.meshgrid(lat, lon, indexing="ij")
+    verts = radius * np.stack(
+        [np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], axis=-1
+    ).reshape(-1, 3)
+    idx = []
+    for i in range(n_lat):
+        for j in range(n_lon):
+            a, b = i * n_lon + j, i * n_lon + (j + 1) % n_lon
+            c, d = a + n_lon, b + n_lon
+            idx += [a, c, b, b, c, d]
+    return verts.tolist(), idx
+
+
+def _hex_prism_mesh(across_flats: float, height: float):
+    """A hexagonal nut body, flats facing +-y, axis along z."""
+    r = across_flats / np.sqrt(3.0)  # circumradius
+    ang = np.deg2rad(30.0 + 60.0 * np.arange(6))
+    ring = np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)
+    verts = [[x, y, -height / 2] for x, y in ring] + [[x, y, height / 2] for x, y in ring]
+    verts += [[0.0, 0.0, -height / 2], [0.0, 0.0, height / 2]]
+    idx = []
+    for k in range(6):
+        a, b = k, (k + 1) % 6
+        idx += [a, b, 6 + b, a, 6 + b, 6 + a]  # side
+        idx += [12, b, a]  # bottom cap
+        idx += [13, 6 + a, 6 + b]  # top cap
+    return verts, idx
+
+
+def marker_image(height: int, width: int, points: np.ndarray | None = None) -> np.ndarray:
+    """Float image in [0, 1]: 1 on the gel, ``1 - MARKER_DARKNESS`` at the dots.
+
+    Drawn at 4x resolution and area-averaged, so that dots have anti-aliased edges and
+    sub-pixel displacements change the image smoothly.
+    """
+    up = 4
+    img = np.zeros((height * up, width * up), np.float32)
+    if points is None:
+        points = marker_grid(height, width)
+    spacing = min(height, width) / MARKERS_PER_SIDE
+    radius = int(round(MARKER_RADIUS_FRACTION * spacing * up))
+    for x, y in points:
+        cv2.circle(img, (int(round(x * up)), int(round(y * up))), max(radius, 1), 1.0, -1)
+    img = cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA)
+    return 1.0 - MARKER_DARKNESS * img
+
+
+def marker_grid(height: int, width: int) -> np.ndarray:
+    """Marker centres (x = column, y = row) in pixels, half a spacing from the edges."""
+    sx, sy = width / MARKERS_PER_SIDE, height / MARKERS_PER_SIDE
+    xs = (np.arange(MARKERS_PER_SIDE) + 0.5) * sx - 0.5
+    ys = (np.arange(MARKERS_PER_SIDE) + 0.5) * sy - 0.5
+    gx, gy = np.meshgrid(xs, ys)
+    return np.stack([gx.ravel(), gy.ravel()], axis=1)
+
+
+class GelSightShader:
+    """Turns an indentation map (mm) and a shear force into a GelSight-like RGB image."""
+
+    def __init__(self, height: int, width: int, pad_size_m: float = PAD_SIZE_M):
+        self.height, self.width = height, width
+        self.pixel_mm = pad_size_m * 1e3 / width
+        self.markers = marker_image(height, width)
+        cols, rows = np.meshgrid(
+            np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32)
+        )
+        self._cols, self._rows = cols, rows
+        scale = min(height, width) / 64.0
+        self.px_per_n = SHEAR_PX_PER_N * scale
+        self.max_shift_px = MAX_SHIFT_FRACTION * min(height, width) / MARKERS_PER_SIDE
+        self.blur_sigma = min(height, width) / MARKERS_PER_SIDE
+        self.reference = self._compose(np.zeros((height, width), np.float32), self.markers)
+
+    def _compose(self, depth_mm: np.ndarray, markers: np.ndarray) -> np.ndarray:
+        gy, gx = np.gradient(depth_mm / self.pixel_mm)
+        # slope towards each light: a surface tilted towards a light reflects more of it
+        shade = -(gx[..., None] * LIGHT_DIRECTIONS[:, 0] + gy[..., None] * LIGHT_DIRECTIONS[:, 1])
+        rgb = BACKGROUND_RGB + LIGHT_GAIN * shade @ LIGHT_COLOURS
+        rgb = rgb * markers[..., None]
+        return np.clip(rgb, 0, 255).astype(np.uint8)
+
+    def __call__(self, depth_mm: np.ndarray, shear_n) -> np.ndarray:
+        """``shear_n``: lateral force of the object on the gel, (along columns, along rows) in N."""
+        shift = np.asarray(shear_n, dtype=np.float64) * self.px_per_n
+        norm = float(np.hypot(*shift))
+        if norm > self.max_shift_px:
+            shift *= self.max_shift_px / norm
+        contact = (depth_mm > 0).astype(np.float32)
+        if norm > 1e-6 and contact.any():
+            # The gel is dragged most inside the contact and less further away: a blurred contact
+            # mask, peak-normalised, weights the displacement, so its spread grows with the shear.
+            weight = cv2.GaussianBlur(contact, (0, 0), self.blur_sigma)
+            weight /= max(float(weight.max()), 1e-6)
+            map_x = self._cols - np.float32(shift[0]) * weight
+            map_y = self._rows - np.float32(shift[1]) * weight
+            markers = cv2.remap(
+                self.markers, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+            )
+        else:
+            markers = self.markers
+        return self._compose(depth_mm, markers)
+
+
+class PybulletTactileSensor:
+    """Gel pad depth camera rendered in its own PyBullet DIRECT client.
+
+    Args:
+        image_size: ``(height, width)`` of both images.
+        gel_thickness_m: indentation saturates here (the gel cannot be pressed deeper).
+
+    The client is created here and destroyed by :meth:`close`.
+    """
+
+    backend = "pybullet"
+
+    def __init__(self, image_size=(64, 64), gel_thickness_m: float = GEL_THICKNESS_M):
+        self.height, self.width = image_size
+        self.gel_thickness_m = gel_thickness_m
+        self.client = p.connect(p.DIRECT)
+        half = PAD_SIZE_M / 2
+        d = CAMERA_DISTANCE_M
+        # near plane well inside the gel so that a deep press saturates instead of being clipped
+        self._near = d - 2 * gel_thickness_m - 1e-3
+        self._far = d + 1e-3
+        # Camera on the pad's -x axis looking along +x (out of the gel); image up = pad -z.
+        self._view = p.computeViewMatrix([-d, 0, 0], [0, 0, 0], [0, 0, -1])
+        k = self._near / d
+        self._proj = p.computeProjectionMatrix(
+            -half * k, half * k, -half * k, half * k, self._near, self._far
+        )
+        self.shader = GelSightShader(self.height, self.width)
+        self._bodies: dict[str, int] = {}
+        self._zero_depth = np.zeros((self.height, self.width), np.float32)
+
+    # -- objects ----------------------------------------------------------------------------
+    def add_sphere(self, name: str, radius: float) -> None:
+        verts, idx = _sphere_mesh(radius)
+        self._add(name, p.GEOM_MESH, vertices=verts, indices=idx)
+
+    def add_box(self, name: str, half_extents) -> None:
+        self._add(name, p.GEOM_BOX, halfExtents=list(half_extents))
+
+    def add_hex_prism(self, name: str, across_flats: float, height: float) -> None:
+        verts, idx = _hex_prism_mesh(across_flats, height)
+        self._add(name, p.GEOM_MESH, vertices=verts, indices=idx)
+
+    def _add(self, name, geom, **kwargs):
+        vis = p.createVisualShape(geom, physicsClientId=self.client, **kwargs)
+        self._bodies[name] = p.createMultiBody(
+            0, -1, vis, basePosition=[10.0, 0, 0], physicsClientId=self.client
+        )
+
+    # -- reading ----------------------------------------------------------------------------
+    def idle(self):
+        """Images of an untouched gel (no rendering needed)."""
+        return self._zero_depth.copy(), self.shader.reference.copy()
+
+    def render(self, poses_in_pad: dict, shear_n=(0.0, 0.0)):
+        """Render the gel with objects at ``poses_in_pad`` (name -> (position, xyzw quaternion) in
+        the pad surface frame: x = outward normal). Returns ``(depth_mm float32, rgb uint8)``."""
+        for name, body in self._bodies.items():
+            pos, quat = poses_in_pad.get(name, ((10.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)))
+            p.resetBasePositionAndOrientation(
+                body, list(pos), list(quat), physicsClientId=self.client
+            )
+        img = p.getCameraImage(
+            self.width,
+            self.height,
+            self._view,
+            self._proj,
+            renderer=p.ER_TINY_RENDERER,
+            flags=p.ER_NO_SEGMENTATION_MASK,
+            physicsClientId=self.client,
+        )
+        zbuf = np.asarray(img[3], dtype=np.float64).reshape(self.height, self.width)
+        n, f = self._near, self._far
+        dist = f * n / (f - (f - n) * zbuf)
+        depth_mm = np.clip(CAMERA_DISTANCE_M - dist, 0.0, self.gel_thickness_m) * 1e3
+        depth_mm = depth_mm.astype(np.float32)
+        return depth_mm, self.shader(depth_mm, shear_n)
+
+    def close(self) -> None:
+        if self.client is not None and p.getConnectionInfo(self.client)["isConnected"]:
+            p.disconnect(self.client)
+        self.client = None
+
+
+def make_tactile_sensor(backend: str, image_size):
+    if backend == "pybullet":
+        return PybulletTactileSensor(image_size)
+    if backend == "tacto":
+        from .tacto_backend import TactoSensor
+
+        return TactoSensor(image_size)
+    raise ValueError(f"tactile_backend must be 'pybullet' or 'tacto', got {backend!r}")
