@@ -1,0 +1,324 @@
+"""Free Energy of the Expected Future (FEEF): information gain, extrinsic value and their sum.
+
+The paper (METHOD, "Evaluating F_pi", per planning step tau) writes the negative FEEF as
+
+    -F_tau ~= -E_q(o,theta)[ KL( q(r_tau | o_tau, theta) || p^Phi(r_tau) ) ]          (extrinsic, r)
+              + H[ E_q(theta) q(o_tau | o_tau-1, theta) ] - E_q(theta) H[ q(o_tau | ., theta) ]
+                                                                       (state information gain, c)
+
+and the value of an action sequence is the sum over the horizon. This module holds the two terms
+and their weighted sum; it knows nothing of models or planners. Tensors follow the imagined-rollout
+axis order of the package, ``[E, ...]`` with the ensemble members first and the features ``D``
+last; every function here reduces the member axis (and ``D``) and returns ``[...]``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+__all__ = [
+    "FEEF",
+    "extrinsic_value",
+    "gaussian_entropy",
+    "information_gain",
+    "knn_entropy",
+]
+
+ESTIMATORS = ("gaussian", "knn", "disagreement")
+
+# Kozachenko-Leonenko with k = 3: the usual bias/variance compromise (Kraskov, Stoegbauer and
+# Grassberger 2004 use k = 2..4).
+KNN_DEFAULT_K = 3
+# Samples drawn from each member for the "knn" estimator.
+KNN_DEFAULT_SAMPLES_PER_MEMBER = 64
+
+
+def _check_mean_var(mean: Tensor, var: Tensor) -> None:
+    if mean.shape != var.shape:
+        raise ValueError(f"mean and var must have the same shape, got {mean.shape} and {var.shape}")
+    if mean.dim() < 2:
+        raise ValueError(f"mean and var must be [E, ..., D] (at least 2-D), got shape {mean.shape}")
+    if torch.isnan(mean).any() or torch.isnan(var).any():
+        raise ValueError("mean or var contains NaN")
+    if (var <= 0).any():
+        raise ValueError("var must be strictly positive")
+
+
+def gaussian_entropy(var: Tensor) -> Tensor:
+    """Differential entropy in nats of a diagonal Gaussian with variances ``var`` ``[..., D]``.
+
+    ``H = 0.5 * sum_d log(2 pi e var_d)``.
+
+    Example:
+        >>> import math, torch
+        >>> h = gaussian_entropy(torch.ones(3))
+        >>> round(h.item(), 4) == round(1.5 * math.log(2 * math.pi * math.e), 4)
+        True
+    """
+    return 0.5 * (torch.log(var) + math.log(2 * math.pi * math.e)).sum(-1)
+
+
+def knn_entropy(samples: Tensor, k: int = KNN_DEFAULT_K) -> Tensor:
+    """Kozachenko-Leonenko k-nearest-neighbour entropy estimate in nats.
+
+    ``H ~= psi(S) - psi(k) + log V_D + (D / S) * sum_i log eps_i``, with ``eps_i`` the Euclidean
+    distance from sample ``i`` to its k-th nearest *other* sample (the sample itself, at distance
+    zero, is not a neighbour) and ``V_D = pi^(D/2) / Gamma(D/2 + 1)`` the volume of the unit ball.
+
+    Args:
+        samples: ``[..., S, D]``, ``S`` samples of a ``D``-dimensional variable per batch entry.
+        k: which neighbour, ``1 <= k < S``.
+
+    Returns:
+        ``[...]`` entropy estimates.
+
+    Example:
+        >>> import math, torch
+        >>> g = torch.Generator().manual_seed(0)
+        >>> x = torch.randn(4000, 2, generator=g)
+        >>> exact = math.log(2 * math.pi * math.e)  # entropy of N(0, I_2)
+        >>> abs(knn_entropy(x).item() - exact) / exact < 0.05
+        True
+    """
+    if samples.dim() < 2:
+        raise ValueError(f"samples must be [..., S, D], got shape {samples.shape}")
+    num, dim = samples.shape[-2], samples.shape[-1]
+    if not 1 <= k < num:
+        raise ValueError(f"k must be in [1, S) with S = {num} samples, got k = {k}")
+    dist = torch.cdist(samples, samples)
+    # The diagonal is each sample's distance to itself: excluding it is the "correct neighbour".
+    dist.diagonal(dim1=-2, dim2=-1).fill_(float("inf"))
+    eps = dist.topk(k, dim=-1, largest=False).values[..., k - 1]
+    # Coincident samples would give log(0); the floor only matters for degenerate input.
+    log_eps = torch.log(eps.clamp_min(torch.finfo(samples.dtype).tiny))
+    log_unit_ball = 0.5 * dim * math.log(math.pi) - math.lgamma(0.5 * dim + 1)
+    return (
+        torch.special.digamma(torch.tensor(float(num), dtype=samples.dtype))
+        - torch.special.digamma(torch.tensor(float(k), dtype=samples.dtype))
+        + log_unit_ball
+        + dim * log_eps.mean(-1)
+    )
+
+
+def _gaussian_information_gain(mean: Tensor, var: Tensor) -> Tensor:
+    # Entropy of the moment-matched mixture minus the mean member entropy, in closed form.
+    # Mixture covariance: Sigma = diag(v_bar) + U U^T with U = (mu_e - mu_bar) / sqrt(E), [..., D, E].
+    # Matrix determinant lemma: logdet Sigma = sum log v_bar + logdet(I_E + U^T diag(1/v_bar) U),
+    # an E x E determinant, cheap however large D is. The 2*pi*e constants cancel.
+    members = mean.shape[0]
+    v_bar = var.mean(0)  # [..., D]
+    u = (mean - mean.mean(0, keepdim=True)).movedim(0, -1) / math.sqrt(members)  # [..., D, E]
+    w = u / v_bar.sqrt().unsqueeze(-1)
+    gram = w.transpose(-1, -2) @ w  # [..., E, E]
+    gram.diagonal(dim1=-2, dim2=-1).add_(1.0)
+    logdet_small = 2.0 * torch.linalg.cholesky(gram).diagonal(dim1=-2, dim2=-1).log().sum(-1)
+    logdet_mixture = torch.log(v_bar).sum(-1) + logdet_small
+    mean_member_logdet = torch.log(var).sum(-1).mean(0)
+    return 0.5 * (logdet_mixture - mean_member_logdet)
+
+
+def _knn_information_gain(
+    mean: Tensor,
+    var: Tensor,
+    num_samples: int,
+    k: int,
+    generator: torch.Generator | None,
+) -> Tensor:
+    noise = torch.randn(
+        (num_samples, *mean.shape), generator=generator, device=mean.device, dtype=mean.dtype
+    )
+    samples = mean + var.sqrt() * noise  # [M, E, ..., D]
+    # Pool the M * E draws of the mixture into one sample axis per batch entry: [..., M*E, D].
+    pooled = samples.flatten(0, 1).movedim(0, -2)
+    if pooled.shape[-2] <= k:
+        raise ValueError(f"knn needs more than k = {k} pooled samples, got {pooled.shape[-2]}")
+    mixture_entropy = knn_entropy(pooled, k=k)
+    member_entropy = gaussian_entropy(var).mean(0)
+    return mixture_entropy - member_entropy
+
+
+def information_gain(
+    mean: Tensor,
+    var: Tensor,
+    estimator: str = "gaussian",
+    *,
+    num_samples: int = KNN_DEFAULT_SAMPLES_PER_MEMBER,
+    k: int = KNN_DEFAULT_K,
+    generator: torch.Generator | None = None,
+) -> Tensor:
+    """Expected information gain about the model parameters, the paper's state term ``c``.
+
+    ``IG = H[ E_q(theta) q(o | theta) ] - E_q(theta) H[ q(o | theta) ]``: the entropy of the
+    ensemble's mixture prediction minus the average entropy of its members. Each member ``e``
+    predicts a diagonal Gaussian ``N(mean[e], var[e])``.
+
+    Args:
+        mean: ``[E, ..., D]`` member means.
+        var: ``[E, ..., D]`` member variances (strictly positive).
+        estimator: ``"gaussian"``: entropy of the moment-matched mixture (full covariance) minus
+            the mean member entropy, closed form, nats. ``"knn"``: Kozachenko-Leonenko entropy of
+            ``num_samples`` draws per member pooled, minus the closed-form member entropies, nats.
+            ``"disagreement"``: variance of the member means summed over features (Pathak et
+            al. 2019), in squared feature units, not nats.
+        num_samples: draws per member for ``"knn"``.
+        k: neighbour index for ``"knn"``.
+        generator: random source for ``"knn"``.
+
+    Returns:
+        ``[...]`` information gain per batch entry; ~0 when all members agree.
+
+    Example:
+        >>> import torch
+        >>> mean, var = torch.zeros(5, 7, 3), torch.ones(5, 7, 3)
+        >>> information_gain(mean, var).abs().max().item() < 1e-5
+        True
+        >>> mean[0] += 2.0  # one member disagrees
+        >>> bool((information_gain(mean, var) > 0.1).all())
+        True
+        >>> information_gain(mean, var, estimator="disagreement").shape
+        torch.Size([7])
+    """
+    _check_mean_var(mean, var)
+    if estimator == "gaussian":
+        return _gaussian_information_gain(mean, var)
+    if estimator == "knn":
+        return _knn_information_gain(mean, var, num_samples, k, generator)
+    if estimator == "disagreement":
+        return mean.var(0, unbiased=False).sum(-1)
+    raise ValueError(f"unknown estimator {estimator!r}; expected one of {ESTIMATORS}")
+
+
+def extrinsic_value(
+    reward: Tensor,
+    *,
+    reward_var: Tensor | None = None,
+    prior_mean: float | None = None,
+    prior_std: float = 1.0,
+) -> Tensor:
+    """Extrinsic value, the paper's term ``-E_q(o,theta)[ KL( q(r | o, theta) || p^Phi(r) ) ]``.
+
+    With ``prior_mean=None`` it is the expected reward under the ensemble, ``mean_e r_e``, the
+    common reading of the prior preference (reward as a log-preference). With a Gaussian prior
+    ``p^Phi(r) = N(prior_mean, prior_std^2)`` it is ``-mean_e KL( N(r_e, reward_var_e) || p^Phi )``;
+    without ``reward_var`` (a point-mass reward model) the KL's ``q``-entropy is infinite but
+    constant, and the value is the expected prior log-density ``mean_e log p^Phi(r_e)`` instead.
+
+    Args:
+        reward: ``[E, ...]`` reward predicted along each member's imagined trajectory.
+        reward_var: optional ``[E, ...]`` predictive variance of the reward.
+        prior_mean: mean of the Gaussian reward prior; ``None`` for the expected reward.
+        prior_std: standard deviation of the reward prior.
+
+    Returns:
+        ``[...]``.
+
+    Example:
+        >>> import torch
+        >>> r = torch.tensor([[1.0, 0.0], [3.0, 0.0]])  # E=2 members, 2 trajectories
+        >>> extrinsic_value(r)
+        tensor([2., 0.])
+        >>> v = extrinsic_value(r, reward_var=torch.ones_like(r), prior_mean=2.0)
+        >>> bool(v[0] > v[1])  # closer to the preferred reward
+        True
+    """
+    if reward.dim() < 1:
+        raise ValueError("reward must be [E, ...]")
+    if torch.isnan(reward).any():
+        raise ValueError("reward contains NaN")
+    if prior_mean is None:
+        return reward.mean(0)
+    if prior_std <= 0:
+        raise ValueError(f"prior_std must be positive, got {prior_std}")
+    prior_var = prior_std**2
+    sq = (reward - prior_mean) ** 2
+    if reward_var is None:
+        log_density = -0.5 * sq / prior_var - 0.5 * math.log(2 * math.pi * prior_var)
+        return log_density.mean(0)
+    if reward_var.shape != reward.shape:
+        raise ValueError(f"reward_var shape {reward_var.shape} != reward shape {reward.shape}")
+    kl = 0.5 * (math.log(prior_var) - torch.log(reward_var) + (reward_var + sq) / prior_var - 1.0)
+    return -kl.mean(0)
+
+
+class FEEF(nn.Module):
+    """Negative FEEF of imagined trajectories: ``reward_scale * extrinsic + expl_scale * IG``.
+
+    Each weight is applied exactly once, here (the reference code applied the exploration weight
+    twice). Values are summed over the horizon axis; larger is better (it is ``-F_pi``).
+
+    The prototype measured an information gain of ~270 nats against a return of ~-7 over a
+    horizon: pick ``expl_scale`` so the two terms are commensurate (see docs/method.md).
+
+    Args:
+        reward_scale: weight of the extrinsic term.
+        expl_scale: weight of the information gain; 0 turns exploration off.
+        estimator: information-gain estimator, see :func:`information_gain`.
+        prior_mean, prior_std: Gaussian reward prior ``p^Phi(r)``; ``prior_mean=None`` uses the
+            expected reward, see :func:`extrinsic_value`.
+
+    Shapes (the package's imagined-rollout order ``[E, P, H, D]``: members, trajectories,
+    horizon, features):
+        reward ``[E, P, H]``, mean and var ``[E, P, H, D]`` -> value, extrinsic, info_gain ``[P]``.
+
+    Example:
+        >>> import torch
+        >>> feef = FEEF(reward_scale=1.0, expl_scale=0.5)
+        >>> reward = torch.ones(5, 4, 3)
+        >>> mean, var = torch.zeros(5, 4, 3, 2), torch.ones(5, 4, 3, 2)
+        >>> value, extrinsic, info_gain = feef(reward, mean, var)
+        >>> extrinsic.tolist(), value.shape
+        ([3.0, 3.0, 3.0, 3.0], torch.Size([4]))
+    """
+
+    def __init__(
+        self,
+        reward_scale: float = 1.0,
+        expl_scale: float = 1.0,
+        estimator: str = "gaussian",
+        prior_mean: float | None = None,
+        prior_std: float = 1.0,
+    ) -> None:
+        super().__init__()
+        if estimator not in ESTIMATORS:
+            raise ValueError(f"unknown estimator {estimator!r}; expected one of {ESTIMATORS}")
+        self.reward_scale = float(reward_scale)
+        self.expl_scale = float(expl_scale)
+        self.estimator = estimator
+        self.prior_mean = prior_mean
+        self.prior_std = float(prior_std)
+
+    def extrinsic(self, reward: Tensor, reward_var: Tensor | None = None) -> Tensor:
+        """Unweighted extrinsic value per step, ``[E, ...] -> [...]``."""
+        return extrinsic_value(
+            reward, reward_var=reward_var, prior_mean=self.prior_mean, prior_std=self.prior_std
+        )
+
+    def info_gain(
+        self, mean: Tensor, var: Tensor, generator: torch.Generator | None = None
+    ) -> Tensor:
+        """Unweighted information gain per step, ``[E, ..., D] -> [...]``."""
+        return information_gain(mean, var, self.estimator, generator=generator)
+
+    def combine(self, extrinsic: Tensor, info_gain: Tensor) -> Tensor:
+        """``reward_scale * extrinsic + expl_scale * info_gain``; the only place weights enter."""
+        return self.reward_scale * extrinsic + self.expl_scale * info_gain
+
+    def forward(
+        self,
+        reward: Tensor,
+        mean: Tensor,
+        var: Tensor,
+        reward_var: Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        if reward.shape != mean.shape[:-1]:
+            raise ValueError(
+                f"reward must be [E, P, H] matching mean [E, P, H, D]; got {reward.shape} "
+                f"and {mean.shape}"
+            )
+        extrinsic = self.extrinsic(reward, reward_var).sum(-1)
+        info_gain = self.info_gain(mean, var, generator).sum(-1)
+        return self.combine(extrinsic, info_gain), extrinsic, info_gain

@@ -1,0 +1,376 @@
+"""WorldModelLoss, a TorchRL LossModule for the ensemble and reward model, and a fit helper.
+
+Per member ``e`` the dynamics loss is the Gaussian negative log-likelihood of the normalised state
+change ``y = (o_t+1 - o_t - m) / s`` (PETS, Chua et al. 2018):
+
+    L_e = mean_batch,d [ 0.5 * (y - mu_e)^2 * exp(-logvar_e) + 0.5 * logvar_e ]
+
+summed over members, plus ``0.01 * (sum max_logvar - sum min_logvar)`` that keeps the learnable
+log-variance bounds tight (mbrl-lib's coefficient), plus a reward MSE in normalised units.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase
+from torch import Tensor
+from torchrl.data import ReplayBuffer
+from torchrl.objectives import LossModule
+
+from torchrl_airl.world_model import ProbabilisticEnsemble, RewardModel
+
+__all__ = ["WorldModelLoss", "fit_world_model"]
+
+# mbrl-lib (GaussianMLP._nll_loss): weight of the log-variance-bound regulariser.
+LOGVAR_BOUND_COEF = 0.01
+# PETS / mbrl-lib ModelTrainer defaults: Adam lr 1e-3, batch 256, 10% held out, stop after
+# 5 epochs without a 1% relative improvement of any member's held-out loss.
+FIT_LR = 1e-3
+FIT_BATCH_SIZE = 256
+FIT_HOLDOUT_FRACTION = 0.1
+FIT_PATIENCE = 5
+FIT_MIN_IMPROVEMENT = 0.01
+# Transitions on which the detached disagreement diagnostic is computed (cheap, indicative).
+DIAGNOSTIC_SAMPLES = 64
+
+
+class WorldModelLoss(LossModule):
+    """Gaussian NLL per ensemble member plus reward MSE, read straight from transitions.
+
+    Reads a ``[B]`` (or any-shaped, it is flattened) tensordict of transitions as a TorchRL
+    replay buffer samples it. With ``bootstrap=True`` each member trains on its own resample
+    (with replacement) of the batch, so the members stay diverse where data is scarce.
+
+    Args:
+        ensemble: the :class:`~torchrl_airl.world_model.ProbabilisticEnsemble`.
+        reward_model: optional :class:`~torchrl_airl.world_model.RewardModel`; without it
+            ``loss_reward`` is absent (a known reward function needs no training).
+        bootstrap: per-member bootstrap of each batch.
+        logvar_bound_coef: weight of the log-variance-bound term.
+        reward_coef: weight of the reward loss.
+        generator: random source of the bootstrap indices.
+
+    Returns (``forward``), a TensorDict with ``loss_dynamics``, ``loss_logvar_bounds``,
+    ``loss_reward`` and the detached diagnostics ``mse_dynamics`` (normalised units),
+    ``disagreement`` (variance of member means) and ``logvar_mean``.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_airl.world_model import ProbabilisticEnsemble, RewardModel
+        >>> model = ProbabilisticEnsemble(3, 2, ensemble_size=4, hidden_size=16)
+        >>> loss = WorldModelLoss(model, RewardModel(3, 2, hidden_size=16))
+        >>> batch = TensorDict({
+        ...     "observation": torch.randn(32, 3), "action": torch.randn(32, 2),
+        ...     "next": {"observation": torch.randn(32, 3), "reward": torch.randn(32, 1)},
+        ... }, batch_size=[32])
+        >>> out = loss(batch)
+        >>> sorted(k for k in out.keys() if k.startswith("loss_"))
+        ['loss_dynamics', 'loss_logvar_bounds', 'loss_reward']
+        >>> sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+        >>> loss.set_keys(next_observation=("next", "obs"))
+        >>> loss.tensor_keys.next_observation
+        ('next', 'obs')
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Tensordict keys the loss reads; change them with ``set_keys``.
+
+        Attributes:
+            observation (NestedKey): ``o_t``. Defaults to ``"observation"``.
+            action (NestedKey): ``a_t``. Defaults to ``"action"``.
+            next_observation (NestedKey): ``o_t+1``. Defaults to ``("next", "observation")``.
+            reward (NestedKey): ``r_t+1``. Defaults to ``("next", "reward")``.
+        """
+
+        observation: NestedKey = "observation"
+        action: NestedKey = "action"
+        next_observation: NestedKey = ("next", "observation")
+        reward: NestedKey = ("next", "reward")
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+
+    def __init__(
+        self,
+        ensemble: ProbabilisticEnsemble,
+        reward_model: RewardModel | None = None,
+        *,
+        bootstrap: bool = True,
+        logvar_bound_coef: float = LOGVAR_BOUND_COEF,
+        reward_coef: float = 1.0,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        self.ensemble = ensemble
+        self.reward_model = reward_model
+        self.bootstrap = bootstrap
+        self.logvar_bound_coef = logvar_bound_coef
+        self.reward_coef = reward_coef
+        self.generator = generator
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        # No value estimator: the keys are read directly from tensor_keys.
+        pass
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        keys = [self.tensor_keys.observation, self.tensor_keys.action]
+        keys.append(self.tensor_keys.next_observation)
+        if self.reward_model is not None:
+            keys.append(self.tensor_keys.reward)
+        return keys
+
+    @property
+    def out_keys(self) -> list[str]:
+        keys = ["loss_dynamics", "loss_logvar_bounds", "mse_dynamics", "disagreement"]
+        keys.append("logvar_mean")
+        if self.reward_model is not None:
+            keys.append("loss_reward")
+        return keys
+
+    def _read(self, tensordict: TensorDictBase) -> dict[str, Tensor]:
+        keys = self.tensor_keys
+        out = {}
+        names = {
+            "observation": keys.observation,
+            "action": keys.action,
+            "next_observation": keys.next_observation,
+        }
+        if self.reward_model is not None:
+            names["reward"] = keys.reward
+        for name, key in names.items():
+            value = tensordict.get(key, None)
+            if value is None:
+                raise ValueError(f"WorldModelLoss: key {key!r} ({name}) missing from the input")
+            if torch.isnan(value).any():
+                raise ValueError(f"WorldModelLoss: {name} ({key!r}) contains NaN")
+            out[name] = value.reshape(-1, value.shape[-1]) if value.dim() > 0 else value
+        if out["observation"].shape != out["next_observation"].shape:
+            raise ValueError(
+                f"observation {tuple(out['observation'].shape)} and next observation "
+                f"{tuple(out['next_observation'].shape)} differ in shape"
+            )
+        if out["action"].shape[0] != out["observation"].shape[0]:
+            raise ValueError("observation and action have different numbers of transitions")
+        return out
+
+    def _member_indices(self, batch: int, device) -> Tensor | None:
+        if not self.bootstrap:
+            return None
+        members = self.ensemble.ensemble_size
+        return torch.randint(batch, (members, batch), generator=self.generator, device=device)
+
+    def dynamics_nll(
+        self, tensordict: TensorDictBase, bootstrap: bool | None = None
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        """Per-member Gaussian NLL ``[E]`` and detached diagnostics."""
+        data = self._read(tensordict)
+        obs, action, next_obs = data["observation"], data["action"], data["next_observation"]
+        bootstrap = self.bootstrap if bootstrap is None else bootstrap
+        idx = self._member_indices(obs.shape[0], obs.device) if bootstrap else None
+        if idx is not None:  # [E, B] -> [E, B, *]
+            obs, action, next_obs = obs[idx], action[idx], next_obs[idx]
+        target = self.ensemble.target_normalizer.normalize(next_obs - obs)
+        mean, logvar = self.ensemble(obs, action)
+        nll = 0.5 * ((target - mean) ** 2 * torch.exp(-logvar) + logvar)
+        with torch.no_grad():
+            if idx is None:
+                shared_mean = mean
+            else:  # bootstrapped members saw different inputs: compare them on shared ones
+                few = slice(0, DIAGNOSTIC_SAMPLES)
+                shared_mean = self.ensemble(data["observation"][few], data["action"][few])[0]
+            meta = {
+                "mse_dynamics": ((target - mean) ** 2).mean(),
+                "disagreement": shared_mean.var(0, unbiased=False).mean(),
+                "logvar_mean": logvar.mean(),
+            }
+        return nll.mean((1, 2)), meta
+
+    def logvar_bound_loss(self) -> Tensor:
+        """``coef * (sum max_logvar - sum min_logvar)``."""
+        e = self.ensemble
+        return self.logvar_bound_coef * (e.max_logvar.sum() - e.min_logvar.sum())
+
+    def reward_loss(self, tensordict: TensorDictBase) -> Tensor:
+        """MSE of the reward model in normalised reward units."""
+        if self.reward_model is None:
+            raise ValueError("WorldModelLoss has no reward model")
+        data = self._read(tensordict)
+        pred = self.reward_model.normalized(
+            data["observation"], data["action"], data["next_observation"]
+        )
+        target = self.reward_model.target_normalizer.normalize(data["reward"].reshape(-1, 1))
+        return self.reward_coef * ((pred - target[:, 0]) ** 2).mean()
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        nll, meta = self.dynamics_nll(tensordict)
+        out = {
+            "loss_dynamics": nll.sum(),
+            "loss_logvar_bounds": self.logvar_bound_loss(),
+            **meta,
+        }
+        if self.reward_model is not None:
+            out["loss_reward"] = self.reward_loss(tensordict)
+        return TensorDict(out, batch_size=[])
+
+
+def _transitions(data: TensorDictBase | ReplayBuffer) -> TensorDictBase:
+    if isinstance(data, ReplayBuffer):
+        if len(data) == 0:
+            raise ValueError("the replay buffer is empty")
+        data = data[:]
+    if not isinstance(data, TensorDictBase):
+        raise ValueError(f"expected a TensorDict or a ReplayBuffer, got {type(data).__name__}")
+    return data.reshape(-1)
+
+
+def fit_world_model(
+    loss: WorldModelLoss,
+    data: TensorDictBase | ReplayBuffer,
+    *,
+    optimizer: torch.optim.Optimizer | None = None,
+    lr: float = FIT_LR,
+    batch_size: int = FIT_BATCH_SIZE,
+    max_epochs: int = 50,
+    max_steps: int | None = None,
+    holdout_fraction: float = FIT_HOLDOUT_FRACTION,
+    patience: int = FIT_PATIENCE,
+    min_improvement: float = FIT_MIN_IMPROVEMENT,
+    reinit: bool = False,
+    update_normalizers: bool = True,
+    generator: torch.Generator | None = None,
+) -> dict:
+    """Fit ensemble and reward model on all transitions, with a held-out split and early stopping.
+
+    The normalisers are recomputed from the data (``update_normalizers``), ``holdout_fraction`` of
+    the transitions is held out, and training runs in epochs of minibatches until no member's
+    held-out NLL improved by ``min_improvement`` (relative) for ``patience`` epochs, or
+    ``max_epochs`` / ``max_steps`` run out. Each member, and the reward model, is then restored to
+    its own best held-out snapshot (mbrl-lib's ModelTrainer).
+
+    Args:
+        loss: the :class:`WorldModelLoss` (its keys say where the transitions are).
+        data: a TorchRL ``ReplayBuffer`` (all its content is used) or a tensordict of transitions.
+        optimizer: reuse an optimiser across calls; default a fresh ``Adam(lr)``.
+        reinit: re-initialise the weights first, as the reference did each episode.
+        generator: random source for the split, the minibatches and the bootstrap.
+
+    Returns:
+        a dict with ``epochs``, ``steps``, ``train_loss`` (per epoch), ``val_nll`` (``[E]`` best
+        held-out NLL, empty without held-out data) and ``val_reward_mse``.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage, ReplayBuffer
+        >>> from torchrl_airl.world_model import ProbabilisticEnsemble, RewardModel
+        >>> obs, action = torch.randn(200, 2), torch.rand(200, 1) * 2 - 1
+        >>> rb = ReplayBuffer(storage=LazyTensorStorage(1000))
+        >>> _ = rb.extend(TensorDict({"observation": obs, "action": action, "next": {
+        ...     "observation": obs + 0.1 * action, "reward": -obs.norm(dim=-1, keepdim=True)}},
+        ...     batch_size=[200]))
+        >>> loss = WorldModelLoss(ProbabilisticEnsemble(2, 1, ensemble_size=3, hidden_size=32),
+        ...                       RewardModel(2, 1, hidden_size=32))
+        >>> info = fit_world_model(loss, rb, max_epochs=3, generator=torch.Generator().manual_seed(0))
+        >>> info["epochs"], info["val_nll"].shape
+        (3, torch.Size([3]))
+    """
+    data = _transitions(data)
+    n = data.shape[0]
+    ensemble, reward_model = loss.ensemble, loss.reward_model
+    previous_generator = loss.generator
+    if generator is not None:
+        loss.generator = generator
+    if reinit:
+        ensemble.reset_parameters()
+        if reward_model is not None:
+            reward_model.reset_parameters()
+        if optimizer is not None:
+            optimizer.state.clear()
+    keys = loss.tensor_keys
+    if update_normalizers:
+        obs, action = data.get(keys.observation), data.get(keys.action)
+        next_obs = data.get(keys.next_observation)
+        ensemble.input_normalizer.reset()
+        ensemble.target_normalizer.reset()
+        ensemble.update_normalizers(obs, action, next_obs)
+        if reward_model is not None:
+            reward_model.input_normalizer.reset()
+            reward_model.target_normalizer.reset()
+            reward_model.update_normalizers(obs, action, next_obs, data.get(keys.reward))
+    if optimizer is None:
+        optimizer = torch.optim.Adam(loss.parameters(), lr=lr)
+
+    device = data.device if data.device is not None else ensemble.net.weights[0].device
+    perm = torch.randperm(n, generator=generator, device="cpu").to(device)
+    n_val = int(math.floor(holdout_fraction * n)) if n >= 2 else 0
+    val, train = data[perm[:n_val]], data[perm[n_val:]]
+
+    def evaluate() -> tuple[Tensor, Tensor]:
+        with torch.no_grad():
+            nll = loss.dynamics_nll(val, bootstrap=False)[0]
+            rew = loss.reward_loss(val) if reward_model is not None else torch.zeros(())
+        return nll, rew
+
+    best_nll = best_rew = None
+    best_members = best_reward_state = None
+    if n_val > 0:
+        best_nll, best_rew = evaluate()
+        best_members = {k: v.detach().clone() for k, v in ensemble.named_parameters()}
+        if reward_model is not None:
+            best_reward_state = copy.deepcopy(reward_model.state_dict())
+    history: list[float] = []
+    steps, epochs, stale = 0, 0, 0
+    n_train = train.shape[0]
+    while epochs < max_epochs and (max_steps is None or steps < max_steps):
+        order = torch.randperm(n_train, generator=generator, device="cpu").to(device)
+        total, count = 0.0, 0
+        for start in range(0, n_train, batch_size):
+            if max_steps is not None and steps >= max_steps:
+                break
+            out = loss(train[order[start : start + batch_size]])
+            objective = sum(v for k, v in out.items() if k.startswith("loss_"))
+            optimizer.zero_grad(set_to_none=True)
+            objective.backward()
+            optimizer.step()
+            total += objective.item()
+            count += 1
+            steps += 1
+        epochs += 1
+        history.append(total / max(count, 1))
+        if n_val == 0:
+            continue
+        nll, rew = evaluate()
+        # A member improves when its held-out NLL drops by min_improvement of its magnitude.
+        improved = (best_nll - nll) > min_improvement * best_nll.abs()
+        with torch.no_grad():
+            for name, param in ensemble.named_parameters():
+                best_members[name][improved] = param.detach()[improved]
+        best_nll = torch.where(improved, nll, best_nll)
+        reward_improved = reward_model is not None and rew < best_rew * (1 - min_improvement)
+        if reward_improved:
+            best_rew = rew
+            best_reward_state = copy.deepcopy(reward_model.state_dict())
+        stale = 0 if (improved.any() or reward_improved) else stale + 1
+        if stale >= patience:
+            break
+    if n_val > 0:
+        with torch.no_grad():
+            for name, param in ensemble.named_parameters():
+                param.copy_(best_members[name])
+        if reward_model is not None:
+            reward_model.load_state_dict(best_reward_state)
+    loss.generator = previous_generator
+    return {
+        "epochs": epochs,
+        "steps": steps,
+        "train_loss": history,
+        "val_nll": best_nll if best_nll is not None else torch.empty(0),
+        "val_reward_mse": best_rew,
+    }
