@@ -20,7 +20,7 @@ _LOW = {"mu_x": 0.0, "mu_y": 0.0, "sigma": 0.0, "h_x": 0.0, "h_y": 0.0}
 _HIGH = {"mu_x": 1.0, "mu_y": 1.0, "sigma": np.inf, "h_x": np.inf, "h_y": np.inf}
 
 
-class TactileFeaturesObservation(gym.ObservationWrapper):
+class TactileFeaturesObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """Adds the tactile features (mu, Sigma, H(x), H(y)) to a Dict observation.
 
     The same computation as :class:`torchrl_airl.transforms.TactileFeatures`, through the same
@@ -61,7 +61,16 @@ class TactileFeaturesObservation(gym.ObservationWrapper):
         drop_images: bool = False,
         bin_width: float = FLOW_BIN_WIDTH_PX,
     ):
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            features=features,
+            depth_key=depth_key,
+            rgb_key=rgb_key,
+            out_key=out_key,
+            drop_images=drop_images,
+            bin_width=bin_width,
+        )
+        gym.ObservationWrapper.__init__(self, env)
         self.extractor = TactileFeatureExtractor(features, bin_width)
         self.features = self.extractor.features
         self.depth_key, self.rgb_key, self.out_key = depth_key, rgb_key, out_key
