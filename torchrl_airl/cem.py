@@ -1,4 +1,4 @@
-"""Cross-entropy method over bounded action sequences; it only sees ``objective(actions) -> values``.
+"""Cross-entropy method over bounded action sequences: it sees only ``objective(actions)``.
 
 Axis order: ``actions [B, N, H, A]`` (independent problems, candidates, horizon, action features)
 and ``values [B, N]``; the search distribution is ``mean, std [B, H, A]``. The optimiser knows

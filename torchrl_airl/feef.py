@@ -105,7 +105,7 @@ def knn_entropy(samples: Tensor, k: int = KNN_DEFAULT_K) -> Tensor:
 
 def _gaussian_information_gain(mean: Tensor, var: Tensor) -> Tensor:
     # Entropy of the moment-matched mixture minus the mean member entropy, in closed form.
-    # Mixture covariance: Sigma = diag(v_bar) + U U^T with U = (mu_e - mu_bar) / sqrt(E), [..., D, E].
+    # Mixture covariance: Sigma = diag(v_bar) + U U^T, U = (mu_e - mu_bar) / sqrt(E) [..., D, E].
     # Matrix determinant lemma: logdet Sigma = sum log v_bar + logdet(I_E + U^T diag(1/v_bar) U),
     # an E x E determinant, cheap however large D is. The 2*pi*e constants cancel.
     members = mean.shape[0]

@@ -277,7 +277,8 @@ def fit_world_model(
         ...     batch_size=[200]))
         >>> loss = WorldModelLoss(ProbabilisticEnsemble(2, 1, ensemble_size=3, hidden_size=32),
         ...                       RewardModel(2, 1, hidden_size=32))
-        >>> info = fit_world_model(loss, rb, max_epochs=3, generator=torch.Generator().manual_seed(0))
+        >>> g = torch.Generator().manual_seed(0)
+        >>> info = fit_world_model(loss, rb, max_epochs=3, generator=g)
         >>> info["epochs"], info["val_nll"].shape
         (3, torch.Size([3]))
     """

@@ -168,7 +168,7 @@ class FEEFPlanner(MPCPlannerBase):
             )
             if (result.iteration >= 0).all():
                 rows = torch.arange(batch, device=obs.device)
-                stacked = [torch.stack(c) for c in zip(*cache)]  # 2 x [iters, B, N]
+                stacked = [torch.stack(c) for c in zip(*cache, strict=True)]  # 2 x [iters, B, N]
                 extrinsic, info_gain = (s[result.iteration, rows, result.index] for s in stacked)
                 value = result.value
             else:  # the elite mean was never scored: score it once

@@ -154,7 +154,10 @@ class _StackedMLP(nn.Module):
         sizes = [in_features] + [hidden_size] * num_hidden_layers + [out_features]
         kw = {"device": device, "dtype": dtype}
         self.weights = nn.ParameterList(
-            [nn.Parameter(torch.empty(members, i, o, **kw)) for i, o in zip(sizes, sizes[1:])]
+            [
+                nn.Parameter(torch.empty(members, i, o, **kw))
+                for i, o in zip(sizes[:-1], sizes[1:], strict=True)
+            ]
         )
         self.biases = nn.ParameterList(
             [nn.Parameter(torch.empty(members, 1, o, **kw)) for o in sizes[1:]]
@@ -165,7 +168,7 @@ class _StackedMLP(nn.Module):
 
     def reset_parameters(self) -> None:
         # nn.Linear's default init, member by member (uniform in +-1/sqrt(fan_in)).
-        for w, b in zip(self.weights, self.biases):
+        for w, b in zip(self.weights, self.biases, strict=True):
             bound = 1.0 / math.sqrt(w.shape[1])
             nn.init.uniform_(w, -bound, bound)
             nn.init.uniform_(b, -bound, bound)
@@ -173,7 +176,7 @@ class _StackedMLP(nn.Module):
     def hidden_from_first(self, h: Tensor) -> Tensor:
         # h: first-layer pre-activation [E, P, hidden]; runs the rest of the network.
         h = self.act(h)
-        for w, b in zip(self.weights[1:-1], self.biases[1:-1]):
+        for w, b in zip(self.weights[1:-1], self.biases[1:-1], strict=True):
             h = self.act(torch.baddbmm(b, h, w))
         return torch.baddbmm(self.biases[-1], h, self.weights[-1])
 
