@@ -1,0 +1,74 @@
+"""Specification of the feature command line on a real GelSight Mini recording."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from torchrl_airl.tactile import FEATURE_NAMES, main
+
+RECORDING = Path(__file__).resolve().parents[2] / "shared/data/gelsight_mini/press_and_slide.avi"
+needs_recording = pytest.mark.skipif(not RECORDING.is_file(), reason=f"{RECORDING} is absent")
+
+
+@pytest.fixture(scope="module")
+def features(tmp_path_factory):
+    if not RECORDING.is_file():
+        pytest.skip(f"{RECORDING} is absent")
+    out = tmp_path_factory.mktemp("cli")
+    assert main([str(RECORDING), "--csv", str(out / "f.csv"), "--plot", str(out / "f.png")]) == 0
+    return out
+
+
+@needs_recording
+def test_one_row_per_frame_with_the_named_columns(features):
+    header = (features / "f.csv").read_text().splitlines()[0]
+    assert header == "frame," + ",".join(FEATURE_NAMES)
+    table = np.loadtxt(features / "f.csv", delimiter=",", skiprows=1)
+    assert table.shape == (219, 6)  # the recording's 219 frames (SOURCE.md)
+    np.testing.assert_array_equal(table[:, 0], np.arange(219))
+    assert (features / "f.png").stat().st_size > 10_000
+
+
+@needs_recording
+def test_sigma_is_near_zero_before_the_first_press_and_large_while_pressed(features):
+    table = np.loadtxt(features / "f.csv", delimiter=",", skiprows=1)
+    sigma = table[:, 3]
+    # Frames 0-50 (2 s) come before the first press; 70-140 are pressed (mean colour change of the
+    # frames against frame 0 above 8 levels, measured on the recording).
+    before, pressed = sigma[:50], sigma[70:140]
+    assert before.max() < 0.01 * np.median(pressed)
+    assert np.median(pressed) > 100 * max(before.mean(), 1e-3)
+    # The gel shears while pressed and slid: both flow entropies rise from zero.
+    assert table[:50, 4:].max() < 0.5 and np.median(table[70:140, 4:], axis=0).min() > 2.0
+
+
+def test_a_missing_video_is_a_clear_error(tmp_path, capsys):
+    assert main([str(tmp_path / "nope.avi"), "--csv", str(tmp_path / "f.csv")]) == 2
+    assert "video file not found" in capsys.readouterr().err
+    assert not (tmp_path / "f.csv").exists()
+
+
+def test_an_unreadable_video_is_a_clear_error(tmp_path, capsys):
+    bogus = tmp_path / "notes.avi"
+    bogus.write_text("not a video")
+    assert main([str(bogus), "--csv", str(tmp_path / "f.csv")]) == 2
+    assert "cannot read any frame" in capsys.readouterr().err
+
+
+@needs_recording
+def test_a_reference_outside_the_video_is_a_clear_error(tmp_path, capsys):
+    assert main([str(RECORDING), "--csv", str(tmp_path / "f.csv"), "--reference", "500"]) == 2
+    assert "outside the video" in capsys.readouterr().err
+
+
+def test_runs_as_a_module(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "torchrl_airl.tactile", str(tmp_path / "x.avi"), "--csv", "o.csv"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 2 and "video file not found" in result.stderr
