@@ -30,9 +30,7 @@ class TestDepthMoments:
     @pytest.mark.parametrize("shift", [(5, 0), (0, -7), (11, 9)])
     def test_shifting_the_contact_moves_mu_by_the_shift_over_the_size(self, shift):
         before = depth_moments(blob(height=48, width=80, centre=(30.0, 20.0)))
-        after = depth_moments(
-            blob(height=48, width=80, centre=(30.0 + shift[0], 20.0 + shift[1]))
-        )
+        after = depth_moments(blob(height=48, width=80, centre=(30.0 + shift[0], 20.0 + shift[1])))
         assert after[0] - before[0] == pytest.approx(shift[0] / 80, abs=1e-5)
         assert after[1] - before[1] == pytest.approx(shift[1] / 48, abs=1e-5)
         assert after[2] == pytest.approx(before[2], rel=1e-5)
@@ -234,7 +232,8 @@ class TestDepthFromRgb:
         pressed = reference.astype(np.int16)
         yy, xx = np.mgrid[0:60, 0:80]
         region = (xx - 55) ** 2 + (yy - 20) ** 2 < 8**2
-        pressed[region] += np.array([40, -20, 30], np.int16)  # the gel's colour shifts under contact
+        # The gel's colour shifts under contact.
+        pressed[region] += np.array([40, -20, 30], np.int16)
         depth = depth_from_rgb(reference, np.clip(pressed, 0, 255).astype(np.uint8))
         mu_x, mu_y, sigma = depth_moments(depth)
         assert sigma > 0
