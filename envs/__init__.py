@@ -13,6 +13,8 @@ Importing the package registers the Gymnasium ids::
 from gymnasium.envs.registration import register
 
 from .push import EPISODE_STEPS, PushBallEnv, PushBoxEnv
+from .screw import EPISODE_STEPS as SCREW_EPISODE_STEPS
+from .screw import ScrewNutEnv
 
 __all__ = ["PushBallEnv", "PushBoxEnv", "ScrewNutEnv"]
 
@@ -25,4 +27,9 @@ register(
     id="TactileAIRL/PushBox-v0",
     entry_point="tactile_airl_envs.push:PushBoxEnv",
     max_episode_steps=EPISODE_STEPS,
+)
+register(
+    id="TactileAIRL/ScrewNut-v0",
+    entry_point="tactile_airl_envs.screw:ScrewNutEnv",
+    max_episode_steps=SCREW_EPISODE_STEPS,
 )

@@ -401,8 +401,193 @@ class _PushEnv(gym.Env):
 
 
 class PushBallEnv(_PushEnv):
+    """Push a ball up a slope into a goal region with a tactile finger.
+
+    ## Description
+    A UR5-like arm (our own URDF, UR5 joint offsets, primitive shapes) carries a straight
+    finger with a 22 x 22 mm tactile gel pad on its front face. It pushes a ball (radius
+    30 mm, rolling friction 0.015) from the low end of a slope (``slope_deg``, 10 degrees as in
+    the paper) with side walls into the red goal region at its upper end. Coordinates are
+    slope-plane coordinates: ``x`` up-slope, ``y`` lateral, yaw about the slope normal (0 = pad
+    facing up-slope). Metres, radians, seconds.
+
+    ## Action Space
+    ``Box(-1, 1, (3,), float32)``: increments of the pad's target pose, then IK and joint position
+    control over 24 physics substeps at 240 Hz (0.1 s per step). Out-of-range values are clipped;
+    NaN/inf or a wrong shape raise ``ValueError``. The target is kept in x in [0.20, 0.70],
+    |y| <= 0.45, |yaw| <= 0.8 (where the IK was verified).
+
+    | Num | Action                    | Scale at 1.0 | Unit |
+    |-----|---------------------------|--------------|------|
+    | 0   | forward (+x, up-slope)    | 0.012        | m    |
+    | 1   | lateral (+y)              | 0.012        | m    |
+    | 2   | yaw about the slope normal| 0.05         | rad  |
+
+    ## Observation Space
+    ``Dict`` of:
+
+    ``state``, ``Box(-inf, inf, (10,), float32)``; velocities are the mean over the last step:
+
+    | Num | Observation                       | Unit  |
+    |-----|-----------------------------------|-------|
+    | 0   | pad x                             | m     |
+    | 1   | pad y                             | m     |
+    | 2   | pad yaw                           | rad   |
+    | 3   | pad x velocity                    | m/s   |
+    | 4   | pad y velocity                    | m/s   |
+    | 5   | pad yaw rate                      | rad/s |
+    | 6   | ball x (centre)                   | m     |
+    | 7   | ball y                            | m     |
+    | 8   | ball x velocity                   | m/s   |
+    | 9   | ball y velocity                   | m/s   |
+
+    Tactile images, from the gel pad (rows along the slope normal, top = away from the slope;
+    columns along the pad's lateral axis; 22 mm x 22 mm of gel):
+
+    | Key             | Space                                  | Content                      |
+    |-----------------|----------------------------------------|------------------------------|
+    | tactile_depth   | ``Box(0, 3, (H, W), float32)``         | indentation of the gel, mm   |
+    | tactile_rgb     | ``Box(0, 255, (H, W, 3), uint8)``      | GelSight-like shading + 8x8  |
+    |                 |                                        | marker dots moved by shear   |
+
+    ``(H, W)`` is ``image_size`` (64 x 64 by default). Without contact both are constant (zero
+    depth, the reference image) and are not rendered.
+
+    ## Rewards
+    With ``d`` the distance from the ball's centre to the goal centre (0.60, 0.00), and
+    ``in_goal`` = 1 when the centre is in x in [0.55, 0.65], y in [-0.10, 0.10]:
+
+    - ``reward_type="sparse"``: ``reward = reward_goal = goal_reward * in_goal``
+    - ``reward_type="dense"``: ``reward = reward_goal + reward_distance`` with
+      ``reward_distance = -distance_weight * d``
+
+    ``info`` holds ``reward_goal`` and ``reward_distance`` (0 for sparse); the reward is their
+    sum. It also holds ``is_success`` (= ``in_goal`` now), ``object_position``,
+    ``goal_position``, ``ee_position`` (plane x, y of the ball centre, goal centre and pad) and
+    ``in_contact`` (pad touching the ball).
+
+    ## Starting State
+    One lateral ``y0 ~ U(-0.4, 0.4)`` for both: the pad at (0.25, y0, yaw 0), the ball at
+    (0.32, y0) at rest on the slope. The physics state is restored from a snapshot at every reset,
+    so the same seed and actions give the same episode.
+
+    ## Episode End
+    - Termination: the ball falls off the low edge of the slope (x < 0.08).
+    - Truncation: 80 steps (``max_episode_steps`` of the registered id).
+
+    ## Arguments
+    ``gymnasium.make("TactileAIRL/PushBall-v0", **kwargs)``:
+
+    | Parameter        | Type          | Default      | Description                               |
+    |------------------|---------------|--------------|-------------------------------------------|
+    | reward_type      | str           | "dense"      | "dense" or "sparse" (see Rewards)         |
+    | slope_deg        | float         | 10.0         | slope angle, degrees                      |
+    | object_mass      | float         | 0.1          | mass of the ball, kg                      |
+    | image_size       | int or (H, W) | 64           | tactile image size, pixels                |
+    | tactile_backend  | str           | "pybullet"   | "pybullet" or "tacto" (optional extra)    |
+    | goal_reward      | float         | 1.0          | reward per step with the ball in the goal |
+    | distance_weight  | float         | 1.0          | weight of the distance term (dense)       |
+    | render_mode      | str or None   | None         | "rgb_array": 320 x 240 third-person view  |
+
+    ## Version History
+    - v0: initial version.
+    """
+
     object_kind = "ball"
 
 
 class PushBoxEnv(_PushEnv):
+    """Push a box up a slope into a goal region with a tactile finger.
+
+    ## Description
+    A UR5-like arm (our own URDF, UR5 joint offsets, primitive shapes) carries a straight
+    finger with a 22 x 22 mm tactile gel pad on its front face. It pushes a box (50 mm cube)
+    from the low end of a slope (``slope_deg``, 10 degrees as in the paper) with side walls into
+    the red goal region at its upper end. Coordinates are slope-plane coordinates: ``x``
+    up-slope, ``y`` lateral, yaw about the slope normal (0 = pad facing up-slope). Metres,
+    radians, seconds.
+
+    ## Action Space
+    ``Box(-1, 1, (3,), float32)``: increments of the pad's target pose, then IK and joint position
+    control over 24 physics substeps at 240 Hz (0.1 s per step). Out-of-range values are clipped;
+    NaN/inf or a wrong shape raise ``ValueError``. The target is kept in x in [0.20, 0.70],
+    |y| <= 0.45, |yaw| <= 0.8 (where the IK was verified).
+
+    | Num | Action                    | Scale at 1.0 | Unit |
+    |-----|---------------------------|--------------|------|
+    | 0   | forward (+x, up-slope)    | 0.012        | m    |
+    | 1   | lateral (+y)              | 0.012        | m    |
+    | 2   | yaw about the slope normal| 0.05         | rad  |
+
+    ## Observation Space
+    ``Dict`` of:
+
+    ``state``, ``Box(-inf, inf, (11,), float32)``; velocities are the mean over the last step:
+
+    | Num | Observation                       | Unit  |
+    |-----|-----------------------------------|-------|
+    | 0   | pad x                             | m     |
+    | 1   | pad y                             | m     |
+    | 2   | pad yaw                           | rad   |
+    | 3   | pad x velocity                    | m/s   |
+    | 4   | pad y velocity                    | m/s   |
+    | 5   | pad yaw rate                      | rad/s |
+    | 6   | box x (centre)                   | m     |
+    | 7   | box y                            | m     |
+    | 8   | box x velocity                   | m/s   |
+    | 9   | box y velocity                   | m/s   |
+    | 10  | box yaw about the slope normal    | rad   |
+
+    Tactile images, from the gel pad (rows along the slope normal, top = away from the slope;
+    columns along the pad's lateral axis; 22 mm x 22 mm of gel):
+
+    | Key             | Space                                  | Content                      |
+    |-----------------|----------------------------------------|------------------------------|
+    | tactile_depth   | ``Box(0, 3, (H, W), float32)``         | indentation of the gel, mm   |
+    | tactile_rgb     | ``Box(0, 255, (H, W, 3), uint8)``      | GelSight-like shading + 8x8  |
+    |                 |                                        | marker dots moved by shear   |
+
+    ``(H, W)`` is ``image_size`` (64 x 64 by default). Without contact both are constant (zero
+    depth, the reference image) and are not rendered.
+
+    ## Rewards
+    With ``d`` the distance from the box's centre to the goal centre (0.60, 0.00), and
+    ``in_goal`` = 1 when the centre is in x in [0.55, 0.65], y in [-0.10, 0.10]:
+
+    - ``reward_type="sparse"``: ``reward = reward_goal = goal_reward * in_goal``
+    - ``reward_type="dense"``: ``reward = reward_goal + reward_distance`` with
+      ``reward_distance = -distance_weight * d``
+
+    ``info`` holds ``reward_goal`` and ``reward_distance`` (0 for sparse); the reward is their
+    sum. It also holds ``is_success`` (= ``in_goal`` now), ``object_position``,
+    ``goal_position``, ``ee_position`` (plane x, y of the box centre, goal centre and pad) and
+    ``in_contact`` (pad touching the box).
+
+    ## Starting State
+    One lateral ``y0 ~ U(-0.4, 0.4)`` for both: the pad at (0.25, y0, yaw 0), the box at
+    (0.32, y0) at rest on the slope. The physics state is restored from a snapshot at every reset,
+    so the same seed and actions give the same episode.
+
+    ## Episode End
+    - Termination: the box falls off the low edge of the slope (x < 0.08).
+    - Truncation: 80 steps (``max_episode_steps`` of the registered id).
+
+    ## Arguments
+    ``gymnasium.make("TactileAIRL/PushBox-v0", **kwargs)``:
+
+    | Parameter        | Type          | Default      | Description                               |
+    |------------------|---------------|--------------|-------------------------------------------|
+    | reward_type      | str           | "dense"      | "dense" or "sparse" (see Rewards)         |
+    | slope_deg        | float         | 10.0         | slope angle, degrees                      |
+    | object_mass      | float         | 0.1          | mass of the box, kg                      |
+    | image_size       | int or (H, W) | 64           | tactile image size, pixels                |
+    | tactile_backend  | str           | "pybullet"   | "pybullet" or "tacto" (optional extra)    |
+    | goal_reward      | float         | 1.0          | reward per step with the box in the goal |
+    | distance_weight  | float         | 1.0          | weight of the distance term (dense)       |
+    | render_mode      | str or None   | None         | "rgb_array": 320 x 240 third-person view  |
+
+    ## Version History
+    - v0: initial version.
+    """
+
     object_kind = "box"

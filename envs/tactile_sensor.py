@@ -38,7 +38,7 @@ SHEAR_PX_PER_N = 6.0
 MAX_SHIFT_FRACTION = 0.4
 # GelSight-like colours: a bright grey-blue background, and three lights 120 degrees apart.
 BACKGROUND_RGB = np.array([150.0, 155.0, 165.0])
-LIGHT_GAIN = 90.0  # intensity per unit surface slope (mm/mm)
+LIGHT_GAIN = 250.0  # intensity per unit surface slope (mm/mm): a 1 mm bump ~ +-40 levels
 LIGHT_DIRECTIONS = np.array(
     [
         [np.cos(a), np.sin(a)]
@@ -67,7 +67,7 @@ def _sphere_mesh(radius: float, n_lon: int = 64, n_lat: int = 32):
 
 
 def _hex_prism_mesh(across_flats: float, height: float):
-    """A hexagonal nut body, flats facing +-y, axis along z."""
+    """A hexagonal nut body, axis along z, a flat facing +x (vertices at 30 + 60 k degrees)."""
     r = across_flats / np.sqrt(3.0)  # circumradius
     ang = np.deg2rad(30.0 + 60.0 * np.arange(6))
     ring = np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)
