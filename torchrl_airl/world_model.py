@@ -42,6 +42,9 @@ LOGVAR_MAX_INIT = 0.5
 LOGVAR_MIN_INIT = -10.0
 # Floor on a normaliser's standard deviation, so a constant feature does not blow up.
 NORMALIZER_MIN_STD = 1e-6
+# Rows per reward-model pass at planning time: a [2048, 200] activation block stays in the 2 MiB
+# per-core L2 of this CPU; one [30000, 200] pass was measurably slower per FLOP.
+REWARD_CHUNK_ROWS = 2048
 
 # In-place activations: on this 2-core CPU an out-of-place SiLU of a [5, 400, 200] block cost as
 # much as the [5, 400, 200] x [5, 200, 200] bmm before it; in-place ReLU about a fifth of it.
@@ -342,19 +345,11 @@ class ProbabilisticEnsemble(nn.Module):
             raise ValueError(f"actions [P={actions.shape[0]}] vs obs [P={trajectories}]")
         in_mean, in_std = self.input_normalizer.mean, self.input_normalizer.std
         t_mean, t_std = self.target_normalizer.mean, self.target_normalizer.std
-        w0, b0 = self.net.weights[0], self.net.biases[0]
-        # The first layer splits into an observation part and an action part; the action part of
-        # all H steps is one matmul before the loop, stored time-major [H, E, P, hidden] so that
-        # each step reads a contiguous slice.
-        a_norm = (actions - in_mean[dim:]) / in_std[dim:]
-        a_proj = torch.matmul(
-            a_norm.transpose(0, 1).reshape(1, horizon * trajectories, adim), w0[:, dim:]
-        )
-        a_proj = (a_proj + b0).view(members, horizon, trajectories, -1).transpose(0, 1)
-        a_proj = a_proj.contiguous()
-        w0_obs = w0[:, :dim]
-        obs_mean, obs_std = in_mean[:dim], in_std[:dim]
-
+        # Normalised actions, time-major [H, P, A] so each step reads a contiguous slice. (A
+        # precomputed first-layer action projection for all H steps was slower: it streams an
+        # [E, P*H, hidden] block through memory instead of a cache-sized [E, P, hidden] one.)
+        a_norm = ((actions - in_mean[dim:]) / in_std[dim:]).transpose(0, 1).contiguous()
+        x = state.new_empty(members, trajectories, dim + adim)  # reused first-layer input
         states = state.new_empty(members, trajectories, horizon + 1, dim)
         pred_mean = state.new_empty(members, trajectories, horizon, dim)
         pred_var = state.new_empty(members, trajectories, horizon, dim)
@@ -368,8 +363,9 @@ class ProbabilisticEnsemble(nn.Module):
                 dtype=state.dtype,
             )
         for t in range(horizon):
-            h = torch.baddbmm(a_proj[t], (state - obs_mean) / obs_std, w0_obs)
-            out = self.net.hidden_from_first(h)
+            torch.div(state - in_mean[:dim], in_std[:dim], out=x[..., :dim])
+            x[..., dim:] = a_norm[t]
+            out = self.net(x)
             mean, logvar = out[..., :dim], self._bound_logvar(out[..., dim:])
             var = logvar.exp()
             # Next-state prediction in target-std units: o_t / s + (delta_n + m / s).
@@ -444,7 +440,11 @@ class RewardModel(nn.Module):
         """Prediction in normalised reward units ``[...]`` (what the loss compares)."""
         x = self.input_normalizer.normalize(self._features(obs, action, next_obs))
         lead = x.shape[:-1]
-        return self.net(x.reshape(1, -1, x.shape[-1])).reshape(lead)
+        x = x.reshape(1, -1, x.shape[-1])
+        if x.shape[1] <= REWARD_CHUNK_ROWS or torch.is_grad_enabled():
+            return self.net(x).reshape(lead)
+        chunks = [self.net(c) for c in x.split(REWARD_CHUNK_ROWS, dim=1)]
+        return torch.cat(chunks, 1).reshape(lead)
 
     def forward(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:
         norm = self.target_normalizer

@@ -1,0 +1,159 @@
+"""Latency of one FEEFPlanner decision, its share of the matmul peak, and TorchRL's CEMPlanner.
+
+Prints ONE JSON object. Stated default (issue 4): E=5 members, 3 hidden layers of 200, a 2x200
+reward model, 400 candidates, horizon 15, 5 CEM iterations, 40 elites, "gaussian" information
+gain, a 10-D observation and 2-D action (the push task's state in the prototype), one env, one
+torch thread on CPU.
+
+- ``latency_ms``: median wall time of one ``planner(td)`` call.
+- ``model_gflop``: matmul FLOPs of the ensemble and reward model in one decision (2 per MAC).
+- ``fraction_of_peak``: ``model_gflop / latency`` over the best ``torch.matmul`` FLOP/s measured
+  in the same run (square fp32 matrices).
+- ``stock_cem_latency_ms``: ``torchrl.modules.CEMPlanner`` over the same ``EnsembleModelEnv``
+  with the same horizon, candidates, iterations and elites; ``speedup_vs_stock`` the ratio.
+
+Usage: ``python benchmarks/planner.py [--device cuda] [--repeats 5]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded
+from torchrl.modules import CEMPlanner
+
+from torchrl_airl.feef import FEEF
+from torchrl_airl.planners import FEEFPlanner
+from torchrl_airl.world_model import EnsembleModelEnv, ProbabilisticEnsemble, RewardModel
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _time(fn, device: torch.device, repeats: int, warmup: int = 1) -> list[float]:
+    for _ in range(warmup):
+        fn()
+    _sync(device)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        _sync(device)
+        times.append(time.perf_counter() - start)
+    return times
+
+
+def matmul_peak(device: torch.device, repeats: int) -> tuple[float, int]:
+    """Best fp32 ``torch.matmul`` FLOP/s over a few square sizes, and the size that gave it."""
+    best, best_n = 0.0, 0
+    sizes = (512, 1024, 2048) if device.type == "cpu" else (4096, 8192)
+    for n in sizes:
+        a = torch.randn(n, n, device=device)
+        b = torch.randn(n, n, device=device)
+        dt = min(_time(lambda a=a, b=b: torch.matmul(a, b), device, repeats))
+        flops = 2 * n**3 / dt
+        if flops > best:
+            best, best_n = flops, n
+    return best, best_n
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--stock-repeats", type=int, default=3)
+    parser.add_argument("--ensemble-size", type=int, default=5)
+    parser.add_argument("--hidden-size", type=int, default=200)
+    parser.add_argument("--hidden-layers", type=int, default=3)
+    parser.add_argument("--candidates", type=int, default=400)
+    parser.add_argument("--horizon", type=int, default=15)
+    parser.add_argument("--iterations", type=int, default=5)
+    parser.add_argument("--elites", type=int, default=40)
+    parser.add_argument("--obs-dim", type=int, default=10)
+    parser.add_argument("--action-dim", type=int, default=2)
+    parser.add_argument("--activation", default="relu")
+    parser.add_argument("--estimator", default="gaussian")
+    parser.add_argument("--skip-stock", action="store_true")
+    args = parser.parse_args()
+
+    device = torch.device(args.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise SystemExit("--device cuda given but no GPU is available")
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+
+    ensemble = ProbabilisticEnsemble(
+        args.obs_dim,
+        args.action_dim,
+        ensemble_size=args.ensemble_size,
+        hidden_size=args.hidden_size,
+        num_hidden_layers=args.hidden_layers,
+        activation=args.activation,
+        device=device,
+    )
+    reward = RewardModel(args.obs_dim, args.action_dim, activation=args.activation, device=device)
+    spec = Bounded(-1.0, 1.0, shape=(args.action_dim,), device=device)
+    feef = FEEF(reward_scale=1.0, expl_scale=0.01, estimator=args.estimator)
+    env = EnsembleModelEnv(ensemble, reward, action_spec=spec, feef=feef)
+    planner = FEEFPlanner(
+        env,
+        planning_horizon=args.horizon,
+        optim_steps=args.iterations,
+        num_candidates=args.candidates,
+        top_k=args.elites,
+        seed=0,
+    )
+    td = TensorDict({"observation": torch.randn(args.obs_dim, device=device)}, [], device=device)
+
+    with torch.no_grad():
+        times = _time(lambda: planner(td.clone()), device, args.repeats)
+    latency = statistics.median(times)
+    flops = args.iterations * env.imagine_flops(args.candidates, args.horizon)
+    peak, peak_n = matmul_peak(device, args.repeats)
+
+    result = {
+        "latency_ms": 1e3 * latency,
+        "latency_min_ms": 1e3 * min(times),
+        "model_gflop": flops / 1e9,
+        "model_gflops_per_s": flops / latency / 1e9,
+        "matmul_peak_gflops_per_s": peak / 1e9,
+        "matmul_peak_size": peak_n,
+        "fraction_of_peak": flops / latency / peak,
+    }
+    if not args.skip_stock:
+        stock = CEMPlanner(env, args.horizon, args.iterations, args.candidates, args.elites)
+        start_td = env.reset(td.clone())
+        with torch.no_grad():
+            stock_times = _time(lambda: stock(start_td.clone()), device, args.stock_repeats)
+        stock_latency = statistics.median(stock_times)
+        result["stock_cem_latency_ms"] = 1e3 * stock_latency
+        result["speedup_vs_stock"] = stock_latency / latency
+    result["config"] = {
+        "device": str(device),
+        "threads": torch.get_num_threads(),
+        "ensemble_size": args.ensemble_size,
+        "hidden": [args.hidden_size] * args.hidden_layers,
+        "reward_model_hidden": [200, 200],
+        "candidates": args.candidates,
+        "horizon": args.horizon,
+        "iterations": args.iterations,
+        "elites": args.elites,
+        "obs_dim": args.obs_dim,
+        "action_dim": args.action_dim,
+        "activation": args.activation,
+        "estimator": args.estimator,
+        "torch": torch.__version__,
+    }
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
