@@ -313,6 +313,7 @@ class ProbabilisticEnsemble(nn.Module):
         """Matmul FLOPs of :meth:`imagine` over ``num_trajectories`` and ``horizon`` steps."""
         return self.net.matmul_flops(num_trajectories * horizon)
 
+    @torch.no_grad()
     def imagine(
         self,
         obs: Tensor,
@@ -321,7 +322,7 @@ class ProbabilisticEnsemble(nn.Module):
         sample: bool = True,
         generator: torch.Generator | None = None,
     ) -> tuple[Tensor, Tensor, Tensor]:
-        """Propagate one trajectory per member through ``H`` actions (TS-infinity).
+        """Propagate one trajectory per member through ``H`` actions (TS-infinity), no grad.
 
         Args:
             obs: ``[P, D]`` start states (shared by the members) or ``[E, P, D]``.
