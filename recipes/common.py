@@ -1,0 +1,259 @@
+"""What the AIRL and SAC recipes share, so that they compare fairly: env, logging, checkpoints.
+
+Both recipes build their env with :func:`make_env`: ``GymEnv(id)`` (with the action repeat), the
+:class:`~torchrl_airl.transforms.TactileFeatures` transform, concatenation of the state and the
+tactile features into ``observation``, a fixed affine normalisation of it, and the images dropped
+so that replay buffers hold vectors only.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import random
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import tactile_airl_envs  # noqa: F401  (registers the TactileAIRL/* ids)
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.data import Binary, Composite
+from torchrl.envs import (
+    CatTensors,
+    Compose,
+    DoubleToFloat,
+    ExcludeTransform,
+    GymEnv,
+    ObservationNorm,
+    RewardSum,
+    StepCounter,
+    TransformedEnv,
+)
+from torchrl.envs.gym_like import BaseInfoDictReader
+
+from torchrl_airl.transforms import TactileFeatures
+
+# Nominal location and scale of each tactile feature, used in place of statistics of random
+# rollouts: random actions rarely touch the object, so the measured spread of the features would be
+# about zero and normalising by it would blow up the first real contact. mu is a fraction of the
+# pad (0.5 without contact); sigma, in mm x pixels at 64x64, reaches a few hundred while a scripted
+# pusher pushes the ball (measured: 170-820 peak over three episodes); the flow entropies are a
+# few nats (docs/tactile.md).
+TACTILE_NORM = {
+    "mu_x": (0.5, 0.5),
+    "mu_y": (0.5, 0.5),
+    "sigma": (0.0, 200.0),
+    "h_x": (0.0, 2.0),
+    "h_y": (0.0, 2.0),
+}
+# Floor of the state normalisation scale: a coordinate that a random rollout barely moves (the
+# object's velocity before any contact) would otherwise be divided by ~0.
+STATE_SCALE_FLOOR = 0.05
+
+
+class SuccessReader(BaseInfoDictReader):
+    """Reads the task's ``info["is_success"]`` (a Python bool) into an ``is_success`` entry."""
+
+    def __call__(self, info_dict, tensordict):
+        success = bool(info_dict.get("is_success", False))
+        return tensordict.set("is_success", torch.tensor([success]))
+
+    @property
+    def info_spec(self):
+        return Composite({"is_success": Binary(1, shape=(1,), dtype=torch.bool)}, shape=())
+
+
+def make_base_env(cfg: DictConfig, from_pixels: bool = False) -> GymEnv:
+    """The Gymnasium task as a TorchRL env, with the action repeat and ``is_success`` read."""
+    kwargs = dict(OmegaConf.to_container(cfg.kwargs, resolve=True)) if "kwargs" in cfg else {}
+    if from_pixels:
+        kwargs["render_mode"] = "rgb_array"
+    env = GymEnv(
+        cfg.id,
+        frame_skip=cfg.action_repeat,
+        from_pixels=from_pixels,
+        pixels_only=False,
+        **kwargs,
+    )
+    env.set_info_dict_reader(SuccessReader())
+    return env
+
+
+def make_env(
+    cfg: DictConfig,
+    seed: int,
+    obs_loc: torch.Tensor | None = None,
+    obs_scale: torch.Tensor | None = None,
+    from_pixels: bool = False,
+) -> TransformedEnv:
+    """``GymEnv`` + tactile features + ``observation`` = [state, tactile features], normalised.
+
+    ``obs_loc``/``obs_scale`` fix the normalisation; when omitted they are measured with
+    :func:`observation_stats` (and should then be saved with the run, see the recipes).
+    """
+    features = tuple(cfg.tactile_features)
+    transforms = []
+    # TorchRL's GymEnv reads a Dict observation's "state" entry as "observation".
+    in_keys = ["observation"]
+    if features:
+        transforms.append(TactileFeatures(features=features))
+        in_keys.append("tactile_features")
+    transforms += [
+        CatTensors(in_keys=in_keys, out_key="observation", del_keys=False),
+        ExcludeTransform("tactile_depth", "tactile_rgb", "tactile_features"),
+        DoubleToFloat(),
+        RewardSum(),
+        StepCounter(),
+    ]
+    env = TransformedEnv(make_base_env(cfg, from_pixels=from_pixels), Compose(*transforms))
+    if obs_loc is None or obs_scale is None:
+        obs_loc, obs_scale = observation_stats(env, cfg, seed)
+    env.append_transform(
+        ObservationNorm(loc=obs_loc, scale=obs_scale, in_keys=["observation"], standard_normal=True)
+    )
+    env.set_seed(seed)
+    return env
+
+
+def observation_stats(env: TransformedEnv, cfg: DictConfig, seed: int, episodes: int = 10):
+    """Location and scale of ``observation``: state from random rollouts, tactile nominal."""
+    env.set_seed(seed + 10_000)  # its own stream: the run's episodes stay those of `seed`
+    with torch.no_grad():
+        data = torch.cat(
+            [env.rollout(10_000, break_when_any_done=True)["observation"] for _ in range(episodes)]
+        )
+    features = tuple(cfg.tactile_features)
+    n_state = data.shape[-1] - len(features)
+    loc = data.mean(0)
+    scale = data.std(0).clamp_min(STATE_SCALE_FLOOR)
+    for i, name in enumerate(features):
+        loc[n_state + i], scale[n_state + i] = TACTILE_NORM[name]
+    return loc, scale
+
+
+def episode_success(rollout) -> bool:
+    """An episode succeeds when the object is in the goal region at its end."""
+    return bool(rollout["next", "is_success"][..., -1, :].all())
+
+
+def set_seed(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)  # noqa: NPY002  (libraries draw from the global generator)
+    torch.manual_seed(seed)
+
+
+def rng_state() -> dict:
+    return {
+        "python": random.getstate(),
+        "numpy": np.random.get_state(),  # noqa: NPY002
+        "torch": torch.get_rng_state(),
+    }
+
+
+def set_rng_state(state: dict) -> None:
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])  # noqa: NPY002
+    torch.set_rng_state(state["torch"])
+
+
+def git_commit() -> str:
+    try:
+        root = Path(__file__).resolve().parents[1]
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
+        return (
+            out.stdout.strip() + ("-dirty" if dirty else "") if out.returncode == 0 else "unknown"
+        )
+    except OSError:
+        return "unknown"
+
+
+class EpisodeLog:
+    """One CSV row per episode in the run folder, plus optional wandb / TensorBoard via TorchRL.
+
+    The CSV is appended to and flushed after every row, so a killed run keeps what it logged; on
+    resume the rows past the checkpoint are dropped so the log matches the restored state.
+    """
+
+    def __init__(
+        self,
+        run_dir: Path,
+        cfg: DictConfig,
+        fields: list[str],
+        resume_episode: int | None = None,
+    ):
+        self.path = run_dir / "episodes.csv"
+        self.fields = ["episode", *[f for f in fields if f != "episode"]]
+        rows = []
+        if resume_episode is not None and self.path.exists():
+            with self.path.open() as f:
+                rows = [r for r in csv.DictReader(f) if int(r["episode"]) < resume_episode]
+        with self.path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=self.fields, restval="")
+            writer.writeheader()
+            writer.writerows(rows)
+        self.backend = None
+        if cfg.logger.backend:
+            from torchrl.record.loggers import get_logger
+
+            if cfg.logger.backend == "wandb":
+                os.environ.setdefault("WANDB_MODE", cfg.logger.wandb_mode)
+            self.backend = get_logger(
+                cfg.logger.backend,
+                logger_name=str(run_dir),
+                experiment_name=run_dir.name,
+                **({"project": cfg.logger.project} if cfg.logger.backend == "wandb" else {}),
+            )
+
+    def log(self, row: dict) -> None:
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, fieldnames=self.fields, restval="").writerow(row)
+        if self.backend is not None:
+            step = int(row["episode"])
+            for key, value in row.items():
+                if isinstance(value, int | float) and key != "episode":
+                    self.backend.log_scalar(key, value, step=step)
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    """Write atomically: a kill during the write leaves the previous checkpoint intact."""
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def write_summary(run_dir: Path, summary: dict) -> None:
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+
+
+class Timer:
+    def __init__(self, offset: float = 0.0):
+        self.offset = offset
+        self.start = time.perf_counter()
+
+    def __call__(self) -> float:
+        return self.offset + time.perf_counter() - self.start
+
+
+def save_video(frames, path: Path, fps: int = 10) -> None:
+    """Frames ``[T, H, W, 3]`` uint8 (RGB) to an mp4 file."""
+    import cv2
+
+    frames = np.asarray(frames)
+    height, width = frames.shape[1:3]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+    try:
+        for frame in frames:
+            writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+    finally:
+        writer.release()

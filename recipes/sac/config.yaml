@@ -1,0 +1,60 @@
+# SAC baseline: TorchRL's SACLoss on the same env as the AIRL recipe (recipes/common.py).
+# Network and optimiser defaults follow TorchRL's sota-implementations/sac/config.yaml.
+seed: 0
+tag: ""
+
+env:
+  name: PushBall              # PushBall, PushBox or ScrewNut
+  id: TactileAIRL/${env.name}-v0
+  kwargs:
+    reward_type: dense
+  action_repeat: 2            # as the AIRL recipe (authors' TactilePushBall setting)
+  tactile_features: [mu_x, mu_y, sigma]
+
+collector:
+  episodes: 1000              # the paper runs SAC for ~1000 episodes (dense) and more (sparse)
+  init_random_episodes: 10    # uniform random actions before the policy takes over
+  device: cpu
+
+replay_buffer:
+  size: 1000000
+  batch_size: 256
+
+optim:
+  utd_ratio: 1.0              # gradient steps per collected frame
+  gamma: 0.99
+  lr: 3.0e-4
+  weight_decay: 0.0
+  target_update_polyak: 0.995
+  alpha_init: 1.0
+  adam_eps: 1.0e-8
+
+network:
+  hidden_sizes: [256, 256]
+  activation: relu
+  default_policy_scale: 1.0
+  scale_lb: 0.1
+
+eval:
+  every: 50                   # episodes between evaluation episodes (0: never)
+  episodes: 1
+  video: true
+
+checkpoint:
+  every: 25                   # episodes between checkpoints
+
+logger:
+  run_dir: runs/sac/${env.name}-${env.kwargs.reward_type}${tag}/seed${seed}
+  backend: ""                 # "", "wandb", "tensorboard" or "csv" (TorchRL loggers)
+  project: torchrl-airl
+  wandb_mode: offline
+
+resume: false
+threads: 1                    # torch threads; run seeds side by side rather than one on two
+
+hydra:
+  run:
+    dir: ${logger.run_dir}/hydra
+  sweep:
+    dir: runs/multirun/sac
+    subdir: ${hydra.job.num}

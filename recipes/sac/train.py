@@ -1,0 +1,204 @@
+"""SAC on the Tactile-AIRL tasks: TorchRL's SACLoss and SoftUpdate, the baseline of the paper.
+
+    python recipes/sac/train.py env.name=PushBall env.kwargs.reward_type=sparse seed=1
+    python recipes/sac/train.py resume=true ...       # continue a killed run from its checkpoint
+
+Reads top to bottom: env, networks, loss, optimisers, buffer, then one episode per iteration:
+collect, store, update, log, evaluate, checkpoint.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import sys
+from pathlib import Path
+
+import hydra
+import torch
+import tqdm
+from hydra.utils import to_absolute_path
+from omegaconf import DictConfig, OmegaConf
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import RandomPolicy
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from common import (  # noqa: E402
+    EpisodeLog,
+    Timer,
+    episode_success,
+    git_commit,
+    rng_state,
+    save_checkpoint,
+    save_video,
+    set_rng_state,
+    set_seed,
+    write_summary,
+)
+from utils import (  # noqa: E402
+    make_collector,
+    make_env,
+    make_loss_module,
+    make_optimizers,
+    make_replay_buffer,
+    make_sac_agent,
+)
+
+
+@hydra.main(config_path=".", config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> dict:
+    torch.set_num_threads(cfg.threads)
+    run_dir = Path(to_absolute_path(cfg.logger.run_dir))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    checkpoint_path = run_dir / "checkpoint.pt"
+    resume = bool(cfg.resume) and checkpoint_path.exists()
+    state = torch.load(checkpoint_path, weights_only=False) if resume else None
+    set_seed(cfg.seed)
+
+    # Env: the same builder as the AIRL recipe; its normalisation is saved with the run.
+    norm = (state["obs_loc"], state["obs_scale"]) if resume else (None, None)
+    env = make_env(cfg.env, cfg.seed, *norm)
+    obs_norm = env.transform[-1]
+    episode_frames = math.ceil(env.base_env._env.spec.max_episode_steps / cfg.env.action_repeat)
+
+    # Agent, loss, optimisers, buffer.
+    model = make_sac_agent(cfg, env)
+    loss, target_updater = make_loss_module(cfg, model)
+    actor_opt, critic_opt, alpha_opt = make_optimizers(cfg, loss)
+    buffer = make_replay_buffer(cfg)
+    start_episode, frames, wall = 0, 0, 0.0
+    if resume:
+        loss.load_state_dict(state["loss"])
+        for opt, key in (
+            (actor_opt, "actor_opt"),
+            (critic_opt, "critic_opt"),
+            (alpha_opt, "alpha_opt"),
+        ):
+            opt.load_state_dict(state[key])
+        buffer.loads(run_dir / state["buffer_dir"])
+        set_rng_state(state["rng"])
+        start_episode, frames, wall = state["episode"], state["frames"], state["wall_s"]
+    fields = ["frames", "return", "success", "wall_s", "eval/return", "eval/success"]
+    fields += ["losses/actor", "losses/qvalue", "losses/alpha", "charts/alpha"]
+    log = EpisodeLog(run_dir, cfg, fields, resume_episode=start_episode if resume else None)
+    OmegaConf.save(cfg, run_dir / "config.yaml")
+
+    random_collector = make_collector(env, RandomPolicy(env.action_spec), episode_frames)
+    policy_collector = make_collector(env, model[0], episode_frames)
+    eval_env = None
+    timer = Timer(offset=wall)
+    bar = tqdm.tqdm(range(start_episode, cfg.collector.episodes), desc="SAC", unit="ep")
+    bar.update(0)
+    for episode in bar:
+        # Collect one episode; the env is reseeded per episode so that a resumed run meets the
+        # same start states as an uninterrupted one.
+        env.set_seed(cfg.seed * 1_000_003 + episode)
+        collector = (
+            random_collector if episode < cfg.collector.init_random_episodes else policy_collector
+        )
+        data = next(iter(collector))
+        buffer.extend(data.reshape(-1))
+        frames += data.numel()
+
+        # Update: utd_ratio gradient steps per collected frame.
+        metrics = {}
+        if episode + 1 >= cfg.collector.init_random_episodes:
+            for _ in range(max(1, int(cfg.optim.utd_ratio * data.numel()))):
+                loss_td = loss(buffer.sample())
+                actor_opt.zero_grad()
+                critic_opt.zero_grad()
+                alpha_opt.zero_grad()
+                (loss_td["loss_actor"] + loss_td["loss_qvalue"] + loss_td["loss_alpha"]).backward()
+                actor_opt.step()
+                critic_opt.step()
+                alpha_opt.step()
+                target_updater.step()
+            metrics = {
+                "losses/actor": loss_td["loss_actor"].item(),
+                "losses/qvalue": loss_td["loss_qvalue"].item(),
+                "losses/alpha": loss_td["loss_alpha"].item(),
+                "charts/alpha": loss_td["alpha"].item(),
+            }
+
+        ep_return = data["next", "reward"].sum().item()
+        success = episode_success(data)
+        row = {
+            "episode": episode,
+            "frames": frames,
+            "return": round(ep_return, 4),
+            "success": int(success),
+            "wall_s": round(timer(), 2),
+            **{k: round(v, 5) for k, v in metrics.items()},
+        }
+
+        # Evaluation: deterministic actions, with a video of the third-person view.
+        if cfg.eval.every and (episode + 1) % cfg.eval.every == 0:
+            if eval_env is None:
+                eval_env = make_env(
+                    cfg.env,
+                    cfg.seed + 7,
+                    obs_norm.loc.clone(),
+                    obs_norm.scale.clone(),
+                    from_pixels=True,
+                )
+            returns, successes = [], []
+            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+                for k in range(cfg.eval.episodes):
+                    rollout = eval_env.rollout(episode_frames, model[0])
+                    returns.append(rollout["next", "reward"].sum().item())
+                    successes.append(episode_success(rollout))
+                    if cfg.eval.video and k == 0:
+                        (run_dir / "videos").mkdir(exist_ok=True)
+                        save_video(
+                            rollout["pixels"].numpy(),
+                            run_dir / "videos" / f"eval_{episode + 1:05d}.mp4",
+                        )
+            row["eval/return"] = round(sum(returns) / len(returns), 4)
+            row["eval/success"] = sum(successes) / len(successes)
+        log.log(row)
+        bar.set_postfix(ret=f"{ep_return:.1f}", success=int(success))
+
+        if (episode + 1) % cfg.checkpoint.every == 0 or episode + 1 == cfg.collector.episodes:
+            # The buffer goes to a new folder named in the checkpoint, written before it: a kill at
+            # any point leaves a checkpoint and the buffer it names.
+            buffer_dir = f"buffer_{episode + 1:05d}"
+            shutil.rmtree(run_dir / buffer_dir, ignore_errors=True)
+            buffer.dumps(run_dir / buffer_dir)
+            save_checkpoint(
+                checkpoint_path,
+                {
+                    "episode": episode + 1,
+                    "frames": frames,
+                    "wall_s": timer(),
+                    "loss": loss.state_dict(),
+                    "actor_opt": actor_opt.state_dict(),
+                    "critic_opt": critic_opt.state_dict(),
+                    "alpha_opt": alpha_opt.state_dict(),
+                    "obs_loc": obs_norm.loc.clone(),
+                    "obs_scale": obs_norm.scale.clone(),
+                    "rng": rng_state(),
+                    "buffer_dir": buffer_dir,
+                },
+            )
+            for old in run_dir.glob("buffer_*"):
+                if old.name != buffer_dir:
+                    shutil.rmtree(old, ignore_errors=True)
+
+    summary = {
+        "episodes": cfg.collector.episodes,
+        "frames": frames,
+        "wall_s": timer(),
+        "commit": git_commit(),
+    }
+    write_summary(run_dir, summary)
+    random_collector.shutdown()
+    policy_collector.shutdown()
+    env.close()
+    if eval_env is not None:
+        eval_env.close()
+    return summary
+
+
+if __name__ == "__main__":
+    main()
