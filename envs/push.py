@@ -109,12 +109,17 @@ class _PushEnv(gym.Env):
         self.goal_position = np.array([np.mean(GOAL_X), np.mean(GOAL_Y)])
         self.pad_height = PAD_HEIGHT[self.object_kind]
 
-        n_state = 11 if self.object_kind == "box" else 10
+        # Loose physical bounds (Gymnasium warns on infinite ones): positions within 2 m of the
+        # origin, yaw within pi, mean velocities over a step within 10 m/s or rad/s.
+        high = [2.0, 2.0, np.pi, 10.0, 10.0, 10.0, 2.0, 2.0, 10.0, 10.0]
+        if self.object_kind == "box":
+            high.append(np.pi)
+        high = np.asarray(high, dtype=np.float32)
         h, w = self.image_size
         gel_mm = 3.0
         self.observation_space = spaces.Dict(
             {
-                "state": spaces.Box(-np.inf, np.inf, (n_state,), np.float32),
+                "state": spaces.Box(-high, high, dtype=np.float32),
                 "tactile_depth": spaces.Box(0.0, gel_mm, (h, w), np.float32),
                 "tactile_rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
             }
@@ -125,8 +130,12 @@ class _PushEnv(gym.Env):
         self.sensor = None
         try:
             self._build_world()
-            self.sensor = make_tactile_sensor(tactile_backend, self.image_size)
-            self._add_object_to_sensor()
+            shape = (
+                ("sphere", BALL_RADIUS)
+                if self.object_kind == "ball"
+                else ("box",) + (BOX_SIDE / 2,) * 3
+            )
+            self.sensor = make_tactile_sensor(tactile_backend, self.image_size, {"object": shape})
         except Exception:
             self.close()
             raise
@@ -138,7 +147,11 @@ class _PushEnv(gym.Env):
 
     # --- world ---------------------------------------------------------------------------
     def _build_world(self) -> None:
-        c = self._client = p.connect(p.DIRECT)
+        self._client = p.connect(p.DIRECT)
+        self._populate_world()
+
+    def _populate_world(self) -> None:
+        c = self._client
         p.setTimeStep(1.0 / SIM_HZ, physicsClientId=c)
         p.setGravity(0, 0, -9.81, physicsClientId=c)
         fr = self.frame
@@ -222,9 +235,6 @@ class _PushEnv(gym.Env):
             physicsClientId=c,
         )
         self.object = self._create_object()
-        # Snapshot of the freshly built world: every reset restores it, so that an episode's
-        # physics never depends on the episodes before it (same seed, same trajectory).
-        self._snapshot = p.saveState(physicsClientId=c)
 
     def _create_object(self) -> int:
         c = self._client
@@ -253,17 +263,15 @@ class _PushEnv(gym.Env):
             )
         return body
 
-    def _add_object_to_sensor(self) -> None:
-        if self.object_kind == "ball":
-            self.sensor.add_sphere("object", BALL_RADIUS)
-        else:
-            self.sensor.add_box("object", [BOX_SIDE / 2] * 3)
-
     # --- gym API -------------------------------------------------------------------------
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         c = self._client
-        p.restoreState(self._snapshot, physicsClientId=c)
+        # A fresh world for every episode: restoreState keeps the broadphase's contact pairs and
+        # the solver's warm-start impulses, and episodes then differed from a fresh env's by
+        # ~1e-8 after a previous episode. Rebuilding costs ~15 ms, once per 80 steps.
+        p.resetSimulation(physicsClientId=c)
+        self._populate_world()
         y0 = float(self.np_random.uniform(-START_Y_HALF_RANGE, START_Y_HALF_RANGE))
         obj_h = BALL_RADIUS if self.object_kind == "ball" else BOX_SIDE / 2
         p.resetBasePositionAndOrientation(
@@ -468,7 +476,7 @@ class PushBallEnv(_PushEnv):
 
     ## Starting State
     One lateral ``y0 ~ U(-0.4, 0.4)`` for both: the pad at (0.25, y0, yaw 0), the ball at
-    (0.32, y0) at rest on the slope. The physics state is restored from a snapshot at every reset,
+    (0.32, y0) at rest on the slope. The physics world is rebuilt at every reset,
     so the same seed and actions give the same episode.
 
     ## Episode End
@@ -565,7 +573,7 @@ class PushBoxEnv(_PushEnv):
 
     ## Starting State
     One lateral ``y0 ~ U(-0.4, 0.4)`` for both: the pad at (0.25, y0, yaw 0), the box at
-    (0.32, y0) at rest on the slope. The physics state is restored from a snapshot at every reset,
+    (0.32, y0) at rest on the slope. The physics world is rebuilt at every reset,
     so the same seed and actions give the same episode.
 
     ## Episode End

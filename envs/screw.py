@@ -59,7 +59,7 @@ class ScrewNutEnv(gym.Env):
     Out-of-range values are clipped; NaN/inf or a wrong shape raise ``ValueError``.
 
     ## Observation Space
-    ``state``, ``Box(-inf, inf, (2,), float32)``:
+    ``state``, ``Box(low=(0, -48), high=(8, 48), float32)`` (80 steps of 0.1 mm and 0.6 rad):
 
     | Num | Observation                     | Unit |
     |-----|---------------------------------|------|
@@ -144,15 +144,22 @@ class ScrewNutEnv(gym.Env):
         h, w = self.image_size
         self.observation_space = spaces.Dict(
             {
-                "state": spaces.Box(-np.inf, np.inf, (2,), np.float32),
+                "state": spaces.Box(
+                    np.array([0.0, -EPISODE_STEPS * ROTATION_SCALE_RAD], np.float32),
+                    np.array(
+                        [EPISODE_STEPS * DESCENT_PER_STEP_MM, EPISODE_STEPS * ROTATION_SCALE_RAD],
+                        np.float32,
+                    ),
+                ),
                 "tactile_depth": spaces.Box(0.0, GEL_THICKNESS_M * 1e3, (h, w), np.float32),
                 "tactile_rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
             }
         )
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
         self.features = TactileFeatureExtractor(features=("h_x", "h_y"))
-        self.sensor = make_tactile_sensor("pybullet", self.image_size)
-        self.sensor.add_hex_prism("nut", NUT_ACROSS_FLATS_M, NUT_HEIGHT_M)
+        self.sensor = make_tactile_sensor(
+            "pybullet", self.image_size, {"nut": ("hex_prism", NUT_ACROSS_FLATS_M, NUT_HEIGHT_M)}
+        )
         # Pad frame: x = pad normal towards the nut, z = down (the descent axis, image rows).
         # The nut's axis is the pad's z, one of its flats against the gel.
         nut_x = NUT_ACROSS_FLATS_M / 2 - GRIP_INDENTATION_M

@@ -48,6 +48,16 @@ LIGHT_DIRECTIONS = np.array(
 LIGHT_COLOURS = np.eye(3)  # red, green and blue LEDs
 
 
+# Renderer clients kept for reuse, with their bodies, keyed by the shapes they hold. Creating a
+# mesh visual shape costs ~0.7 MB that PyBullet 3.2.7 never frees, neither at resetSimulation
+# nor at disconnect (measured: 50 sensors created and closed grew RSS by 36 MB). A closed sensor
+# therefore parks its client here, objects and all, and the next sensor with the same shapes
+# takes it over: 200 make/close cycles then create one client.
+_IDLE: dict[tuple, list[tuple[int, dict[str, int]]]] = {}
+_MAX_IDLE_PER_KEY = 4
+_PARKED = ((10.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))  # far out of the camera's view
+
+
 def _sphere_mesh(radius: float, n_lon: int = 64, n_lat: int = 32):
     """A finely tessellated sphere: PyBullet's built-in sphere visual is too coarse, and a 2 mm
     indentation of a 30 mm ball rendered as a thin stripe with it."""
@@ -163,15 +173,21 @@ class PybulletTactileSensor:
         image_size: ``(height, width)`` of both images.
         gel_thickness_m: indentation saturates here (the gel cannot be pressed deeper).
 
-    The client is created here and destroyed by :meth:`close`.
+    Args (continued):
+        shapes: name -> ``("sphere", radius)``, ``("box", hx, hy, hz)`` or
+            ``("hex_prism", across_flats, height)``, in metres: the objects the pad can touch.
+
+    The client comes from a small process-wide pool of idle ones with the same shapes, or is
+    created, and :meth:`close` parks it back there (see ``_IDLE``).
     """
 
     backend = "pybullet"
 
-    def __init__(self, image_size=(64, 64), gel_thickness_m: float = GEL_THICKNESS_M):
+    def __init__(self, image_size, shapes: dict, gel_thickness_m: float = GEL_THICKNESS_M):
         self.height, self.width = image_size
         self.gel_thickness_m = gel_thickness_m
-        self.client = p.connect(p.DIRECT)
+        self._key = tuple(sorted((name, tuple(spec)) for name, spec in shapes.items()))
+        self.client, self._bodies = self._acquire()
         half = PAD_SIZE_M / 2
         d = CAMERA_DISTANCE_M
         # near plane well inside the gel so that a deep press saturates instead of being clipped
@@ -184,26 +200,41 @@ class PybulletTactileSensor:
             -half * k, half * k, -half * k, half * k, self._near, self._far
         )
         self.shader = GelSightShader(self.height, self.width)
-        self._bodies: dict[str, int] = {}
         self._zero_depth = np.zeros((self.height, self.width), np.float32)
 
     # -- objects ----------------------------------------------------------------------------
-    def add_sphere(self, name: str, radius: float) -> None:
+    def _acquire(self):
+        idle = _IDLE.get(self._key, [])
+        while idle:
+            client, bodies = idle.pop()
+            if p.getConnectionInfo(client)["isConnected"]:
+                return client, bodies
+        client = p.connect(p.DIRECT)
+        makers = {"sphere": self._sphere, "box": self._box, "hex_prism": self._hex_prism}
+        bodies = {}
+        for name, (kind, *dims) in self._key:
+            if kind not in makers:
+                raise ValueError(f"unknown tactile shape {kind!r}; known: {sorted(makers)}")
+            geom, kwargs = makers[kind](*dims)
+            vis = p.createVisualShape(geom, physicsClientId=client, **kwargs)
+            bodies[name] = p.createMultiBody(
+                0, -1, vis, basePosition=list(_PARKED[0]), physicsClientId=client
+            )
+        return client, bodies
+
+    @staticmethod
+    def _sphere(radius):
         verts, idx = _sphere_mesh(radius)
-        self._add(name, p.GEOM_MESH, vertices=verts, indices=idx)
+        return p.GEOM_MESH, {"vertices": verts, "indices": idx}
 
-    def add_box(self, name: str, half_extents) -> None:
-        self._add(name, p.GEOM_BOX, halfExtents=list(half_extents))
+    @staticmethod
+    def _box(hx, hy, hz):
+        return p.GEOM_BOX, {"halfExtents": [hx, hy, hz]}
 
-    def add_hex_prism(self, name: str, across_flats: float, height: float) -> None:
+    @staticmethod
+    def _hex_prism(across_flats, height):
         verts, idx = _hex_prism_mesh(across_flats, height)
-        self._add(name, p.GEOM_MESH, vertices=verts, indices=idx)
-
-    def _add(self, name, geom, **kwargs):
-        vis = p.createVisualShape(geom, physicsClientId=self.client, **kwargs)
-        self._bodies[name] = p.createMultiBody(
-            0, -1, vis, basePosition=[10.0, 0, 0], physicsClientId=self.client
-        )
+        return p.GEOM_MESH, {"vertices": verts, "indices": idx}
 
     # -- reading ----------------------------------------------------------------------------
     def idle(self):
@@ -214,7 +245,7 @@ class PybulletTactileSensor:
         """Render the gel with objects at ``poses_in_pad`` (name -> (position, xyzw quaternion) in
         the pad surface frame: x = outward normal). Returns ``(depth_mm float32, rgb uint8)``."""
         for name, body in self._bodies.items():
-            pos, quat = poses_in_pad.get(name, ((10.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)))
+            pos, quat = poses_in_pad.get(name, _PARKED)
             p.resetBasePositionAndOrientation(
                 body, list(pos), list(quat), physicsClientId=self.client
             )
@@ -235,16 +266,26 @@ class PybulletTactileSensor:
         return depth_mm, self.shader(depth_mm, shear_n)
 
     def close(self) -> None:
-        if self.client is not None and p.getConnectionInfo(self.client)["isConnected"]:
-            p.disconnect(self.client)
+        if self.client is None:
+            return
+        idle = _IDLE.setdefault(self._key, [])
+        if p.getConnectionInfo(self.client)["isConnected"]:
+            if len(idle) < _MAX_IDLE_PER_KEY:
+                for body in self._bodies.values():
+                    p.resetBasePositionAndOrientation(
+                        body, *map(list, _PARKED), physicsClientId=self.client
+                    )
+                idle.append((self.client, self._bodies))
+            else:
+                p.disconnect(self.client)
         self.client = None
 
 
-def make_tactile_sensor(backend: str, image_size):
+def make_tactile_sensor(backend: str, image_size, shapes: dict):
     if backend == "pybullet":
-        return PybulletTactileSensor(image_size)
+        return PybulletTactileSensor(image_size, shapes)
     if backend == "tacto":
         from .tacto_backend import TactoSensor
 
-        return TactoSensor(image_size)
+        return TactoSensor(image_size, shapes)
     raise ValueError(f"tactile_backend must be 'pybullet' or 'tacto', got {backend!r}")

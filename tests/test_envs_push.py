@@ -1,0 +1,244 @@
+"""Tests of the simulated push tasks (issue 3): API conformance, determinism, bad input, leaks,
+and a scripted push that must solve the task."""
+
+from __future__ import annotations
+
+import gc
+import importlib.util
+import os
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pybullet as p
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import tactile_airl_envs  # noqa: F401  (registers the ids)
+from tactile_airl_envs.push import BALL_RADIUS, BOX_SIDE
+from tactile_airl_envs.scripted import ScriptedPusher
+
+PUSH_IDS = ["TactileAIRL/PushBall-v0", "TactileAIRL/PushBox-v0"]
+HALF_SIZE = {"TactileAIRL/PushBall-v0": BALL_RADIUS, "TactileAIRL/PushBox-v0": BOX_SIDE / 2}
+
+
+def run_scripted(env, seed: int):
+    """One scripted episode; returns per-step (obs, reward, info) and whether it ended early."""
+    pusher = ScriptedPusher(HALF_SIZE[env.spec.id])
+    obs, info = env.reset(seed=seed)
+    pusher.reset()
+    steps = [(obs, 0.0, info)]
+    done = False
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(pusher(obs))
+        steps.append((obs, reward, info))
+        done = terminated or truncated
+    return steps
+
+
+@pytest.mark.parametrize("env_id", PUSH_IDS)
+@pytest.mark.parametrize("reward_type", ["dense", "sparse"])
+def test_check_env(env_id, reward_type):
+    env = gym.make(env_id, reward_type=reward_type, render_mode="rgb_array")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any checker warning is a failure
+        check_env(env.unwrapped, skip_render_check=False)
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", PUSH_IDS)
+def test_torchrl_check_env_specs(env_id):
+    from torchrl.envs import GymEnv
+    from torchrl.envs.utils import check_env_specs
+
+    env = GymEnv(env_id)
+    check_env_specs(env, seed=0)
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", PUSH_IDS)
+def test_observation_layout(env_id):
+    env = gym.make(env_id, image_size=(32, 48))
+    obs, info = env.reset(seed=1)
+    n_state = 11 if "Box" in env_id else 10
+    assert obs["state"].shape == (n_state,) and obs["state"].dtype == np.float32
+    assert obs["tactile_depth"].shape == (32, 48) and obs["tactile_depth"].dtype == np.float32
+    assert obs["tactile_rgb"].shape == (32, 48, 3) and obs["tactile_rgb"].dtype == np.uint8
+    s = obs["state"]
+    np.testing.assert_allclose(s[[0, 6]], [0.25, 0.32], atol=2e-3)  # start x of pad and object
+    assert abs(s[1] - s[7]) < 2e-3 and abs(s[7]) <= 0.4  # one shared start y
+    np.testing.assert_allclose(info["ee_position"], s[:2], atol=1e-6)
+    np.testing.assert_allclose(info["object_position"], s[6:8], atol=1e-6)
+    np.testing.assert_allclose(info["goal_position"], [0.6, 0.0])
+    env.close()
+
+
+@pytest.mark.parametrize("reward_type", ["dense", "sparse"])
+def test_reward_is_sum_of_terms(reward_type):
+    env = gym.make("TactileAIRL/PushBall-v0", reward_type=reward_type)
+    steps = run_scripted(env, seed=0)
+    for _, reward, info in steps[1:]:
+        assert reward == pytest.approx(info["reward_goal"] + info["reward_distance"])
+        d = np.linalg.norm(info["object_position"] - info["goal_position"])
+        expected_dist = -d if reward_type == "dense" else 0.0
+        assert info["reward_distance"] == pytest.approx(expected_dist, abs=1e-6)
+        assert info["reward_goal"] == float(info["is_success"])
+    assert any(info["is_success"] for _, _, info in steps)
+    env.close()
+
+
+def test_scripted_push_moves_object_up_and_touch_only_in_contact():
+    env = gym.make("TactileAIRL/PushBall-v0")
+    steps = run_scripted(env, seed=4)
+    xs = np.array([info["object_position"][0] for _, _, info in steps])
+    assert xs[-1] - xs[0] > 0.2, "the ball should travel up the slope"
+    assert steps[-1][2]["is_success"]
+    touched = [info["in_contact"] for _, _, info in steps]
+    nonzero = [obs["tactile_depth"].max() > 0 for obs, _, _ in steps]
+    ref = steps[0][0]["tactile_rgb"]
+    rgb_changed = [not np.array_equal(obs["tactile_rgb"], ref) for obs, _, _ in steps]
+    assert any(nonzero), "pushing must show on the gel"
+    assert not any(n and not t for n, t in zip(nonzero, touched, strict=True))
+    assert not any(c and not t for c, t in zip(rgb_changed, touched, strict=True))
+    assert not touched[0] and not nonzero[0]
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", PUSH_IDS)
+def test_scripted_push_short(env_id):
+    env = gym.make(env_id)
+    successes = [run_scripted(env, seed)[-1][2]["is_success"] for seed in (0, 1)]
+    assert all(successes)
+    env.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", PUSH_IDS)
+def test_scripted_push_success_rate(env_id):
+    env = gym.make(env_id)
+    successes = []
+    for seed in range(60):
+        successes.append(run_scripted(env, seed)[-1][2]["is_success"])
+    assert np.mean(successes) >= 0.95, f"{np.mean(successes):.2f}"
+    env.close()
+
+
+def _rollout(env, seed, actions):
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    for a in actions:
+        out.append(env.step(a)[0])
+    return out
+
+
+def _assert_same(a, b):
+    for oa, ob in zip(a, b, strict=True):
+        for k in oa:
+            np.testing.assert_array_equal(oa[k], ob[k], err_msg=k)
+
+
+@pytest.mark.parametrize("env_id", PUSH_IDS)
+def test_determinism(env_id):
+    # a push that touches the object, then random actions
+    push = [np.array([1.0, 0.0, 0.0], np.float32)] * 8
+    rand = list(np.random.default_rng(0).uniform(-1, 1, (12, 3)).astype(np.float32))
+    actions = push + rand
+    env_a, env_b = gym.make(env_id), gym.make(env_id)
+    first = _rollout(env_a, 7, actions)
+    assert any(o["tactile_depth"].max() > 0 for o in first)
+    _assert_same(first, _rollout(env_b, 7, actions))
+    _rollout(env_a, 3, rand)  # another episode in between must not change the next one
+    _assert_same(first, _rollout(env_a, 7, actions))
+    env_a.close()
+    env_b.close()
+
+
+@pytest.mark.parametrize(
+    "action, match",
+    [
+        (np.array([np.nan, 0.0, 0.0]), "finite"),
+        (np.array([0.0, np.inf, 0.0]), "finite"),
+        (np.zeros(2), "shape"),
+        (np.zeros((1, 3)), "shape"),
+    ],
+)
+def test_bad_actions_raise(action, match):
+    env = gym.make("TactileAIRL/PushBall-v0").unwrapped
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=match):
+        env.step(action)
+    env.close()
+
+
+def test_out_of_range_actions_clip():
+    env = gym.make("TactileAIRL/PushBall-v0")
+    big = _rollout(env, 0, [np.array([5.0, -3.0, 2.0])] * 3)
+    unit = _rollout(env, 0, [np.array([1.0, -1.0, 1.0])] * 3)
+    _assert_same(big, unit)
+    env.close()
+
+
+@pytest.mark.parametrize(
+    "kwargs", [{"reward_type": "shaped"}, {"image_size": 4}, {"object_mass": 0}]
+)
+def test_bad_kwargs_raise(kwargs):
+    with pytest.raises(ValueError):
+        gym.make("TactileAIRL/PushBall-v0", **kwargs)
+
+
+def test_kwargs_take_effect():
+    env = gym.make("TactileAIRL/PushBox-v0", slope_deg=5.0, object_mass=0.2).unwrapped
+    env.reset(seed=0)
+    assert p.getDynamicsInfo(env.object, -1, physicsClientId=env._client)[0] == pytest.approx(0.2)
+    assert env.frame.ex[2] == pytest.approx(np.sin(np.deg2rad(5.0)))
+    env.close()
+
+
+def test_render_rgb_array():
+    env = gym.make("TactileAIRL/PushBall-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (240, 320, 3) and frame.dtype == np.uint8 and frame.std() > 10
+    env.close()
+
+
+def _rss_mb() -> float:
+    with open(f"/proc/{os.getpid()}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def test_make_close_does_not_leak():
+    def cycle():
+        env = gym.make("TactileAIRL/PushBall-v0")
+        env.reset(seed=0)
+        env.step(env.action_space.sample())
+        client = env.unwrapped._client
+        env.close()
+        return client
+
+    for _ in range(20):  # warm-up: allocator pools, imports
+        cycle()
+    gc.collect()
+    rss0 = _rss_mb()
+    probe0 = p.connect(p.DIRECT)
+    p.disconnect(probe0)
+    for _ in range(200):
+        assert not p.getConnectionInfo(cycle())["isConnected"]
+    gc.collect()
+    probe = p.connect(p.DIRECT)
+    p.disconnect(probe)
+    # PyBullet hands out the lowest free client slot: a leaked client would push it up. (The
+    # tactile renderer's client goes back to a pool of at most 4 idle clients, by design.)
+    assert probe == probe0
+    assert _rss_mb() - rss0 < 30.0
+
+
+@pytest.mark.skipif(importlib.util.find_spec("tacto") is None, reason="tacto not installed")
+def test_tacto_backend():
+    env = gym.make("TactileAIRL/PushBall-v0", tactile_backend="tacto")
+    steps = run_scripted(env, seed=0)
+    assert any(obs["tactile_depth"].max() > 0 for obs, _, _ in steps)
+    env.close()
