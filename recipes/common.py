@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import random
+import shutil
 import subprocess
 import time
 from pathlib import Path
@@ -20,6 +22,7 @@ import numpy as np
 import tactile_airl_envs  # noqa: F401  (registers the TactileAIRL/* ids)
 import torch
 from omegaconf import DictConfig, OmegaConf
+from torchrl.collectors import Collector
 from torchrl.data import Binary, Composite
 from torchrl.envs import (
     CatTensors,
@@ -27,6 +30,7 @@ from torchrl.envs import (
     DoubleToFloat,
     ExcludeTransform,
     GymEnv,
+    InitTracker,
     ObservationNorm,
     RewardSum,
     StepCounter,
@@ -107,6 +111,7 @@ def make_env(
         DoubleToFloat(),
         RewardSum(),
         StepCounter(),
+        InitTracker(),  # `is_init` restarts the planner's warm start at each episode
     ]
     env = TransformedEnv(make_base_env(cfg, from_pixels=from_pixels), Compose(*transforms))
     if obs_loc is None or obs_scale is None:
@@ -116,6 +121,13 @@ def make_env(
     )
     env.set_seed(seed)
     return env
+
+
+def make_collector(env, policy, frames_per_episode: int) -> Collector:
+    """One batch = one episode: the collector resets at each batch, so batches align with them."""
+    return Collector(
+        env, policy, frames_per_batch=frames_per_episode, total_frames=-1, reset_at_each_iter=True
+    )
 
 
 def observation_stats(env: TransformedEnv, cfg: DictConfig, seed: int, episodes: int = 10):
@@ -225,11 +237,75 @@ class EpisodeLog:
                     self.backend.log_scalar(key, value, step=step)
 
 
-def save_checkpoint(path: Path, state: dict) -> None:
-    """Write atomically: a kill during the write leaves the previous checkpoint intact."""
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+def save_checkpoint(run_dir: Path, state: dict, buffer) -> None:
+    """Save ``state`` and the replay buffer so that a kill at any moment leaves a usable pair.
+
+    The buffer goes to a new folder named in the checkpoint and written before it; the checkpoint
+    file is replaced atomically; older buffer folders are removed only after that.
+    """
+    buffer_dir = f"buffer_{state['episode']:05d}"
+    shutil.rmtree(run_dir / buffer_dir, ignore_errors=True)
+    buffer.dumps(run_dir / buffer_dir)
+    tmp = run_dir / "checkpoint.tmp"
+    torch.save({**state, "buffer_dir": buffer_dir}, tmp)
+    os.replace(tmp, run_dir / "checkpoint.pt")
+    for old in run_dir.glob("buffer_*"):
+        if old.name != buffer_dir:
+            shutil.rmtree(old, ignore_errors=True)
+
+
+def load_checkpoint(run_dir: Path, buffer) -> dict | None:
+    """The last checkpoint of ``run_dir`` (its buffer loaded into ``buffer``), or None."""
+    path = run_dir / "checkpoint.pt"
+    if not path.exists():
+        return None
+    state = torch.load(path, weights_only=False)
+    buffer.loads(run_dir / state["buffer_dir"])
+    return state
+
+
+def episode_frames(env, action_repeat: int) -> int:
+    """Decisions per episode: the task's time limit over the action repeat."""
+    return math.ceil(env.base_env._env.spec.max_episode_steps / action_repeat)
+
+
+def plot_learning_curve(run_dir: Path, window: int = 10) -> Path:
+    """Episode return and success, raw and over a sliding window, from the run's episodes.csv."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with (run_dir / "episodes.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    ep = np.array([int(r["episode"]) for r in rows])
+    ret = np.array([float(r["return"]) for r in rows])
+    success = np.array([float(r["success"]) for r in rows])
+    fig, (ax1, ax2) = plt.subplots(2, 1, sharex=True, figsize=(7, 5))
+    ax1.plot(ep, ret, alpha=0.3, label="episode")
+    ax1.plot(ep, sliding_mean(ret, window), label=f"{window}-episode mean")
+    ax1.set_ylabel("return")
+    ax1.legend()
+    ax2.plot(ep, sliding_mean(success, window))
+    ax2.set_ylabel(f"success ({window}-ep window)")
+    ax2.set_xlabel("episode")
+    ax2.set_ylim(-0.05, 1.05)
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+    fig.suptitle(run_dir.parent.name + " / " + run_dir.name)
+    fig.tight_layout()
+    out = run_dir / "learning_curve.png"
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def sliding_mean(x: np.ndarray, window: int) -> np.ndarray:
+    """Mean over the last ``window`` values (fewer at the start)."""
+    c = np.cumsum(np.insert(np.asarray(x, dtype=float), 0, 0.0))
+    idx = np.arange(1, len(x) + 1)
+    lo = np.maximum(idx - window, 0)
+    return (c[idx] - c[lo]) / (idx - lo)
 
 
 def write_summary(run_dir: Path, summary: dict) -> None:

@@ -48,6 +48,7 @@ logger:
   backend: ""                 # "", "wandb", "tensorboard" or "csv" (TorchRL loggers)
   project: torchrl-airl
   wandb_mode: offline
+  plot: true                  # learning-curve PNG in the run folder at the end
 
 resume: false
 threads: 1                    # torch threads; run seeds side by side rather than one on two

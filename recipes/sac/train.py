@@ -9,8 +9,6 @@ collect, store, update, log, evaluate, checkpoint.
 
 from __future__ import annotations
 
-import math
-import shutil
 import sys
 from pathlib import Path
 
@@ -27,8 +25,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import (  # noqa: E402
     EpisodeLog,
     Timer,
+    episode_frames,
     episode_success,
     git_commit,
+    load_checkpoint,
+    plot_learning_curve,
     rng_state,
     save_checkpoint,
     save_video,
@@ -51,22 +52,21 @@ def main(cfg: DictConfig) -> dict:
     torch.set_num_threads(cfg.threads)
     run_dir = Path(to_absolute_path(cfg.logger.run_dir))
     run_dir.mkdir(parents=True, exist_ok=True)
-    checkpoint_path = run_dir / "checkpoint.pt"
-    resume = bool(cfg.resume) and checkpoint_path.exists()
-    state = torch.load(checkpoint_path, weights_only=False) if resume else None
+    buffer = make_replay_buffer(cfg)
+    state = load_checkpoint(run_dir, buffer) if cfg.resume else None
+    resume = state is not None
     set_seed(cfg.seed)
 
     # Env: the same builder as the AIRL recipe; its normalisation is saved with the run.
     norm = (state["obs_loc"], state["obs_scale"]) if resume else (None, None)
     env = make_env(cfg.env, cfg.seed, *norm)
     obs_norm = env.transform[-1]
-    episode_frames = math.ceil(env.base_env._env.spec.max_episode_steps / cfg.env.action_repeat)
+    frames_per_episode = episode_frames(env, cfg.env.action_repeat)
 
     # Agent, loss, optimisers, buffer.
     model = make_sac_agent(cfg, env)
     loss, target_updater = make_loss_module(cfg, model)
     actor_opt, critic_opt, alpha_opt = make_optimizers(cfg, loss)
-    buffer = make_replay_buffer(cfg)
     start_episode, frames, wall = 0, 0, 0.0
     if resume:
         loss.load_state_dict(state["loss"])
@@ -76,7 +76,6 @@ def main(cfg: DictConfig) -> dict:
             (alpha_opt, "alpha_opt"),
         ):
             opt.load_state_dict(state[key])
-        buffer.loads(run_dir / state["buffer_dir"])
         set_rng_state(state["rng"])
         start_episode, frames, wall = state["episode"], state["frames"], state["wall_s"]
     fields = ["frames", "return", "success", "wall_s", "eval/return", "eval/success"]
@@ -84,8 +83,8 @@ def main(cfg: DictConfig) -> dict:
     log = EpisodeLog(run_dir, cfg, fields, resume_episode=start_episode if resume else None)
     OmegaConf.save(cfg, run_dir / "config.yaml")
 
-    random_collector = make_collector(env, RandomPolicy(env.action_spec), episode_frames)
-    policy_collector = make_collector(env, model[0], episode_frames)
+    random_collector = make_collector(env, RandomPolicy(env.action_spec), frames_per_episode)
+    policy_collector = make_collector(env, model[0], frames_per_episode)
     eval_env = None
     timer = Timer(offset=wall)
     bar = tqdm.tqdm(range(start_episode, cfg.collector.episodes), desc="SAC", unit="ep")
@@ -145,7 +144,7 @@ def main(cfg: DictConfig) -> dict:
             returns, successes = [], []
             with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
                 for k in range(cfg.eval.episodes):
-                    rollout = eval_env.rollout(episode_frames, model[0])
+                    rollout = eval_env.rollout(frames_per_episode, model[0])
                     returns.append(rollout["next", "reward"].sum().item())
                     successes.append(episode_success(rollout))
                     if cfg.eval.video and k == 0:
@@ -160,13 +159,8 @@ def main(cfg: DictConfig) -> dict:
         bar.set_postfix(ret=f"{ep_return:.1f}", success=int(success))
 
         if (episode + 1) % cfg.checkpoint.every == 0 or episode + 1 == cfg.collector.episodes:
-            # The buffer goes to a new folder named in the checkpoint, written before it: a kill at
-            # any point leaves a checkpoint and the buffer it names.
-            buffer_dir = f"buffer_{episode + 1:05d}"
-            shutil.rmtree(run_dir / buffer_dir, ignore_errors=True)
-            buffer.dumps(run_dir / buffer_dir)
             save_checkpoint(
-                checkpoint_path,
+                run_dir,
                 {
                     "episode": episode + 1,
                     "frames": frames,
@@ -178,12 +172,9 @@ def main(cfg: DictConfig) -> dict:
                     "obs_loc": obs_norm.loc.clone(),
                     "obs_scale": obs_norm.scale.clone(),
                     "rng": rng_state(),
-                    "buffer_dir": buffer_dir,
                 },
+                buffer,
             )
-            for old in run_dir.glob("buffer_*"):
-                if old.name != buffer_dir:
-                    shutil.rmtree(old, ignore_errors=True)
 
     summary = {
         "episodes": cfg.collector.episodes,
@@ -192,6 +183,8 @@ def main(cfg: DictConfig) -> dict:
         "commit": git_commit(),
     }
     write_summary(run_dir, summary)
+    if cfg.logger.plot:
+        print(f"learning curve: {plot_learning_curve(run_dir)}")
     random_collector.shutdown()
     policy_collector.shutdown()
     env.close()

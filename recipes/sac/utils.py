@@ -10,13 +10,12 @@ from omegaconf import DictConfig
 from tensordict.nn import InteractionType, TensorDictModule
 from tensordict.nn.distributions import NormalParamExtractor
 from torch import nn
-from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import make_env  # noqa: E402,F401  (the env the AIRL recipe uses too)
+from common import make_collector, make_env  # noqa: E402,F401  (the env the AIRL recipe uses too)
 
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
 
@@ -94,15 +93,4 @@ def make_replay_buffer(cfg: DictConfig) -> TensorDictReplayBuffer:
     return TensorDictReplayBuffer(
         storage=LazyTensorStorage(cfg.replay_buffer.size),
         batch_size=cfg.replay_buffer.batch_size,
-    )
-
-
-def make_collector(env, policy, frames_per_episode: int) -> Collector:
-    """One batch = one episode: the collector resets at each batch, so batches align with them."""
-    return Collector(
-        env,
-        policy,
-        frames_per_batch=frames_per_episode,
-        total_frames=-1,
-        reset_at_each_iter=True,
     )

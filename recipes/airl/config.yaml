@@ -1,0 +1,74 @@
+# Tactile-AIRL: an ensemble world model fitted between episodes, and a CEM planner that maximises
+# -FEEF = reward_scale * extrinsic value + expl_scale * information gain (docs/method.md).
+# Defaults start from the authors' published TactilePushBall settings (action repeat 2, horizon
+# 20, 500 candidates, 10 iterations, top 20, expl_scale 0.01, models reset each episode); the
+# values changed to fit this 2-core CPU say so.
+seed: 0
+tag: ""
+
+env:
+  name: PushBall              # PushBall, PushBox or ScrewNut
+  id: TactileAIRL/${env.name}-v0
+  kwargs:
+    reward_type: dense
+  action_repeat: 2            # authors
+  tactile_features: [mu_x, mu_y, sigma]   # the paper's simulated tasks use mu and Sigma
+
+collector:
+  episodes: 100
+  seed_episodes: 5            # uniform random episodes before planning starts
+  device: cpu
+
+world_model:
+  ensemble_size: 5
+  hidden_size: 200
+  num_hidden_layers: 3
+  activation: relu
+  reward_hidden_size: 200
+  reward_hidden_layers: 2
+  reset_each_episode: true    # authors: models re-initialised and refitted every episode
+  lr: 1.0e-3
+  batch_size: 256
+  max_epochs: 100
+  max_steps: 600              # cap on gradient steps per fit (CPU budget)
+  holdout_fraction: 0.1
+  patience: 5
+
+planner:
+  horizon: 20                 # authors
+  candidates: 500             # authors
+  iterations: 10              # authors
+  top_k: 20                   # authors
+  momentum: 0.1
+  min_std: 0.05
+  reward_scale: 1.0
+  expl_scale: 0.01            # authors; 0 is the "no information gain" ablation
+  estimator: gaussian
+
+replay_buffer:
+  size: 1000000
+
+eval:
+  every: 0                    # episodes between evaluation episodes (0: never)
+  episodes: 1
+  video: true
+
+checkpoint:
+  every: 5
+
+logger:
+  run_dir: runs/airl/${env.name}-${env.kwargs.reward_type}${tag}/seed${seed}
+  backend: ""                 # "", "wandb", "tensorboard" or "csv" (TorchRL loggers)
+  project: torchrl-airl
+  wandb_mode: offline
+  plot: true                  # learning-curve PNG in the run folder at the end
+
+resume: false
+threads: 1                    # measured: 1 torch thread beats 2 at these sizes
+
+hydra:
+  run:
+    dir: ${logger.run_dir}/hydra
+  sweep:
+    dir: runs/multirun/airl
+    subdir: ${hydra.job.num}

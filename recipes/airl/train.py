@@ -1,0 +1,199 @@
+"""Tactile-AIRL: fit an ensemble world model between episodes, act with the FEEF planner.
+
+    python recipes/airl/train.py                                   # PushBall, dense reward
+    python recipes/airl/train.py env.kwargs.reward_type=sparse seed=2
+    python recipes/airl/train.py planner.expl_scale=0 tag=-noig    # ablation: no information gain
+    python recipes/airl/train.py resume=true ...                   # continue a killed run
+
+Reads top to bottom: env, world model and its loss, planner, buffer, then one episode per
+iteration: (fit the world model, plan) or act at random, store, log, evaluate, checkpoint.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import hydra
+import torch
+import tqdm
+from hydra.utils import to_absolute_path
+from omegaconf import DictConfig, OmegaConf
+from torchrl.modules import RandomPolicy
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from common import (  # noqa: E402
+    EpisodeLog,
+    Timer,
+    episode_frames,
+    episode_success,
+    git_commit,
+    load_checkpoint,
+    plot_learning_curve,
+    rng_state,
+    save_checkpoint,
+    save_video,
+    set_rng_state,
+    set_seed,
+    write_summary,
+)
+from utils import (  # noqa: E402
+    make_collector,
+    make_env,
+    make_loss_module,
+    make_planner,
+    make_replay_buffer,
+    make_world_model,
+)
+
+from torchrl_airl.objectives import fit_world_model  # noqa: E402
+
+
+@hydra.main(config_path=".", config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> dict:
+    torch.set_num_threads(cfg.threads)
+    run_dir = Path(to_absolute_path(cfg.logger.run_dir))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    buffer = make_replay_buffer(cfg)
+    state = load_checkpoint(run_dir, buffer) if cfg.resume else None
+    resume = state is not None
+    set_seed(cfg.seed)
+
+    # Env: the same builder as the SAC recipe; its normalisation is saved with the run.
+    norm = (state["obs_loc"], state["obs_scale"]) if resume else (None, None)
+    env = make_env(cfg.env, cfg.seed, *norm)
+    obs_norm = env.transform[-1]
+    frames_per_episode = episode_frames(env, cfg.env.action_repeat)
+
+    # World model, its loss and the planner that imagines with it.
+    ensemble, reward_model = make_world_model(cfg, env)
+    fit_generator = torch.Generator().manual_seed(cfg.seed)
+    loss = make_loss_module(ensemble, reward_model, fit_generator)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.world_model.lr)
+    planner = make_planner(cfg, env, ensemble, reward_model, seed=cfg.seed)
+    start_episode, frames, wall = 0, 0, 0.0
+    if resume:
+        loss.load_state_dict(state["loss"])
+        optimizer.load_state_dict(state["optimizer"])
+        fit_generator.set_state(state["fit_generator"])
+        planner.generator.set_state(state["planner_generator"])
+        set_rng_state(state["rng"])
+        start_episode, frames, wall = state["episode"], state["frames"], state["wall_s"]
+    fields = ["frames", "return", "success", "wall_s", "eval/return", "eval/success"]
+    fields += ["charts/extrinsic", "charts/info_gain", "losses/val_nll", "losses/val_reward_mse"]
+    fields += ["time/fit_s", "time/act_s"]
+    log = EpisodeLog(run_dir, cfg, fields, resume_episode=start_episode if resume else None)
+    OmegaConf.save(cfg, run_dir / "config.yaml")
+
+    random_collector = make_collector(env, RandomPolicy(env.action_spec), frames_per_episode)
+    planner_collector = make_collector(env, planner, frames_per_episode)
+    eval_env = None
+    timer = Timer(offset=wall)
+    bar = tqdm.tqdm(
+        range(start_episode, cfg.collector.episodes), desc="AIRL", unit="ep", initial=start_episode
+    )
+    for episode in bar:
+        row = {"episode": episode}
+        # The env is reseeded per episode so that a resumed run meets the same start states.
+        env.set_seed(cfg.seed * 1_000_003 + episode)
+        if episode < cfg.collector.seed_episodes:
+            data = next(iter(random_collector))
+        else:
+            # Fit between episodes on everything collected so far (the paper's training loop).
+            t0 = timer()
+            wm = cfg.world_model
+            info = fit_world_model(
+                loss,
+                buffer,
+                optimizer=optimizer,
+                batch_size=wm.batch_size,
+                max_epochs=wm.max_epochs,
+                max_steps=wm.max_steps,
+                holdout_fraction=wm.holdout_fraction,
+                patience=wm.patience,
+                reinit=wm.reset_each_episode,
+                generator=fit_generator,
+            )
+            t1 = timer()
+            planner.reset()
+            with torch.no_grad():
+                data = next(iter(planner_collector))
+            row["time/fit_s"] = round(t1 - t0, 2)
+            row["time/act_s"] = round(timer() - t1, 2)
+            row["charts/extrinsic"] = round(data["feef_extrinsic"].mean().item(), 4)
+            row["charts/info_gain"] = round(data["feef_info_gain"].mean().item(), 4)
+            if len(info["val_nll"]):
+                row["losses/val_nll"] = round(info["val_nll"].mean().item(), 4)
+            if info.get("val_reward_mse") is not None:
+                row["losses/val_reward_mse"] = round(float(info["val_reward_mse"]), 5)
+        buffer.extend(data.reshape(-1))
+        frames += data.numel()
+        ep_return = data["next", "reward"].sum().item()
+        success = episode_success(data)
+        row.update(frames=frames, wall_s=round(timer(), 2))
+        row.update({"return": round(ep_return, 4), "success": int(success)})
+
+        # Evaluation: the planner as it acts, with a video of the third-person view.
+        if cfg.eval.every and (episode + 1) % cfg.eval.every == 0:
+            if eval_env is None:
+                eval_env = make_env(
+                    cfg.env,
+                    cfg.seed + 7,
+                    obs_norm.loc.clone(),
+                    obs_norm.scale.clone(),
+                    from_pixels=True,
+                )
+            returns, successes = [], []
+            with torch.no_grad():
+                for k in range(cfg.eval.episodes):
+                    planner.reset()
+                    rollout = eval_env.rollout(frames_per_episode, planner)
+                    returns.append(rollout["next", "reward"].sum().item())
+                    successes.append(episode_success(rollout))
+                    if cfg.eval.video and k == 0:
+                        (run_dir / "videos").mkdir(exist_ok=True)
+                        video = run_dir / "videos" / f"eval_{episode + 1:05d}.mp4"
+                        save_video(rollout["pixels"].numpy(), video)
+            row["eval/return"] = round(sum(returns) / len(returns), 4)
+            row["eval/success"] = sum(successes) / len(successes)
+        log.log(row)
+        bar.set_postfix(ret=f"{ep_return:.1f}", success=int(success))
+
+        if (episode + 1) % cfg.checkpoint.every == 0 or episode + 1 == cfg.collector.episodes:
+            save_checkpoint(
+                run_dir,
+                {
+                    "episode": episode + 1,
+                    "frames": frames,
+                    "wall_s": timer(),
+                    "loss": loss.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "fit_generator": fit_generator.get_state(),
+                    "planner_generator": planner.generator.get_state(),
+                    "obs_loc": obs_norm.loc.clone(),
+                    "obs_scale": obs_norm.scale.clone(),
+                    "rng": rng_state(),
+                },
+                buffer,
+            )
+
+    summary = {
+        "episodes": cfg.collector.episodes,
+        "frames": frames,
+        "wall_s": timer(),
+        "commit": git_commit(),
+    }
+    write_summary(run_dir, summary)
+    if cfg.logger.plot:
+        print(f"learning curve: {plot_learning_curve(run_dir)}")
+    random_collector.shutdown()
+    planner_collector.shutdown()
+    env.close()
+    if eval_env is not None:
+        eval_env.close()
+    return summary
+
+
+if __name__ == "__main__":
+    main()

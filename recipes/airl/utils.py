@@ -1,0 +1,68 @@
+"""Factories of the Tactile-AIRL recipe: world model, its loss, the FEEF planner, buffer."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from torchrl_airl.feef import FEEF
+from torchrl_airl.objectives import WorldModelLoss
+from torchrl_airl.planners import FEEFPlanner
+from torchrl_airl.world_model import EnsembleModelEnv, ProbabilisticEnsemble, RewardModel
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from common import make_collector, make_env  # noqa: E402,F401  (the env the SAC recipe uses too)
+
+
+def make_world_model(cfg: DictConfig, env) -> tuple[ProbabilisticEnsemble, RewardModel]:
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    act_dim = env.action_spec.shape[-1]
+    wm = cfg.world_model
+    ensemble = ProbabilisticEnsemble(
+        obs_dim,
+        act_dim,
+        ensemble_size=wm.ensemble_size,
+        hidden_size=wm.hidden_size,
+        num_hidden_layers=wm.num_hidden_layers,
+        activation=wm.activation,
+    )
+    reward_model = RewardModel(
+        obs_dim,
+        act_dim,
+        hidden_size=wm.reward_hidden_size,
+        num_hidden_layers=wm.reward_hidden_layers,
+        activation=wm.activation,
+    )
+    return ensemble, reward_model
+
+
+def make_loss_module(ensemble, reward_model, generator: torch.Generator) -> WorldModelLoss:
+    return WorldModelLoss(ensemble, reward_model, generator=generator)
+
+
+def make_planner(cfg: DictConfig, env, ensemble, reward_model, seed: int) -> FEEFPlanner:
+    p = cfg.planner
+    model_env = EnsembleModelEnv(
+        ensemble,
+        reward_model,
+        action_spec=env.action_spec_unbatched,
+        feef=FEEF(reward_scale=p.reward_scale, expl_scale=p.expl_scale, estimator=p.estimator),
+    )
+    return FEEFPlanner(
+        model_env,
+        planning_horizon=p.horizon,
+        optim_steps=p.iterations,
+        num_candidates=p.candidates,
+        top_k=p.top_k,
+        momentum=p.momentum,
+        min_std=p.min_std,
+        seed=seed,
+    )
+
+
+def make_replay_buffer(cfg: DictConfig) -> TensorDictReplayBuffer:
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.replay_buffer.size))
