@@ -135,7 +135,9 @@ class RunningNormalizer(nn.Module):
         return (x - self.mean) / self.std
 
     def denormalize(self, x: Tensor) -> Tensor:
-        return x * self.std + self.mean
+        # The unfloored std: a target that never varied (say a sparse reward before its first
+        # success) is predicted as exactly that constant, not as the model's noise times the floor.
+        return x * self.var.sqrt() + self.mean
 
 
 class _StackedMLP(nn.Module):
@@ -305,9 +307,8 @@ class ProbabilisticEnsemble(nn.Module):
     def predict_next(self, obs: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
         """Per-member mean and variance of ``o_t+1`` in observation units, ``[E, P, D]``."""
         mean, logvar = self(obs, action)
-        std = self.target_normalizer.std
         next_mean = self._members_first(obs) + self.target_normalizer.denormalize(mean)
-        return next_mean, logvar.exp() * std**2
+        return next_mean, logvar.exp() * self.target_normalizer.var
 
     def rollout_flops(self, num_trajectories: int, horizon: int) -> int:
         """Matmul FLOPs of :meth:`imagine` over ``num_trajectories`` and ``horizon`` steps."""
@@ -346,6 +347,7 @@ class ProbabilisticEnsemble(nn.Module):
             raise ValueError(f"actions [P={actions.shape[0]}] vs obs [P={trajectories}]")
         in_mean, in_std = self.input_normalizer.mean, self.input_normalizer.std
         t_mean, t_std = self.target_normalizer.mean, self.target_normalizer.std
+        t_scale = self.target_normalizer.var.sqrt()  # unfloored, as in denormalize
         # Normalised actions, time-major [H, P, A] so each step reads a contiguous slice. (A
         # precomputed first-layer action projection for all H steps was slower: it streams an
         # [E, P*H, hidden] block through memory instead of a cache-sized [E, P, hidden] one.)
@@ -373,7 +375,7 @@ class ProbabilisticEnsemble(nn.Module):
             pred_mean[:, :, t] = state / t_std + mean + t_mean / t_std
             pred_var[:, :, t] = var
             delta = mean if noise is None else mean + var.sqrt() * noise[t]
-            state = state + delta * t_std + t_mean
+            state = state + delta * t_scale + t_mean
             states[:, :, t + 1] = state
         return states, pred_mean, pred_var
 
@@ -449,7 +451,7 @@ class RewardModel(nn.Module):
 
     def forward(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:
         norm = self.target_normalizer
-        return self.normalized(obs, action, next_obs) * norm.std[0] + norm.mean[0]
+        return norm.denormalize(self.normalized(obs, action, next_obs).unsqueeze(-1))[..., 0]
 
     def matmul_flops(self, rows: int) -> int:
         return self.net.matmul_flops(rows)

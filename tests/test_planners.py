@@ -1,0 +1,144 @@
+"""FEEFPlanner: optimum of a known quadratic reward on a known model, bounds, warm start, policy."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from point_mass import PointMassEnv
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.data import Bounded
+from torchrl.envs import InitTracker, TransformedEnv
+
+from torchrl_airl.feef import FEEF
+from torchrl_airl.planners import FEEFPlanner
+from torchrl_airl.world_model import EnsembleModelEnv, ProbabilisticEnsemble
+
+
+def known_model(members: int = 3) -> ProbabilisticEnsemble:
+    """An ensemble whose members all compute exactly o' = o + a (2-D), via relu(a) - relu(-a)."""
+    model = ProbabilisticEnsemble(2, 2, ensemble_size=members, hidden_size=4, num_hidden_layers=1)
+    with torch.no_grad():
+        for p in model.net.parameters():
+            p.zero_()
+        w0, w1 = model.net.weights
+        # inputs [o1, o2, a1, a2]; hidden [a1, -a1, a2, -a2] before the ReLU
+        w0[:, 2, 0], w0[:, 2, 1], w0[:, 3, 2], w0[:, 3, 3] = 1.0, -1.0, 1.0, -1.0
+        w1[:, 0, 0], w1[:, 1, 0], w1[:, 2, 1], w1[:, 3, 1] = 1.0, -1.0, 1.0, -1.0
+    return model
+
+
+class QuadraticReward:
+    """-||o' - goal||^2; records the most extreme action it was asked about."""
+
+    def __init__(self, goal):
+        self.goal = torch.tensor(goal)
+        self.max_abs_action = 0.0
+
+    def __call__(self, obs, action, next_obs):
+        self.max_abs_action = max(self.max_abs_action, action.abs().max().item())
+        return -((next_obs - self.goal) ** 2).sum(-1)
+
+
+def make_planner(reward_fn, **kwargs) -> FEEFPlanner:
+    env = EnsembleModelEnv(
+        known_model(),
+        reward_fn,
+        action_spec=Bounded(-1.0, 1.0, shape=(2,)),
+        feef=FEEF(reward_scale=1.0, expl_scale=1.0),
+        sample=False,
+    )
+    defaults = dict(
+        planning_horizon=5, optim_steps=8, num_candidates=200, top_k=20, min_std=0.005, seed=0
+    )
+    defaults.update(kwargs)
+    return FEEFPlanner(env, **defaults)
+
+
+def test_known_model_is_exact():
+    model = known_model()
+    obs, action = torch.randn(7, 2), torch.rand(7, 2) * 2 - 1
+    mean, _ = model.predict_next(obs, action)
+    torch.testing.assert_close(mean, (obs + action).expand(3, 7, 2))
+
+
+@pytest.mark.parametrize(
+    "goal, optimum, horizon",
+    [
+        ((0.3, -0.5), (0.3, -0.5), 5),  # reachable in one step, then stay
+        # Beyond the bound in x. One step: over a longer horizon later steps can make up for
+        # an error in the first y, so the first action is only weakly pinned down.
+        ((3.0, 0.2), (1.0, 0.2), 1),
+    ],
+)
+def test_planner_finds_quadratic_optimum_within_bounds(goal, optimum, horizon):
+    reward = QuadraticReward(goal)
+    planner = make_planner(reward, planning_horizon=horizon)
+    out = planner(TensorDict({"observation": torch.zeros(2)}, []))
+    torch.testing.assert_close(out["action"], torch.tensor(optimum), atol=0.05, rtol=0)
+    assert reward.max_abs_action <= 1.0, "a candidate left the action bounds"
+    # Identical members: the chosen plan carries no information gain, and its value is the
+    # weighted sum of its logged terms.
+    assert out["feef_info_gain"].abs().item() < 1e-4
+    torch.testing.assert_close(out["feef_value"], out["feef_extrinsic"] + out["feef_info_gain"])
+
+
+def test_planner_is_seeded_and_batched():
+    obs = TensorDict({"observation": torch.randn(3, 2)}, [3])
+    a = make_planner(QuadraticReward((0.1, 0.1)), seed=3)(obs.clone())["action"]
+    b = make_planner(QuadraticReward((0.1, 0.1)), seed=3)(obs.clone())["action"]
+    assert a.shape == (3, 2)
+    torch.testing.assert_close(a, b)
+    assert (a.abs() <= 1.0).all()
+
+
+def test_warm_start_shifts_and_resets_on_is_init():
+    planner = make_planner(QuadraticReward((0.3, -0.5)))
+    td = TensorDict({"observation": torch.zeros(2, 2)}, [2])
+    planner(td)
+    shifted = planner._mean.clone()
+    # The plan's tail is kept (shifted by one), the new last step starts at the centre.
+    assert shifted[:, -1].abs().max() == 0
+    td["is_init"] = torch.tensor([[False], [True]])
+    warm = planner._warm_start(td, 2)
+    torch.testing.assert_close(warm[0], shifted[0])
+    assert warm[1].abs().max() == 0
+    planner.reset()
+    assert planner._warm_start(td, 2).abs().max() == 0
+
+
+def test_bad_observations_raise():
+    planner = make_planner(QuadraticReward((0.0, 0.0)))
+    with pytest.raises(ValueError, match="NaN"):
+        planner(TensorDict({"observation": torch.full((2,), float("nan"))}, []))
+    with pytest.raises(ValueError, match="must be"):
+        planner(TensorDict({"observation": torch.zeros(3)}, []))
+    with pytest.raises(ValueError, match="Bounded"):
+        EnsembleModelEnv(known_model(), QuadraticReward((0, 0)), action_spec=None)
+
+
+def test_planner_is_a_collector_policy():
+    env = TransformedEnv(PointMassEnv(), InitTracker(), auto_unwrap=False)
+    planner = FEEFPlanner(
+        EnsembleModelEnv(
+            known_model(),
+            lambda o, a, n: -((n - 1.0) ** 2).sum(-1),
+            action_spec=env.action_spec,
+            sample=False,
+        ),
+        planning_horizon=3,
+        optim_steps=2,
+        num_candidates=32,
+        top_k=4,
+        seed=0,
+    )
+    collector = Collector(env, planner, frames_per_batch=8, total_frames=16, max_frames_per_traj=5)
+    batches = list(collector)
+    collector.shutdown()
+    assert len(batches) == 2
+    for batch in batches:
+        assert (batch["action"].abs() <= 1.0).all()
+        assert torch.isfinite(batch["feef_info_gain"]).all()
+    # The policy moves towards (1, 1): x grows within a trajectory.
+    first = batches[0]
+    assert first["next", "observation"][3, 0] > first["observation"][0, 0]
