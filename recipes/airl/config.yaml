@@ -46,7 +46,7 @@ planner:
   estimator: gaussian
 
 replay_buffer:
-  size: 1000000
+  size: 100000                # transitions; 100 episodes are 4k
 
 eval:
   every: 0                    # episodes between evaluation episodes (0: never)

@@ -17,7 +17,7 @@ collector:
   device: cpu
 
 replay_buffer:
-  size: 1000000
+  size: 100000                # transitions; 1000 SAC episodes are 40k
   batch_size: 256
 
 optim:

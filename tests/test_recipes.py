@@ -1,0 +1,117 @@
+"""The recipes run end to end with a tiny budget, and a killed run resumes without losing data."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+ROOT = Path(__file__).resolve().parents[1]
+BUFFER_SIZE = 1000
+TINY_AIRL = [
+    "collector.seed_episodes=2",
+    "world_model.hidden_size=32",
+    "world_model.reward_hidden_size=32",
+    "world_model.max_steps=20",
+    "planner.horizon=3",
+    "planner.candidates=16",
+    "planner.iterations=2",
+    "planner.top_k=4",
+    "checkpoint.every=1",
+    "logger.plot=false",
+    f"replay_buffer.size={BUFFER_SIZE}",
+]
+TINY_SAC = [
+    "collector.init_random_episodes=1",
+    "network.hidden_sizes=[32,32]",
+    "optim.utd_ratio=0.25",
+    "replay_buffer.batch_size=32",
+    "checkpoint.every=1",
+    "logger.plot=false",
+]
+
+
+def run(method: str, run_dir: Path, *overrides: str, wait: bool = True):
+    cmd = [sys.executable, str(ROOT / "recipes" / method / "train.py"), f"logger.run_dir={run_dir}"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(
+        [*cmd, *overrides],
+        cwd=run_dir.parent,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    if wait:
+        out, _ = proc.communicate(timeout=300)
+        assert proc.returncode == 0, out[-3000:]
+    return proc
+
+
+def episodes(run_dir: Path) -> list[dict]:
+    with (run_dir / "episodes.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+def stored_transitions(run_dir: Path):
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(BUFFER_SIZE))
+    buffer.loads(run_dir / state["buffer_dir"])
+    return buffer[:]
+
+
+def test_sac_recipe_runs_and_logs_every_episode(tmp_path):
+    run_dir = tmp_path / "sac"
+    run("sac", run_dir, "collector.episodes=3", "eval.every=3", *TINY_SAC)
+    rows = episodes(run_dir)
+    assert [int(r["episode"]) for r in rows] == [0, 1, 2]
+    assert rows[-1]["eval/return"] != "" and rows[-1]["losses/qvalue"] != ""
+    assert (run_dir / "videos" / "eval_00003.mp4").stat().st_size > 1000
+    assert (run_dir / "summary.json").exists()
+
+
+def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
+    run_dir = tmp_path / "airl"
+    run("airl", run_dir, "collector.episodes=3", *TINY_AIRL)
+    rows = episodes(run_dir)
+    assert [int(r["episode"]) for r in rows] == [0, 1, 2]
+    # Seed episodes act at random; the planner's FEEF terms are logged from then on.
+    assert rows[1]["charts/info_gain"] == "" and rows[2]["charts/info_gain"] != ""
+    assert float(rows[2]["losses/val_nll"]) == pytest.approx(float(rows[2]["losses/val_nll"]))
+
+
+def test_a_run_killed_mid_episode_resumes_without_losing_stored_transitions(tmp_path):
+    run_dir = tmp_path / "airl"
+    total = 5
+    proc = run("airl", run_dir, f"collector.episodes={total}", *TINY_AIRL, wait=False)
+    deadline = time.monotonic() + 240
+    # Kill once episode 3 has been checkpointed, while a later episode is being collected.
+    while time.monotonic() < deadline:
+        if (run_dir / "checkpoint.pt").exists() and len(episodes(run_dir)) >= 3:
+            break
+        if proc.poll() is not None:
+            pytest.fail(f"the run ended before it could be killed: {proc.stdout.read()[-2000:]}")
+        time.sleep(0.05)
+    time.sleep(0.3)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    killed_at = torch.load(run_dir / "checkpoint.pt", weights_only=False)["episode"]
+    assert 3 <= killed_at < total
+    before = stored_transitions(run_dir)
+
+    run("airl", run_dir, f"collector.episodes={total}", "resume=true", *TINY_AIRL)
+    rows = episodes(run_dir)
+    assert [int(r["episode"]) for r in rows] == list(range(total))
+    # Every checkpointed transition is still there, and the resumed episodes added theirs.
+    after = stored_transitions(run_dir)
+    per_episode = len(before) // killed_at
+    assert len(after) == total * per_episode == int(rows[-1]["frames"])
+    torch.testing.assert_close(after[: len(before)]["observation"], before["observation"])
+    torch.testing.assert_close(after[: len(before)]["action"], before["action"])
