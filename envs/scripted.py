@@ -29,11 +29,11 @@ class ScriptedPusher:
     def __init__(self, object_half_size: float):
         self.half_size = object_half_size
         self.standoff = object_half_size + APPROACH_GAP_M
+        self.goal = np.array([np.mean(GOAL_X), np.mean(GOAL_Y)])
         self._pushing = False
 
     def reset(self) -> None:
         self._pushing = False
-        self.goal = np.array([np.mean(GOAL_X), np.mean(GOAL_Y)])
 
     def __call__(self, obs) -> np.ndarray:
         s = np.asarray(obs["state"], dtype=np.float64)

@@ -285,7 +285,9 @@ def make_tactile_sensor(backend: str, image_size, shapes: dict):
     if backend == "pybullet":
         return PybulletTactileSensor(image_size, shapes)
     if backend == "tacto":
-        from .tacto_backend import TactoSensor
-
-        return TactoSensor(image_size, shapes)
+        # Not written yet: TACTO renders with pyrender against the physics client's own bodies
+        # and needs object URDFs; it could not be installed or checked on the development machine.
+        raise NotImplementedError(
+            "tactile_backend='tacto' is not implemented in v0 (docs/envs.md); use 'pybullet'"
+        )
     raise ValueError(f"tactile_backend must be 'pybullet' or 'tacto', got {backend!r}")
