@@ -151,6 +151,17 @@ class WorldModelLoss(LossModule):
             if torch.isnan(value).any():
                 raise ValueError(f"WorldModelLoss: {name} ({key!r}) contains NaN")
             out[name] = value.reshape(-1, value.shape[-1]) if value.dim() > 0 else value
+        dims = {
+            "observation": self.ensemble.obs_dim,
+            "next_observation": self.ensemble.obs_dim,
+            "action": self.ensemble.action_dim,
+        }
+        for name, dim in dims.items():
+            if out[name].dim() != 2 or out[name].shape[-1] != dim:
+                raise ValueError(
+                    f"WorldModelLoss: {name} must end with {dim} features, got "
+                    f"{tuple(tensordict.get(names[name]).shape)}"
+                )
         if out["observation"].shape != out["next_observation"].shape:
             raise ValueError(
                 f"observation {tuple(out['observation'].shape)} and next observation "

@@ -1,0 +1,175 @@
+"""ProbabilisticEnsemble, WorldModelLoss, the fit helper and EnsembleModelEnv."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded, LazyTensorStorage, ReplayBuffer
+from torchrl.modules import CEMPlanner
+
+from torchrl_airl.feef import FEEF
+from torchrl_airl.objectives import WorldModelLoss, fit_world_model
+from torchrl_airl.world_model import EnsembleModelEnv, ProbabilisticEnsemble, RewardModel
+
+# A known linear-Gaussian system o' = A o + B a + eps, eps ~ N(0, diag(NOISE_STD^2)).
+A = torch.tensor([[0.9, 0.1], [-0.1, 0.95]])
+B = torch.tensor([[0.5], [0.2]])
+NOISE_STD = torch.tensor([0.05, 0.1])
+
+
+def linear_gaussian_data(n: int, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.rand(n, 2, generator=g) * 2 - 1
+    action = torch.rand(n, 1, generator=g) * 2 - 1
+    next_obs = obs @ A.T + action @ B.T + NOISE_STD * torch.randn(n, 2, generator=g)
+    reward = -(next_obs**2).sum(-1, keepdim=True)
+    return TensorDict(
+        {
+            "observation": obs,
+            "action": action,
+            "next": {"observation": next_obs, "reward": reward},
+        },
+        batch_size=[n],
+    )
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    torch.manual_seed(0)
+    buffer = ReplayBuffer(storage=LazyTensorStorage(5000))
+    buffer.extend(linear_gaussian_data(3000))
+    model = ProbabilisticEnsemble(2, 1, ensemble_size=3, hidden_size=64, num_hidden_layers=2)
+    reward_model = RewardModel(2, 1, hidden_size=64)
+    loss = WorldModelLoss(model, reward_model)
+    info = fit_world_model(
+        loss, buffer, max_epochs=150, patience=10, generator=torch.Generator().manual_seed(0)
+    )
+    return model, reward_model, loss, info
+
+
+def test_ensemble_recovers_linear_gaussian_system(fitted):
+    model, _, _, info = fitted
+    test = linear_gaussian_data(500, seed=1)
+    inside = (test["observation"].abs() < 0.8).all(-1)  # away from the data's edge
+    obs, action = test["observation"][inside], test["action"][inside]
+    mean, var = model.predict_next(obs, action)
+    true_mean = obs @ A.T + action @ B.T
+    assert (mean - true_mean).abs().mean() < 0.2 * NOISE_STD.min(), "mean map not recovered"
+    ratio = var.median(1).values / NOISE_STD**2  # [E, D]
+    assert ((ratio > 0.75) & (ratio < 1.33)).all(), f"noise variance ratio {ratio}"
+    assert info["val_nll"].shape == (3,)
+
+
+def test_reward_model_uses_the_same_inputs_when_planning(fitted):
+    model, reward_model, _, _ = fitted
+    test = linear_gaussian_data(200, seed=2)
+    pred = reward_model(test["observation"], test["action"], test["next", "observation"])
+    assert (pred - test["next", "reward"][:, 0]).abs().mean() < 0.05
+
+
+def test_normalisers_travel_in_the_state_dict(fitted):
+    model = fitted[0]
+    state = model.state_dict()
+    assert {"input_normalizer.mean", "target_normalizer.var"} <= set(state)
+    clone = ProbabilisticEnsemble(2, 1, ensemble_size=3, hidden_size=64, num_hidden_layers=2)
+    clone.load_state_dict(state)
+    obs, action = torch.randn(5, 2), torch.randn(5, 1)
+    torch.testing.assert_close(clone.predict_next(obs, action), model.predict_next(obs, action))
+
+
+def test_logvar_is_soft_bounded():
+    model = ProbabilisticEnsemble(2, 1, ensemble_size=2, hidden_size=8)
+    raw = torch.linspace(-100, 100, 11).reshape(1, 11, 1).expand(2, 11, 2)
+    bounded = model._bound_logvar(raw)
+    # Soft bounds: the lower softplus can overshoot the upper limit by log(1 + e^-(max-min)).
+    assert (bounded <= model.max_logvar + 1e-3).all() and (bounded >= model.min_logvar).all()
+
+
+def test_loss_keys_terms_and_bootstrap():
+    model = ProbabilisticEnsemble(2, 1, ensemble_size=4, hidden_size=16)
+    with torch.no_grad():  # identical members: only their data can make them differ
+        for p in model.parameters():
+            p.copy_(p[:1].expand_as(p))
+    data = linear_gaussian_data(64)
+    loss = WorldModelLoss(model, RewardModel(2, 1, hidden_size=16), bootstrap=False)
+    out = loss(data)
+    assert {"loss_dynamics", "loss_logvar_bounds", "loss_reward"} <= set(out.keys())
+    for key in ("mse_dynamics", "disagreement", "logvar_mean"):
+        assert not out[key].requires_grad
+    same = loss.dynamics_nll(data)[0]
+    torch.testing.assert_close(same, same[:1].expand(4))
+    loss.bootstrap = True
+    loss.generator = torch.Generator().manual_seed(0)
+    boot = loss.dynamics_nll(data)[0]
+    assert boot.unique().numel() == 4, "each member must see its own bootstrap"
+
+    with pytest.raises(ValueError, match="not an accepted"):
+        loss.set_keys(observations="obs")
+    renamed = data.clone()
+    renamed.rename_key_("observation", "pos")
+    loss.set_keys(observation="pos")
+    assert torch.isfinite(loss(renamed)["loss_dynamics"])
+    with pytest.raises(ValueError, match="missing"):
+        loss(data)
+
+
+def test_loss_rejects_nan_and_bad_shapes():
+    loss = WorldModelLoss(ProbabilisticEnsemble(2, 1, ensemble_size=2, hidden_size=8))
+    data = linear_gaussian_data(8)
+    bad = data.clone()
+    bad["action"][0] = float("nan")
+    with pytest.raises(ValueError, match="action.*NaN"):
+        loss(bad)
+    bad = data.clone()
+    bad["observation"] = torch.zeros(8, 3)
+    bad["next", "observation"] = torch.zeros(8, 3)
+    with pytest.raises(ValueError, match="obs"):
+        loss(bad)
+
+
+def test_fit_stops_early_and_reinit_resets_weights():
+    data = linear_gaussian_data(400)
+    model = ProbabilisticEnsemble(2, 1, ensemble_size=2, hidden_size=16)
+    loss = WorldModelLoss(model)
+    g = torch.Generator().manual_seed(0)
+    info = fit_world_model(
+        loss, data, max_epochs=500, patience=2, min_improvement=0.05, generator=g
+    )
+    assert info["epochs"] < 500
+    trained = model.net.weights[0].detach().clone()
+    fit_world_model(loss, data, max_epochs=0, reinit=True, generator=g)
+    assert not torch.allclose(trained, model.net.weights[0])
+
+
+def test_stock_cem_planner_plans_on_ensemble_model_env():
+    model = ProbabilisticEnsemble(2, 1, ensemble_size=3, hidden_size=16)
+    env = EnsembleModelEnv(
+        model,
+        lambda obs, action, next_obs: -(next_obs**2).sum(-1),
+        action_spec=Bounded(-1.0, 1.0, shape=(1,)),
+        feef=FEEF(reward_scale=1.0, expl_scale=0.5),
+        sample=False,
+    )
+    start = env.reset(TensorDict({"observation": torch.ones(4, 2)}, [4]))
+    planner = CEMPlanner(env, planning_horizon=3, optim_steps=2, num_candidates=16, top_k=4)
+    action = planner(start.clone())["action"]
+    assert action.shape == (4, 1) and (action.abs() <= 1).all()
+    rollout = env.rollout(3, planner, auto_reset=False, tensordict=start.clone())
+    assert rollout["next", "ensemble_observation"].shape == (4, 3, 3, 2)
+
+    # One env step's reward is the FEEF of that one-step plan, as imagine computes it.
+    step_action = torch.full((4, 1), 0.5)
+    stepped = env.step(start.clone().set("action", step_action))
+    value, _, _ = env.imagine(start["observation"], step_action.unsqueeze(1))
+    torch.testing.assert_close(stepped["next", "reward"][:, 0], value)
+
+
+def test_ensemble_rejects_bad_input():
+    model = ProbabilisticEnsemble(2, 1, ensemble_size=2, hidden_size=8)
+    with pytest.raises(ValueError, match="action contains NaN"):
+        model(torch.zeros(3, 2), torch.full((3, 1), float("nan")))
+    with pytest.raises(ValueError, match="obs must end"):
+        model(torch.zeros(3, 4), torch.zeros(3, 1))
+    with pytest.raises(ValueError, match="actions must be"):
+        model.imagine(torch.zeros(3, 2), torch.zeros(3, 1))
