@@ -24,6 +24,7 @@ from torchrl_airl.hardware import (
     SafetyLimits,
     SensorError,
     SensorWarning,
+    make_real_screw_env,
 )
 
 tactile_airl_envs = pytest.importorskip("tactile_airl_envs.screw_robot")
@@ -347,6 +348,33 @@ def test_reset_needs_a_no_contact_reference():
     with pytest.raises(SensorError, match="capture_reference"):
         env.reset()
     env.close()
+
+
+@needs_recording
+def test_registered_id_builds_from_plain_values_as_a_recipe_config_would():
+    from torchrl.envs import GymEnv
+    from torchrl.envs.utils import check_env_specs
+
+    fds = open_fds()
+    kwargs = {
+        "robot": "tactile_airl_envs.screw_robot:SimulatedScrewRobot",
+        "robot_kwargs": {"seed": 0},
+        "sensor": str(RECORDING),
+        "sensor_kwargs": {"loop": True},
+        "limits": {"max_shear_mm": 0.5, "angle_limits_rad": [-20.0, 20.0]},
+    }
+    env = GymEnv("torchrl_airl.hardware:TactileAIRL/RealScrew-v0", **kwargs)
+    assert env._env.spec.max_episode_steps == 80
+    assert env._env.unwrapped.limits.angle_limits_rad == (-20.0, 20.0)
+    check_env_specs(env, seed=0)
+    assert env.rollout(100).shape == (80,)  # the registered TimeLimit: ScrewNut's 80 steps
+    env.close()
+    assert open_fds() == fds
+    with pytest.raises(ValueError, match="'module:Class'"):
+        make_real_screw_env("SimulatedScrewRobot", str(RECORDING))
+    with pytest.raises(FileNotFoundError):
+        make_real_screw_env(SimulatedScrewRobot(seed=0), "missing.avi")
+    assert open_fds() == fds
 
 
 def test_ros2_adaptor_explains_a_missing_rclpy():

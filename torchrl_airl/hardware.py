@@ -43,6 +43,7 @@ Example (a recording stands in for the sensor; here a synthetic one):
 
 from __future__ import annotations
 
+import importlib
 import math
 import threading
 import time
@@ -59,6 +60,7 @@ from gymnasium import spaces
 from torchrl_airl.tactile import TactileFeatureExtractor, depth_from_rgb, flow_entropy
 
 __all__ = [
+    "REAL_SCREW_ID",
     "GelSightSource",
     "RealScrewEnv",
     "RobotError",
@@ -70,6 +72,7 @@ __all__ = [
     "SensorError",
     "SensorWarning",
     "TactileFrame",
+    "make_real_screw_env",
 ]
 
 # --- GelSight Mini facts (gsrobotics, GelSight's own Python package for the Mini) -------------
@@ -662,8 +665,9 @@ class RealScrewEnv(gym.Env):
     ## Episode End
     - Termination: the robot reports the nut seated; or the estimated shear exceeds
       ``limits.max_shear_mm`` (the robot is stopped first).
-    - Truncation: ``max_episode_steps`` (80, ScrewNut's); or ``limits.max_episode_s`` of wall
-      clock (the robot is stopped first).
+    - Truncation: ``max_episode_steps`` (80, ScrewNut's; ``None``: no limit of its own, as
+      through ``gym.make``, where the registered ``TimeLimit`` counts); or
+      ``limits.max_episode_s`` of wall clock (the robot is stopped first).
     - A robot call that fails or exceeds its timeout stops the robot (best effort), closes the
       env (the sensor is released) and raises :class:`RobotError` /
       :class:`RobotTimeoutError`; the env cannot be used again.
@@ -678,7 +682,7 @@ class RealScrewEnv(gym.Env):
     | rotation_scale_rad | float             | 0.6              | increment at action 1.0, rad |
     | shear_weight       | float             | 1.0              | weight of the entropy term   |
     | goal_reward        | float             | 1.0              | reward when seated well      |
-    | max_episode_steps  | int               | 80               | truncation                   |
+    | max_episode_steps  | int or None       | 80               | truncation                   |
     | limits             | SafetyLimits      | SafetyLimits()   | safety stops and timeouts    |
     | owns_devices       | bool              | True             | close() closes both devices  |
 
@@ -698,7 +702,7 @@ class RealScrewEnv(gym.Env):
         rotation_scale_rad: float = ROTATION_SCALE_RAD,
         shear_weight: float = 1.0,
         goal_reward: float = 1.0,
-        max_episode_steps: int = EPISODE_STEPS,
+        max_episode_steps: int | None = EPISODE_STEPS,
         limits: SafetyLimits | None = None,
         owns_devices: bool = True,
     ):
@@ -715,15 +719,19 @@ class RealScrewEnv(gym.Env):
             raise ValueError(f"descent_axis must be 'x' or 'y', got {descent_axis!r}")
         if not rotation_scale_rad > 0:
             raise ValueError(f"rotation_scale_rad must be positive, got {rotation_scale_rad}")
-        if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
-            raise ValueError(f"max_episode_steps must be an int >= 1, got {max_episode_steps}")
+        if max_episode_steps is not None and (
+            int(max_episode_steps) != max_episode_steps or max_episode_steps < 1
+        ):
+            raise ValueError(
+                f"max_episode_steps must be an int >= 1 or None, got {max_episode_steps}"
+            )
         self.robot, self.source = robot, source
         self.image_size = _parse_size(image_size, "image_size")
         self.descent_axis = descent_axis
         self._axis = 0 if descent_axis == "x" else 1
         self.rotation_scale_rad = float(rotation_scale_rad)
         self.shear_weight, self.goal_reward = float(shear_weight), float(goal_reward)
-        self.max_episode_steps = int(max_episode_steps)
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self.limits = limits if limits is not None else SafetyLimits()
         self.owns_devices = owns_devices
         # Gel mm per observation pixel along the descent: the source's scale, resampled.
@@ -858,7 +866,8 @@ class RealScrewEnv(gym.Env):
             truncated, stop_reason = True, "time_limit"
         if stop_reason is not None:
             self._robot("stop")
-        truncated = truncated or (not terminated and self._t >= self.max_episode_steps)
+        at_limit = self.max_episode_steps is not None and self._t >= self.max_episode_steps
+        truncated = truncated or (not terminated and at_limit)
         self._needs_reset = terminated or truncated
         info = self._info(state, frame, h, shear_mm, r_shear, r_seated, limited, stop_reason)
         return self._observation(state, rgb), r_shear + r_seated, terminated, truncated, info
@@ -884,6 +893,72 @@ class RealScrewEnv(gym.Env):
                 # A robot still blocked in a timed-out call may be inside its own resources.
                 if callable(robot_close) and not self._timed_out:
                     robot_close()
+
+
+# --- factory and registration -------------------------------------------------------------------
+def _import_object(path: str):
+    module_name, sep, attr = path.partition(":")
+    if not sep or not module_name or not attr:
+        raise ValueError(f"robot must be a RobotInterface or a 'module:Class' path, got {path!r}")
+    module = importlib.import_module(module_name)
+    try:
+        return getattr(module, attr)
+    except AttributeError as err:
+        raise ValueError(f"{module_name} has no {attr!r} (from robot={path!r})") from err
+
+
+def make_real_screw_env(
+    robot,
+    sensor,
+    *,
+    robot_kwargs: dict | None = None,
+    sensor_kwargs: dict | None = None,
+    reference_frames: int = REFERENCE_FRAMES,
+    limits: SafetyLimits | dict | None = None,
+    **env_kwargs,
+) -> RealScrewEnv:
+    """Open the sensor, capture its no-contact reference, and build a :class:`RealScrewEnv`.
+
+    The entry point of ``TactileAIRL/RealScrew-v0``, so that everything is a plain value a config
+    file can hold: ``gym.make("torchrl_airl.hardware:TactileAIRL/RealScrew-v0", ...)``. The gel
+    must be free of contact when it is called (gripper open): the reference is captured here,
+    before the first ``reset`` grips the nut. It runs without a step limit of its own; the
+    registered ``TimeLimit`` (80 steps, ScrewNut's) truncates.
+
+    Args:
+        robot: a :class:`RobotInterface`, or a ``"module:Class"`` path built with ``robot_kwargs``
+            (e.g. ``"tactile_airl_envs.screw_robot:SimulatedScrewRobot"``).
+        sensor: a camera index or a video path, for :class:`GelSightSource`.
+        sensor_kwargs: more :class:`GelSightSource` arguments (``crop``, ``loop``, ...).
+        reference_frames: frames of the median reference.
+        limits: a :class:`SafetyLimits` or a dict of its fields.
+        **env_kwargs: the other :class:`RealScrewEnv` arguments (``image_size``, ...).
+    """
+    if isinstance(robot, str):
+        robot = _import_object(robot)(**(robot_kwargs or {}))
+    elif robot_kwargs:
+        raise ValueError("robot_kwargs is only used with a 'module:Class' robot path")
+    if isinstance(limits, dict):
+        limits = SafetyLimits(
+            **{k: tuple(v) if k == "angle_limits_rad" else v for k, v in limits.items()}
+        )
+    env_kwargs.setdefault("max_episode_steps", None)
+    source = GelSightSource(sensor, **(sensor_kwargs or {}))
+    try:
+        source.capture_reference(reference_frames)
+        return RealScrewEnv(robot, source, limits=limits, **env_kwargs)
+    except BaseException:
+        source.close()
+        raise
+
+
+REAL_SCREW_ID = "TactileAIRL/RealScrew-v0"
+if REAL_SCREW_ID not in gym.registry:
+    gym.register(
+        id=REAL_SCREW_ID,
+        entry_point="torchrl_airl.hardware:make_real_screw_env",
+        max_episode_steps=EPISODE_STEPS,
+    )
 
 
 # --- ROS 2 --------------------------------------------------------------------------------------
