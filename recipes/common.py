@@ -19,7 +19,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import tactile_airl_envs  # noqa: F401  (registers the TactileAIRL/* ids)
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.collectors import Collector
@@ -38,6 +37,7 @@ from torchrl.envs import (
 )
 from torchrl.envs.gym_like import BaseInfoDictReader
 
+import tactile_airl_envs  # noqa: F401  (registers the TactileAIRL/* ids)
 from torchrl_airl.transforms import TactileFeatures
 
 # Nominal location and scale of each tactile feature, used in place of statistics of random

@@ -1,0 +1,242 @@
+"""The paper's comparison: seeds x methods x tasks x reward types, run or collected, then reported.
+
+    # run what is missing (resuming killed runs), two at a time, then report
+    python recipes/compare.py --run --jobs 2 --tasks PushBall --reward-types dense sparse \
+        --methods airl sac --seeds 0 1 2
+    # only collect finished runs under runs/ and rewrite docs/results.{md,json} and the plots
+    python recipes/compare.py --tasks PushBall --reward-types dense sparse --methods airl sac
+
+Methods: ``airl`` (the recipe's defaults), ``airl-noig`` (expl_scale 0: no information gain),
+``airl-notactile`` (state only), ``sac`` (TorchRL's SAC). Success is the object in the goal
+region at the episode's end; curves are smoothed over a sliding window of 10 episodes as in the
+paper; ``episodes_to_80`` is the number of episodes until the 10-episode success rate first
+reaches 80 % (null where it never does).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import git_commit, sliding_mean  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+WINDOW = 10  # paper: sliding window of 10 episodes
+SUCCESS_LEVEL = 0.8
+
+# method -> (recipe, hydra overrides, run-folder tag)
+METHODS = {
+    "airl": ("airl", [], ""),
+    "airl-noig": ("airl", ["planner.expl_scale=0"], "-noig"),
+    "airl-notactile": ("airl", ["env.tactile_features=[]"], "-notactile"),
+    "sac": ("sac", [], ""),
+}
+# Task-specific overrides: the screwing task reads shear, so it adds the flow entropies.
+TASK_OVERRIDES = {
+    "ScrewNut": ["env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y]"],
+}
+
+
+def run_dir(runs: Path, method: str, task: str, reward_type: str, seed: int) -> Path:
+    recipe, _, tag = METHODS[method]
+    return runs / recipe / f"{task}-{reward_type}{tag}" / f"seed{seed}"
+
+
+def command(method, task, reward_type, seed, episodes, runs: Path, extra) -> list[str]:
+    recipe, overrides, _ = METHODS[method]
+    out = run_dir(runs, method, task, reward_type, seed)
+    return [
+        sys.executable,
+        str(ROOT / "recipes" / recipe / "train.py"),
+        f"env.name={task}",
+        f"env.kwargs.reward_type={reward_type}",
+        f"seed={seed}",
+        f"collector.episodes={episodes}",
+        f"logger.run_dir={out}",
+        "resume=true",
+        *overrides,
+        *TASK_OVERRIDES.get(task, []),
+        *extra,
+    ]
+
+
+def read_run(path: Path) -> dict | None:
+    csv_path = path / "episodes.csv"
+    if not csv_path.exists():
+        return None
+    with csv_path.open() as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return None
+    success = np.array([float(r["success"]) for r in rows])
+    returns = np.array([float(r["return"]) for r in rows])
+    rate = sliding_mean(success, WINDOW)
+    reached = [i + 1 for i in range(WINDOW - 1, len(rate)) if rate[i] >= SUCCESS_LEVEL]
+    summary = (
+        json.loads((path / "summary.json").read_text()) if (path / "summary.json").exists() else {}
+    )
+    config = (
+        yaml.safe_load((path / "config.yaml").read_text())
+        if (path / "config.yaml").exists()
+        else {}
+    )
+    return {
+        "returns": returns,
+        "success": success,
+        "episodes_to_80": reached[0] if reached else None,
+        "final_success": float(success[-WINDOW:].mean()),
+        "episodes": len(rows),
+        "wall_s": float(rows[-1]["wall_s"]),
+        "finished": bool(summary),
+        "commit": summary.get("commit"),
+        "config": config,
+    }
+
+
+def plot(task: str, reward_type: str, curves: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    for method, runs in curves.items():
+        length = min(len(r["returns"]) for r in runs)
+        for ax, key in ((ax1, "returns"), (ax2, "success")):
+            smooth = np.stack([sliding_mean(r[key][:length], WINDOW) for r in runs])
+            x = np.arange(1, length + 1)
+            mean, std = smooth.mean(0), smooth.std(0)
+            ax.plot(x, mean, label=f"{method} ({len(runs)} seeds)")
+            ax.fill_between(x, mean - std, mean + std, alpha=0.2)
+    ax1.set_ylabel(f"episode return ({WINDOW}-episode mean)")
+    ax2.set_ylabel(f"success rate ({WINDOW}-episode window)")
+    ax2.set_ylim(-0.05, 1.05)
+    for ax in (ax1, ax2):
+        ax.set_xlabel("episode")
+        ax.set_xscale("log")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.suptitle(f"{task}, {reward_type} reward: mean and std over seeds")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", nargs="+", default=["PushBall"])
+    parser.add_argument("--reward-types", nargs="+", default=["dense", "sparse"])
+    parser.add_argument("--methods", nargs="+", default=["airl", "sac"], choices=list(METHODS))
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--episodes-airl", type=int, default=100)
+    parser.add_argument("--episodes-sac", type=int, default=1000)
+    parser.add_argument("--run", action="store_true", help="run (or resume) the missing runs first")
+    parser.add_argument("--jobs", type=int, default=2, help="runs side by side, one thread each")
+    parser.add_argument("--runs", type=Path, default=ROOT / "runs")
+    parser.add_argument("--docs", type=Path, default=ROOT / "docs")
+    parser.add_argument("--extra", nargs="*", default=[], help="hydra overrides for every run")
+    args = parser.parse_args()
+
+    grid = [
+        (m, t, r, s)
+        for t in args.tasks
+        for r in args.reward_types
+        for m in args.methods
+        for s in args.seeds
+    ]
+    commands = {}
+    for m, t, r, s in grid:
+        episodes = args.episodes_sac if METHODS[m][0] == "sac" else args.episodes_airl
+        commands[(m, t, r, s)] = command(m, t, r, s, episodes, args.runs, args.extra)
+    if args.run:
+        env = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+        def launch(key):
+            info = read_run(run_dir(args.runs, *key))
+            if info is not None and info["finished"]:
+                return
+            log = run_dir(args.runs, *key).parent / f"{run_dir(args.runs, *key).name}.log"
+            log.parent.mkdir(parents=True, exist_ok=True)
+            with log.open("a") as f:
+                subprocess.run(
+                    commands[key], env=env, stdout=f, stderr=subprocess.STDOUT, check=False
+                )
+
+        with ThreadPoolExecutor(args.jobs) as pool:
+            list(pool.map(launch, grid))
+
+    results: dict = {}
+    (args.docs / "img").mkdir(parents=True, exist_ok=True)
+    lines = [
+        "# Results",
+        "",
+        f"Generated by `recipes/compare.py` at commit {git_commit()} on "
+        f"{platform.machine()} ({os.cpu_count()} cores), one torch thread per run.",
+        "Success: the object in the goal region at the episode's end. `episodes to 80%`: episodes",
+        f"until the {WINDOW}-episode success rate first reaches 80% (- where it never does).",
+        "",
+    ]
+    for t in args.tasks:
+        for r in args.reward_types:
+            curves = {}
+            lines += [f"## {t}, {r} reward", ""]
+            lines += [
+                "| method | seeds | episodes | episodes to 80% (per seed) | final success "
+                "| wall time (min) |"
+            ]
+            lines += ["|---|---|---|---|---|---|"]
+            for m in args.methods:
+                runs = [(s, read_run(run_dir(args.runs, m, t, r, s))) for s in args.seeds]
+                runs = [(s, info) for s, info in runs if info is not None]
+                if not runs:
+                    continue
+                infos = [info for _, info in runs]
+                curves[m] = infos
+                results.setdefault(t, {}).setdefault(r, {})[m] = {
+                    "seeds": [s for s, _ in runs],
+                    "episodes_to_80": [i["episodes_to_80"] for i in infos],
+                    "final_success": [i["final_success"] for i in infos],
+                    "episodes": [i["episodes"] for i in infos],
+                    "wall_s": [i["wall_s"] for i in infos],
+                    "finished": [i["finished"] for i in infos],
+                    "commit": [i["commit"] for i in infos],
+                    "config": infos[0]["config"],
+                    "command": " ".join(
+                        Path(c).name if c == sys.executable else str(c)
+                        for c in commands[(m, t, r, runs[0][0])]
+                    ),
+                }
+                e80 = ", ".join(
+                    "-" if i["episodes_to_80"] is None else str(i["episodes_to_80"]) for i in infos
+                )
+                final = np.mean([i["final_success"] for i in infos])
+                wall = np.mean([i["wall_s"] for i in infos]) / 60
+                episodes = "/".join(str(i["episodes"]) for i in infos)
+                lines.append(
+                    f"| {m} | {len(infos)} | {episodes} | {e80} | {final:.2f} | {wall:.1f} |"
+                )
+            if curves:
+                name = f"results_{t}_{r}.png"
+                plot(t, r, curves, args.docs / "img" / name)
+                lines += ["", f"![{t} {r}](img/{name})", ""]
+                for m in curves:
+                    lines += [f"- `{m}`: `{results[t][r][m]['command']}`"]
+                lines.append("")
+    (args.docs / "results.json").write_text(json.dumps({"results": results}, indent=2))
+    (args.docs / "results.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {args.docs / 'results.md'} and {args.docs / 'results.json'}")
+
+
+if __name__ == "__main__":
+    main()
