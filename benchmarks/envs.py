@@ -20,6 +20,7 @@ import time
 
 import gymnasium as gym
 import numpy as np
+
 import tactile_airl_envs  # noqa: F401
 from tactile_airl_envs.push import BALL_RADIUS
 from tactile_airl_envs.scripted import ScriptedPusher

@@ -14,6 +14,7 @@ from pathlib import Path
 import cv2
 import gymnasium as gym
 import numpy as np
+
 import tactile_airl_envs  # noqa: F401
 from tactile_airl_envs.push import BALL_RADIUS, BOX_SIDE
 from tactile_airl_envs.screw import DESCENT_PER_STEP_MM, ROTATION_SCALE_RAD

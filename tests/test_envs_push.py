@@ -12,8 +12,9 @@ import gymnasium as gym
 import numpy as np
 import pybullet as p
 import pytest
-import tactile_airl_envs  # noqa: F401  (registers the ids)
 from gymnasium.utils.env_checker import check_env
+
+import tactile_airl_envs  # noqa: F401  (registers the ids)
 from tactile_airl_envs.push import BALL_RADIUS, BOX_SIDE
 from tactile_airl_envs.scripted import ScriptedPusher
 

@@ -7,10 +7,10 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-import tactile_airl_envs  # noqa: F401  (registers the ids)
 from gymnasium.utils.env_checker import check_env
-from tactile_airl_envs.screw import DESCENT_PER_STEP_MM, ROTATION_SCALE_RAD
 
+import tactile_airl_envs  # noqa: F401  (registers the ids)
+from tactile_airl_envs.screw import DESCENT_PER_STEP_MM, ROTATION_SCALE_RAD
 from torchrl_airl.tactile import track_markers
 
 ENV_ID = "TactileAIRL/ScrewNut-v0"
