@@ -654,7 +654,7 @@ class RealScrewEnv(gym.Env):
     ``h``: entropy (nats) of the markers' flow along ``descent_axis`` ("y": image rows, as in
     ScrewNut).
 
-    - ``reward_shear = -shear_weight * h``
+    - ``reward_shear = -shear_weight * h`` (``reward_type="dense"``; 0 for "sparse")
     - ``reward_seated = goal_reward * state.success``
     - ``reward = reward_shear + reward_seated``
 
@@ -677,6 +677,7 @@ class RealScrewEnv(gym.Env):
     |--------------------|-------------------|------------------|------------------------------|
     | robot              | RobotInterface    |                  | the robot                    |
     | source             | GelSightSource    |                  | with a no-contact reference  |
+    | reward_type        | str               | "dense"          | "dense" or "sparse"          |
     | image_size         | int or (H, W)     | 64               | observation images, pixels   |
     | descent_axis       | "x" or "y"        | "y"              | image axis along the bolt    |
     | rotation_scale_rad | float             | 0.6              | increment at action 1.0, rad |
@@ -697,6 +698,7 @@ class RealScrewEnv(gym.Env):
         robot: RobotInterface,
         source: GelSightSource,
         *,
+        reward_type: str = "dense",
         image_size=64,
         descent_axis: str = "y",
         rotation_scale_rad: float = ROTATION_SCALE_RAD,
@@ -715,6 +717,8 @@ class RealScrewEnv(gym.Env):
             raise TypeError(f"robot does not implement RobotInterface: missing {missing}")
         if not isinstance(source, GelSightSource):
             raise TypeError(f"source must be a GelSightSource, got {type(source).__name__}")
+        if reward_type not in ("dense", "sparse"):
+            raise ValueError(f"reward_type must be 'dense' or 'sparse', got {reward_type!r}")
         if descent_axis not in ("x", "y"):
             raise ValueError(f"descent_axis must be 'x' or 'y', got {descent_axis!r}")
         if not rotation_scale_rad > 0:
@@ -726,6 +730,7 @@ class RealScrewEnv(gym.Env):
                 f"max_episode_steps must be an int >= 1 or None, got {max_episode_steps}"
             )
         self.robot, self.source = robot, source
+        self.reward_type = reward_type
         self.image_size = _parse_size(image_size, "image_size")
         self.descent_axis = descent_axis
         self._axis = 0 if descent_axis == "x" else 1
@@ -857,7 +862,7 @@ class RealScrewEnv(gym.Env):
         h = float(flow_entropy(flow)[self._axis])
         along = np.abs(flow[:, self._axis]) if len(flow) else np.zeros(1)
         shear_mm = float(np.percentile(along, SHEAR_PERCENTILE)) * self._mm_per_px
-        r_shear = -self.shear_weight * h
+        r_shear = -self.shear_weight * h if self.reward_type == "dense" else 0.0
         r_seated = self.goal_reward * float(state.success)
         terminated, truncated, stop_reason = bool(state.seated), False, None
         if shear_mm > self.limits.max_shear_mm:
