@@ -443,3 +443,18 @@ def test_short_airl_episode_on_the_hardware_path():
     assert torch.isfinite(episode["next", "reward"]).all()
     assert torch.isfinite(episode["feef_info_gain"]).all()
     env.close()
+
+
+@needs_recording
+def test_sparse_reward_keeps_only_the_seated_term():
+    env = make_env(reward_type="sparse")
+    env.reset(seed=0)
+    for _ in range(70):  # into the recording's contact: the dense term would be about -2
+        _, reward, terminated, truncated, info = env.step(np.array([0.5], np.float32))
+        assert reward == info["reward_seated"] and info["reward_shear"] == 0.0
+        if terminated or truncated:
+            break
+    assert info["h_descent"] > 1.0
+    with pytest.raises(ValueError, match="reward_type"):
+        make_env(reward_type="shaped")
+    env.close()
