@@ -109,6 +109,9 @@ def _gaussian_information_gain(mean: Tensor, var: Tensor) -> Tensor:
     # Matrix determinant lemma: logdet Sigma = sum log v_bar + logdet(I_E + U^T diag(1/v_bar) U),
     # an E x E determinant, cheap however large D is. The 2*pi*e constants cancel.
     members = mean.shape[0]
+    if mean.dtype in (torch.float16, torch.bfloat16):
+        # CPU Cholesky has no half-precision kernel, and nats need more than 3 digits anyway.
+        mean, var = mean.float(), var.float()
     v_bar = var.mean(0)  # [..., D]
     u = (mean - mean.mean(0, keepdim=True)).movedim(0, -1) / math.sqrt(members)  # [..., D, E]
     w = u / v_bar.sqrt().unsqueeze(-1)
