@@ -115,9 +115,17 @@ def _gaussian_information_gain(mean: Tensor, var: Tensor) -> Tensor:
     v_bar = var.mean(0)  # [..., D]
     u = (mean - mean.mean(0, keepdim=True)).movedim(0, -1) / math.sqrt(members)  # [..., D, E]
     w = u / v_bar.sqrt().unsqueeze(-1)
-    gram = w.transpose(-1, -2) @ w  # [..., E, E]
+    # In float64: members that disagree by many standard deviations give a Gram matrix of 1e8 or
+    # more, whose float32 Cholesky fails although I + W^T W is positive definite (seen in a run).
+    w64 = w.double()
+    gram = w64.transpose(-1, -2) @ w64  # [..., E, E]
     gram.diagonal(dim1=-2, dim2=-1).add_(1.0)
-    logdet_small = 2.0 * torch.linalg.cholesky(gram).diagonal(dim1=-2, dim2=-1).log().sum(-1)
+    factor, info = torch.linalg.cholesky_ex(gram)
+    logdet_small = 2.0 * factor.diagonal(dim1=-2, dim2=-1).log().sum(-1)
+    failed = info != 0
+    if failed.any():
+        logdet_small[failed] = torch.linalg.slogdet(gram[failed]).logabsdet
+    logdet_small = logdet_small.to(v_bar.dtype)
     logdet_mixture = torch.log(v_bar).sum(-1) + logdet_small
     mean_member_logdet = torch.log(var).sum(-1).mean(0)
     return 0.5 * (logdet_mixture - mean_member_logdet)
