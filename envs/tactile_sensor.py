@@ -16,6 +16,8 @@ task), columns along the pad's y axis, as seen by a camera behind the gel lookin
 
 from __future__ import annotations
 
+import os
+
 import cv2
 import numpy as np
 import pybullet as p
@@ -110,6 +112,11 @@ def marker_image(height: int, width: int, points: np.ndarray | None = None) -> n
     return 1.0 - MARKER_DARKNESS * img
 
 
+def apply_markers(rgb: np.ndarray, markers: np.ndarray) -> np.ndarray:
+    """Darken an RGB image (float or uint8, HxWx3) by a marker image; returns uint8."""
+    return np.clip(rgb * markers[..., None], 0, 255).astype(np.uint8)
+
+
 def marker_grid(height: int, width: int) -> np.ndarray:
     """Marker centres (x = column, y = row) in pixels, half a spacing from the edges."""
     sx, sy = width / MARKERS_PER_SIDE, height / MARKERS_PER_SIDE
@@ -141,11 +148,15 @@ class GelSightShader:
         # slope towards each light: a surface tilted towards a light reflects more of it
         shade = -(gx[..., None] * LIGHT_DIRECTIONS[:, 0] + gy[..., None] * LIGHT_DIRECTIONS[:, 1])
         rgb = BACKGROUND_RGB + LIGHT_GAIN * shade @ LIGHT_COLOURS
-        rgb = rgb * markers[..., None]
-        return np.clip(rgb, 0, 255).astype(np.uint8)
+        return apply_markers(rgb, markers)
 
     def __call__(self, depth_mm: np.ndarray, shear_n) -> np.ndarray:
         """``shear_n``: lateral force of the object on the gel, (along columns, along rows) in N."""
+        return self._compose(depth_mm, self.markers_for(depth_mm, shear_n))
+
+    def markers_for(self, depth_mm: np.ndarray, shear_n) -> np.ndarray:
+        """The marker image (see :func:`marker_image`) dragged by ``shear_n`` inside the contact
+        (``depth_mm > 0``); also used by the TACTO backend, whose images have no markers."""
         shift = np.asarray(shear_n, dtype=np.float64) * self.px_per_n
         norm = float(np.hypot(*shift))
         if norm > self.max_shift_px:
@@ -158,12 +169,10 @@ class GelSightShader:
             weight /= max(float(weight.max()), 1e-6)
             map_x = self._cols - np.float32(shift[0]) * weight
             map_y = self._rows - np.float32(shift[1]) * weight
-            markers = cv2.remap(
+            return cv2.remap(
                 self.markers, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
             )
-        else:
-            markers = self.markers
-        return self._compose(depth_mm, markers)
+        return self.markers
 
 
 class PybulletTactileSensor:
@@ -281,13 +290,202 @@ class PybulletTactileSensor:
         self.client = None
 
 
+TACTO_INSTALL_HINT = (
+    "tactile_backend='tacto' needs the optional TACTO install (docs/envs.md, 'TACTO backend'): "
+    "apt-get install libosmesa6; pip install -e '.[tacto]'; "
+    "pip install --no-deps tacto==0.0.3 urdfpy==0.0.22 pyrender==0.1.45 (or `make tacto`)"
+)
+# The touched objects as TACTO loads them: URDFs (xml version 1.0, read by urdfpy) per shape kind.
+TACTO_URDFS = {"sphere": "tacto_ball.urdf", "box": "tacto_box.urdf"}
+TACTO_CONFIG = "tacto_pad.yml"
+
+
+def import_tacto():
+    """Import TACTO 0.0.3 with what it needs on a current stack; returns the module.
+
+    Only this backend does this, and only when it is asked for: ``PYOPENGL_PLATFORM`` is set to
+    ``osmesa`` (CPU rendering, Debian's ``libosmesa6``) unless the user has set it (``egl`` for a
+    GPU), before OpenGL is first imported; and ``numpy.float``, removed in NumPy 2 but still used
+    by TACTO and urdfpy, is restored as ``float`` where it is missing.
+    """
+    import importlib.util
+    import sys
+    import warnings
+
+    if importlib.util.find_spec("tacto") is None:  # before touching anything
+        raise ImportError(f"{TACTO_INSTALL_HINT} (tacto is not installed)")
+    if "PYOPENGL_PLATFORM" not in os.environ:
+        if "OpenGL" in sys.modules:
+            warnings.warn(
+                "OpenGL was imported before the TACTO backend could set PYOPENGL_PLATFORM; "
+                "set PYOPENGL_PLATFORM=osmesa (or egl) before importing OpenGL if rendering fails",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+        else:
+            os.environ["PYOPENGL_PLATFORM"] = "osmesa"
+    if "float" not in np.__dict__:
+        # numpy 2 removed the alias; TACTO 0.0.3 and urdfpy 0.0.22 still use it
+        np.float = float  # noqa: NPY001
+    try:
+        import tacto
+    except ImportError as err:
+        raise ImportError(f"{TACTO_INSTALL_HINT} ({type(err).__name__}: {err})") from err
+    return tacto
+
+
+class _Body:
+    """What ``tacto.Sensor.add_body`` reads of a body (pybulletX.Body's attributes)."""
+
+    def __init__(self, urdf_path: str, body_id: int):
+        self.urdf_path, self.id, self.global_scaling = urdf_path, body_id, 1.0
+
+
+def _tacto_sensor_class(tacto):
+    class EnvFedSensor(tacto.Sensor):
+        """``tacto.Sensor`` whose contacts are given by the env (``touching``: TACTO object
+        name -> normal force), which has already asked the physics client whether the pad is
+        touched: the sensor's own client only mirrors poses and never steps, so it has no
+        contact points of its own."""
+
+        touching: dict = {}
+
+        def get_force(self, cam_name):
+            self.normal_forces[cam_name] = dict(self.touching)
+            return self.normal_forces[cam_name]
+
+    return EnvFedSensor
+
+
+class TactoSensor:
+    """The gel pad rendered by TACTO 0.0.3 (pyrender, OpenGL through OSMesa or EGL).
+
+    Same contract as :class:`PybulletTactileSensor`: ``render(poses_in_pad, shear_n)`` returns
+    ``(tactile_depth, tactile_rgb)``, indentation in mm (float32, ``image_size``, clipped to the
+    3 mm gel) and an RGB image (uint8). A ``tacto.Sensor`` is set up from
+    ``envs/assets/tacto_pad.yml`` (a flat 22 x 22 mm gel in the pad surface frame, a camera 0.1 m
+    behind it, three coloured lights, no noise, no force shift) with its own PyBullet DIRECT client
+    that holds the pad (the camera body, at the origin) and the objects loaded from their URDFs
+    (``envs/assets/tacto_*.urdf``); each read places the objects at their poses in the pad
+    frame there, and TACTO renders them. TACTO's depth (gel depth minus rendered depth, m) becomes
+    the indentation in mm; both images are rendered square and resized to ``image_size``. TACTO
+    draws no marker dots, so the RGB image is multiplied by the same marker grid, dragged by the
+    same shear, as the pybullet backend's (:meth:`GelSightShader.markers_for`).
+
+    :meth:`close` deletes the OpenGL context and disconnects the client.
+    """
+
+    backend = "tacto"
+
+    def __init__(self, image_size, shapes: dict, gel_thickness_m: float = GEL_THICKNESS_M):
+        from .robot import asset_path
+
+        tacto = import_tacto()
+        self.height, self.width = image_size
+        self.gel_thickness_m = gel_thickness_m
+        size = max(self.height, self.width)  # the pad is square: render square, then resize
+        self.client = p.connect(p.DIRECT)
+        self._sensor = None
+        try:
+            self._bodies = {}
+            camera = p.createMultiBody(0, -1, -1, physicsClientId=self.client)
+            for name, (kind, *dims) in sorted(shapes.items()):
+                if kind not in TACTO_URDFS:
+                    raise ValueError(
+                        f"the tacto backend has no URDF for shape {kind!r}; known: "
+                        f"{sorted(TACTO_URDFS)}"
+                    )
+                urdf = asset_path(TACTO_URDFS[kind])
+                _check_urdf_dims(urdf, kind, dims)
+                self._bodies[name] = (
+                    p.loadURDF(
+                        urdf, *map(list, _PARKED), useFixedBase=True, physicsClientId=self.client
+                    ),
+                    urdf,
+                )
+            try:
+                self._sensor = _tacto_sensor_class(tacto)(
+                    width=size,
+                    height=size,
+                    config_path=asset_path(TACTO_CONFIG),
+                    visualize_gui=False,
+                    show_depth=False,
+                    cid=self.client,
+                )
+            except Exception as err:  # OpenGL / OSMesa missing or unusable
+                raise RuntimeError(
+                    f"TACTO could not create its renderer (PYOPENGL_PLATFORM="
+                    f"{os.environ.get('PYOPENGL_PLATFORM')}): "
+                    f"{type(err).__name__}: {err}. {TACTO_INSTALL_HINT}"
+                ) from err
+            self._sensor.add_camera(camera, [-1])
+            for body, urdf in self._bodies.values():
+                self._sensor.add_body(_Body(urdf, body))
+        except Exception:
+            self.close()
+            raise
+        self.shader = GelSightShader(self.height, self.width)
+        self._zero_depth = np.zeros((self.height, self.width), np.float32)
+        background = self._resize(self._sensor.renderer._background_sim[0])
+        self._idle_rgb = apply_markers(background, self.shader.markers)
+
+    def _resize(self, img: np.ndarray) -> np.ndarray:
+        if img.shape[:2] == (self.height, self.width):
+            return img
+        return cv2.resize(img, (self.width, self.height), interpolation=cv2.INTER_AREA)
+
+    def idle(self):
+        """Images of an untouched gel: TACTO's background with the marker grid at rest."""
+        return self._zero_depth.copy(), self._idle_rgb.copy()
+
+    def render(self, poses_in_pad: dict, shear_n=(0.0, 0.0)):
+        """As :meth:`PybulletTactileSensor.render`: objects at ``poses_in_pad`` (name ->
+        (position, xyzw quaternion) in the pad surface frame) touch the gel."""
+        touching = {}
+        for name, (body, _) in self._bodies.items():
+            pos, quat = poses_in_pad.get(name, _PARKED)
+            p.resetBasePositionAndOrientation(
+                body, list(pos), list(quat), physicsClientId=self.client
+            )
+            if name in poses_in_pad:
+                touching[f"{body}_-1"] = 0.0  # the value is unused: TACTO's force shift is off
+        if not touching:
+            return self.idle()
+        self._sensor.touching = touching
+        colors, depths = self._sensor.render()
+        # tacto.Sensor.render returns the gel's depth minus the rendered depth: how far the
+        # object reaches past the gel surface towards the camera, in metres.
+        depth_mm = np.clip(depths[0], 0.0, self.gel_thickness_m) * 1e3
+        depth_mm = self._resize(depth_mm.astype(np.float32))
+        markers = self.shader.markers_for(depth_mm, shear_n)
+        return depth_mm, apply_markers(self._resize(colors[0]), markers)
+
+    def close(self) -> None:
+        if self._sensor is not None:
+            self._sensor.renderer.r.delete()  # the OpenGL context and its buffers
+            self._sensor = None
+        if self.client is not None:
+            if p.getConnectionInfo(self.client)["isConnected"]:
+                p.disconnect(self.client)
+            self.client = None
+
+
+def _check_urdf_dims(urdf: str, kind: str, dims) -> None:
+    """The URDF's visual geometry must be the shape the physics client simulates."""
+    import xml.etree.ElementTree as ET
+
+    geom = ET.parse(urdf).find("link/visual/geometry")
+    if kind == "sphere":
+        got = [float(geom.find("sphere").get("radius"))]
+    else:
+        got = [float(v) / 2 for v in geom.find("box").get("size").split()]
+    if not np.allclose(got, dims, rtol=0, atol=1e-9):
+        raise ValueError(f"{urdf} has {kind} dimensions {got}, the env simulates {list(dims)}")
+
+
 def make_tactile_sensor(backend: str, image_size, shapes: dict):
     if backend == "pybullet":
         return PybulletTactileSensor(image_size, shapes)
     if backend == "tacto":
-        # Not written yet: TACTO renders with pyrender against the physics client's own bodies
-        # and needs object URDFs; it could not be installed or checked on the development machine.
-        raise NotImplementedError(
-            "tactile_backend='tacto' is not implemented in v0 (docs/envs.md); use 'pybullet'"
-        )
+        return TactoSensor(image_size, shapes)
     raise ValueError(f"tactile_backend must be 'pybullet' or 'tacto', got {backend!r}")

@@ -236,9 +236,9 @@ def test_make_close_does_not_leak():
     assert _rss_mb() - rss0 < 30.0
 
 
-@pytest.mark.skipif(importlib.util.find_spec("tacto") is None, reason="tacto not installed")
-def test_tacto_backend():
-    env = gym.make("TactileAIRL/PushBall-v0", tactile_backend="tacto")
-    steps = run_scripted(env, seed=0)
-    assert any(obs["tactile_depth"].max() > 0 for obs, _, _ in steps)
-    env.close()
+@pytest.mark.skipif(importlib.util.find_spec("tacto") is not None, reason="tacto is installed")
+def test_tacto_backend_missing_says_how_to_install():
+    # The backend itself is tested in tests/test_envs_tacto.py (skipped without TACTO).
+    with pytest.raises(ImportError, match="libosmesa6"):
+        gym.make("TactileAIRL/PushBall-v0", tactile_backend="tacto")
+    assert "float" not in np.__dict__  # no numpy shim when TACTO is not used
