@@ -9,6 +9,8 @@
 - ``reset_ms``: one reset (the world is rebuilt every episode).
 - ``tactile_ms``: render time of one in-contact tactile frame (depth + RGB) per available
   backend, measured on the same ball contact in the same run; ``null`` where not installed.
+- ``steps_per_s_tacto``: as ``steps_per_s`` with ``tactile_backend="tacto"`` (a quarter of the
+  steps); ``null`` where TACTO is not installed (docs/envs.md, "TACTO backend").
 """
 
 from __future__ import annotations
@@ -77,9 +79,16 @@ def main():
     rng = np.random.default_rng(0)
     sps_random, _, _ = run_steps(env, args.steps // 2, lambda _: rng.uniform(-1, 1, 3))
     env.close()
+    have_tacto = importlib.util.find_spec("tacto") is not None
+    sps_tacto = None
+    if have_tacto:
+        env = gym.make("TactileAIRL/PushBall-v0", image_size=64, tactile_backend="tacto")
+        run_steps(env, 50, pusher)  # warm-up
+        sps_tacto = run_steps(env, max(args.steps // 4, 1), pusher)[0]
+        env.close()
     backends = {
         "pybullet": tactile_ms("pybullet"),
-        "tacto": tactile_ms("tacto") if importlib.util.find_spec("tacto") else None,
+        "tacto": tactile_ms("tacto") if have_tacto else None,
     }
     print(
         json.dumps(
@@ -91,6 +100,7 @@ def main():
                 "target_steps_per_s": TARGET_STEPS_PER_S,
                 "contact_fraction": round(contact, 3),
                 "reset_ms": round(reset_ms, 2),
+                "steps_per_s_tacto": None if sps_tacto is None else round(sps_tacto, 1),
                 "tactile_ms": {
                     k: (None if v is None else round(v, 3)) for k, v in backends.items()
                 },

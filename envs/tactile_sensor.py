@@ -341,6 +341,53 @@ class _Body:
         self.urdf_path, self.id, self.global_scaling = urdf_path, body_id, 1.0
 
 
+def _context_key(ctx):
+    """A hashable, stable id of an OpenGL context: OSMesa and EGL hand out a new ctypes pointer
+    object for the same context at every call, and ctypes pointers hash by object identity."""
+    import ctypes
+
+    if isinstance(ctx, ctypes._Pointer | ctypes.c_void_p):
+        return ctypes.cast(ctx, ctypes.c_void_p).value
+    return ctx
+
+
+def _stable_program_cache(renderer) -> None:
+    """Stop pyrender 0.1.45 from compiling two shader programs at every render.
+
+    ``ShaderProgramCache.get_program`` keys its programs by ``OpenGL.contextdata.getContext()``,
+    which under OSMesa is a fresh pointer object each call: every render missed the cache, compiled
+    its programs again and kept them (measured: 6 MB of memory and ~4 ms per TACTO frame, 3.6 GB
+    after 600 frames). This wraps the cache of this one renderer so that a program is looked up by
+    the context's address; nothing outside the TACTO backend's own renderer is changed.
+    """
+    import OpenGL.contextdata
+
+    cache = renderer._program_cache
+    base = type(cache)
+    found: dict = {}
+
+    class StableKeyProgramCache(base):
+        def get_program(self, vertex_shader, fragment_shader, geometry_shader=None, defines=None):
+            key = (
+                _context_key(OpenGL.contextdata.getContext()),
+                vertex_shader,
+                fragment_shader,
+                geometry_shader,
+                tuple(sorted((defines or {}).items())),
+            )
+            if key not in found:
+                found[key] = base.get_program(
+                    self, vertex_shader, fragment_shader, geometry_shader, defines
+                )
+            return found[key]
+
+        def clear(self):
+            base.clear(self)
+            found.clear()
+
+    cache.__class__ = StableKeyProgramCache
+
+
 def _tacto_sensor_class(tacto):
     class EnvFedSensor(tacto.Sensor):
         """``tacto.Sensor`` whose contacts are given by the env (``touching``: TACTO object
@@ -418,6 +465,7 @@ class TactoSensor:
                     f"{os.environ.get('PYOPENGL_PLATFORM')}): "
                     f"{type(err).__name__}: {err}. {TACTO_INSTALL_HINT}"
                 ) from err
+            _stable_program_cache(self._sensor.renderer.r._renderer)
             self._sensor.add_camera(camera, [-1])
             for body, urdf in self._bodies.values():
                 self._sensor.add_body(_Body(urdf, body))

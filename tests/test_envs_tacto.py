@@ -199,6 +199,22 @@ def _rss_mb() -> float:
     return float("nan")
 
 
+def test_many_frames_do_not_grow_memory():
+    """pyrender 0.1.45 under OSMesa compiled and kept two shader programs per frame (6 MB each
+    time): the backend's renderer must reuse them."""
+    tc = TactoSensor((64, 64), BALL)
+    poses = {"object": ((0.029, 0.005, 0.003), (0.0, 0.0, 0.0, 1.0))}
+    for _ in range(5):
+        tc.render(poses)
+    cache = tc._sensor.renderer.r._renderer._program_cache
+    n_programs, rss0 = len(cache._program_cache), _rss_mb()
+    for _ in range(200):
+        tc.render(poses)
+    assert len(cache._program_cache) == n_programs
+    assert _rss_mb() - rss0 < 20.0
+    tc.close()
+
+
 def test_make_close_does_not_leak():
     def cycle():
         env = gym.make("TactileAIRL/PushBall-v0", tactile_backend="tacto")
