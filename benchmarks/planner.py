@@ -28,6 +28,7 @@ from torchrl.data import Bounded
 from torchrl.modules import CEMPlanner
 
 from torchrl_airl.feef import FEEF
+from torchrl_airl.imagination import PRECISIONS
 from torchrl_airl.planners import FEEFPlanner
 from torchrl_airl.world_model import EnsembleModelEnv, ProbabilisticEnsemble, RewardModel
 
@@ -50,13 +51,13 @@ def _time(fn, device: torch.device, repeats: int, warmup: int = 1) -> list[float
     return times
 
 
-def matmul_peak(device: torch.device, repeats: int) -> tuple[float, int]:
-    """Best fp32 ``torch.matmul`` FLOP/s over a few square sizes, and the size that gave it."""
+def matmul_peak(device: torch.device, repeats: int, dtype=torch.float32) -> tuple[float, int]:
+    """Best ``torch.matmul`` FLOP/s of ``dtype`` over a few square sizes, and that size."""
     best, best_n = 0.0, 0
     sizes = (512, 1024, 2048) if device.type == "cpu" else (4096, 8192)
     for n in sizes:
-        a = torch.randn(n, n, device=device)
-        b = torch.randn(n, n, device=device)
+        a = torch.randn(n, n, device=device, dtype=dtype)
+        b = torch.randn(n, n, device=device, dtype=dtype)
         dt = min(_time(lambda a=a, b=b: torch.matmul(a, b), device, repeats))
         flops = 2 * n**3 / dt
         if flops > best:
@@ -82,6 +83,7 @@ def main() -> None:
     parser.add_argument("--activation", default="relu")
     parser.add_argument("--estimator", default="gaussian")
     parser.add_argument("--skip-stock", action="store_true")
+    parser.add_argument("--precision", default="auto", choices=PRECISIONS)
     args = parser.parse_args()
 
     device = torch.device(args.device)
@@ -103,39 +105,62 @@ def main() -> None:
     spec = Bounded(-1.0, 1.0, shape=(args.action_dim,), device=device)
     feef = FEEF(reward_scale=1.0, expl_scale=0.01, estimator=args.estimator)
     env = EnsembleModelEnv(ensemble, reward, action_spec=spec, feef=feef)
-    planner = FEEFPlanner(
-        env,
-        planning_horizon=args.horizon,
-        optim_steps=args.iterations,
-        num_candidates=args.candidates,
-        top_k=args.elites,
-        seed=0,
-    )
-    td = TensorDict({"observation": torch.randn(args.obs_dim, device=device)}, [], device=device)
 
+    def make_planner(precision: str) -> FEEFPlanner:
+        return FEEFPlanner(
+            env,
+            planning_horizon=args.horizon,
+            optim_steps=args.iterations,
+            num_candidates=args.candidates,
+            top_k=args.elites,
+            seed=0,
+            precision=precision,
+        )
+
+    planner, planner_fp32 = make_planner(args.precision), make_planner("fp32")
+    stock = CEMPlanner(env, args.horizon, args.iterations, args.candidates, args.elites)
+    td = TensorDict({"observation": torch.randn(args.obs_dim, device=device)}, [], device=device)
+    start_td = env.reset(td.clone())
+    contenders = {"ours": lambda: planner(td.clone()), "fp32": lambda: planner_fp32(td.clone())}
+    if not args.skip_stock:
+        contenders["stock"] = lambda: stock(start_td.clone())
+    # Interleaved rounds: the 2-core machine is shared, so a slow spell hits every contender
+    # instead of one; each number is the median over rounds.
+    times: dict[str, list[float]] = {name: [] for name in contenders}
     with torch.no_grad():
-        times = _time(lambda: planner(td.clone()), device, args.repeats)
-    latency = statistics.median(times)
+        for fn in contenders.values():
+            fn()  # warm-up: allocations, oneDNN kernel selection
+        for round_ in range(args.repeats):
+            for name, fn in contenders.items():
+                if name == "stock" and round_ >= args.stock_repeats:
+                    continue
+                times[name] += _time(fn, device, 1, warmup=0)
+    latency = statistics.median(times["ours"])
+    latency_fp32 = statistics.median(times["fp32"])
     flops = args.iterations * env.imagine_flops(args.candidates, args.horizon)
-    peak, peak_n = matmul_peak(device, args.repeats)
+    peaks = {
+        "fp32": matmul_peak(device, args.repeats, torch.float32),
+        "bf16": matmul_peak(device, args.repeats, torch.bfloat16),
+    }
+    peak = peaks[planner.precision][0]
 
     result = {
         "latency_ms": 1e3 * latency,
-        "latency_min_ms": 1e3 * min(times),
+        "latency_min_ms": 1e3 * min(times["ours"]),
+        "precision": planner.precision,
+        "latency_ms_fp32": 1e3 * latency_fp32,
         "model_gflop": flops / 1e9,
         "model_gflops_per_s": flops / latency / 1e9,
-        "matmul_peak_gflops_per_s": peak / 1e9,
-        "matmul_peak_size": peak_n,
+        "matmul_peak_gflops_per_s": {k: v[0] / 1e9 for k, v in peaks.items()},
+        "matmul_peak_size": {k: v[1] for k, v in peaks.items()},
         "fraction_of_peak": flops / latency / peak,
+        "fraction_of_peak_fp32": flops / latency_fp32 / peaks["fp32"][0],
     }
     if not args.skip_stock:
-        stock = CEMPlanner(env, args.horizon, args.iterations, args.candidates, args.elites)
-        start_td = env.reset(td.clone())
-        with torch.no_grad():
-            stock_times = _time(lambda: stock(start_td.clone()), device, args.stock_repeats)
-        stock_latency = statistics.median(stock_times)
+        stock_latency = statistics.median(times["stock"])
         result["stock_cem_latency_ms"] = 1e3 * stock_latency
         result["speedup_vs_stock"] = stock_latency / latency
+        result["speedup_fp32_vs_stock"] = stock_latency / latency_fp32
     result["config"] = {
         "device": str(device),
         "threads": torch.get_num_threads(),

@@ -41,9 +41,13 @@ def _check_mean_var(mean: Tensor, var: Tensor) -> None:
         raise ValueError(f"mean and var must have the same shape, got {mean.shape} and {var.shape}")
     if mean.dim() < 2:
         raise ValueError(f"mean and var must be [E, ..., D] (at least 2-D), got shape {mean.shape}")
-    if torch.isnan(mean).any() or torch.isnan(var).any():
-        raise ValueError("mean or var contains NaN")
-    if (var <= 0).any():
+    # Two reductions instead of three full passes (the planner calls this on every candidate
+    # batch): a NaN propagates through both sum and amin.
+    var_min = var.amin()
+    if torch.isnan(mean.sum()) or torch.isnan(var_min):
+        if torch.isnan(mean).any() or torch.isnan(var).any():
+            raise ValueError("mean or var contains NaN")
+    if var_min <= 0:
         raise ValueError("var must be strictly positive")
 
 
@@ -108,17 +112,19 @@ def _gaussian_information_gain(mean: Tensor, var: Tensor) -> Tensor:
     # Mixture covariance: Sigma = diag(v_bar) + U U^T, U = (mu_e - mu_bar) / sqrt(E) [..., D, E].
     # Matrix determinant lemma: logdet Sigma = sum log v_bar + logdet(I_E + U^T diag(1/v_bar) U),
     # an E x E determinant, cheap however large D is. The 2*pi*e constants cancel.
-    members = mean.shape[0]
+    members, lead, dim = mean.shape[0], mean.shape[1:-1], mean.shape[-1]
     if mean.dtype in (torch.float16, torch.bfloat16):
         # CPU Cholesky has no half-precision kernel, and nats need more than 3 digits anyway.
         mean, var = mean.float(), var.float()
-    v_bar = var.mean(0)  # [..., D]
-    u = (mean - mean.mean(0, keepdim=True)).movedim(0, -1) / math.sqrt(members)  # [..., D, E]
-    w = u / v_bar.sqrt().unsqueeze(-1)
+    # Flattened to [E, N, D] once: the planner passes permuted views, and every op below on a
+    # strided view cost a copy (measured: half the time of this function at N = 6000).
+    mean, var = mean.reshape(members, -1, dim), var.reshape(members, -1, dim)
+    v_bar = var.mean(0)  # [N, D]
+    w = (mean - mean.mean(0)) * (v_bar.rsqrt() / math.sqrt(members))  # [E, N, D]
     # In float64: members that disagree by many standard deviations give a Gram matrix of 1e8 or
     # more, whose float32 Cholesky fails although I + W^T W is positive definite (seen in a run).
-    w64 = w.double()
-    gram = w64.transpose(-1, -2) @ w64  # [..., E, E]
+    w64 = w.double().transpose(0, 1)  # [N, E, D]
+    gram = torch.einsum("ned,nfd->nef", w64, w64)  # [N, E, E]
     gram.diagonal(dim1=-2, dim2=-1).add_(1.0)
     factor, info = torch.linalg.cholesky_ex(gram)
     logdet_small = 2.0 * factor.diagonal(dim1=-2, dim2=-1).log().sum(-1)
@@ -128,7 +134,7 @@ def _gaussian_information_gain(mean: Tensor, var: Tensor) -> Tensor:
     logdet_small = logdet_small.to(v_bar.dtype)
     logdet_mixture = torch.log(v_bar).sum(-1) + logdet_small
     mean_member_logdet = torch.log(var).sum(-1).mean(0)
-    return 0.5 * (logdet_mixture - mean_member_logdet)
+    return (0.5 * (logdet_mixture - mean_member_logdet)).view(lead)
 
 
 def _knn_information_gain(

@@ -18,6 +18,7 @@ from torch import Tensor
 from torchrl.modules.planners.common import MPCPlannerBase
 
 from torchrl_airl.cem import CEM_MOMENTUM, CEMOptimizer
+from torchrl_airl.imagination import PRECISIONS, PlanningModel, resolve_precision
 from torchrl_airl.world_model import EnsembleModelEnv
 
 __all__ = ["FEEFPlanner"]
@@ -49,6 +50,13 @@ class FEEFPlanner(MPCPlannerBase):
         return_mean_elites: execute the final elite mean instead of the best sequence seen.
         seed: seeds the planner's own ``torch.Generator`` (sampling and model noise); ``None``
             uses torch's global generator.
+        precision: matmul precision of the candidates' evaluation, one of ``PRECISIONS``:
+            ``"bf16"`` evaluates them on a bfloat16 copy of the ensemble and reward-model
+            weights (:class:`~torchrl_airl.imagination.PlanningModel`; recursion, normalisation,
+            log-variance bounds and information gain stay fp32), ``"fp32"`` on the fp32 model,
+            ``"auto"`` (default) picks ``"bf16"`` where bf16 matmul is fast (AMX on CPU, bf16
+            CUDA devices). The copy follows the fp32 weights automatically (version counters);
+            :meth:`sync_model` forces a refresh.
         observation_key, action_key, is_init_key: tensordict keys.
 
     Example:
@@ -86,6 +94,7 @@ class FEEFPlanner(MPCPlannerBase):
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
         is_init_key: NestedKey = "is_init",
+        precision: str = "auto",
     ) -> None:
         if not isinstance(env, EnsembleModelEnv):
             raise ValueError(f"env must be an EnsembleModelEnv, got {type(env).__name__}")
@@ -115,6 +124,15 @@ class FEEFPlanner(MPCPlannerBase):
         if seed is not None:
             self.generator = torch.Generator(env.device).manual_seed(seed)
         self._mean: Tensor | None = None  # warm start, [B, H, A]
+        if precision not in PRECISIONS:
+            raise ValueError(f"unknown precision {precision!r}; expected one of {PRECISIONS}")
+        self.precision = resolve_precision(precision, env.device)
+        dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32
+        self.planning_model = PlanningModel(env, dtype)
+
+    def sync_model(self) -> None:
+        """Refresh the planning copy of the weights now (automatic after in-place updates)."""
+        self.planning_model.sync()
 
     def reset(self) -> None:
         """Forget the warm start (call on env reset when no ``is_init`` flag is available)."""
@@ -154,7 +172,7 @@ class FEEFPlanner(MPCPlannerBase):
         cache: list[tuple[Tensor, Tensor]] = []
 
         def objective(actions: Tensor) -> Tensor:  # [B, N, H, A] -> [B, N]
-            value, extrinsic, info_gain = self.env.imagine(
+            value, extrinsic, info_gain = self.planning_model.imagine(
                 obs_rep, actions.reshape(batch * n, horizon, -1), generator=self.generator
             )
             cache.append((extrinsic.view(batch, n), info_gain.view(batch, n)))
@@ -172,7 +190,9 @@ class FEEFPlanner(MPCPlannerBase):
                 extrinsic, info_gain = (s[result.iteration, rows, result.index] for s in stacked)
                 value = result.value
             else:  # the elite mean was never scored: score it once
-                value, extrinsic, info_gain = self.env.imagine(obs, result.actions, self.generator)
+                value, extrinsic, info_gain = self.planning_model.imagine(
+                    obs, result.actions, self.generator
+                )
         shifted = torch.cat([result.mean[:, 1:], self._initial_mean(batch)[:, :1]], 1)
         self._mean = shifted
         self._last_terms = {

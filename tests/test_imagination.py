@@ -1,0 +1,116 @@
+"""PlanningModel: the bf16 planning copy agrees with the fp32 model and follows its weights."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded, LazyTensorStorage, ReplayBuffer
+
+from torchrl_airl.feef import FEEF
+from torchrl_airl.imagination import PlanningModel, resolve_precision
+from torchrl_airl.objectives import WorldModelLoss, fit_world_model
+from torchrl_airl.planners import FEEFPlanner
+from torchrl_airl.world_model import EnsembleModelEnv, ProbabilisticEnsemble, RewardModel
+
+OBS_DIM, ACTION_DIM = 10, 2
+# Measured on this CPU over 3 seeds, with and without aleatoric noise (E=5, 3x200, H=15, P=400):
+# worst value error 0.75% of max |value|, Spearman >= 0.9999, top-40 overlap 40/40. The bounds
+# below leave a margin of ~3x on the error and allow 4 of 40 elites to differ.
+VALUE_RTOL = 0.02
+MIN_SPEARMAN = 0.99
+MIN_TOP_K_OVERLAP = 0.9
+TOP_K = 40
+
+
+def make_env(seed: int, sample: bool = True, activation: str = "relu", hidden: int = 200):
+    torch.manual_seed(seed)
+    ensemble = ProbabilisticEnsemble(OBS_DIM, ACTION_DIM, hidden_size=hidden, activation=activation)
+    reward = RewardModel(OBS_DIM, ACTION_DIM, hidden_size=hidden, activation=activation)
+    # Non-trivial normalisers, so the test exercises them.
+    obs = torch.randn(2000, OBS_DIM) * 3 + 1
+    action = torch.rand(2000, ACTION_DIM) * 2 - 1
+    next_obs = obs + 0.3 * torch.randn(2000, OBS_DIM) + 0.1 * action.sum(-1, keepdim=True)
+    ensemble.update_normalizers(obs, action, next_obs)
+    reward.update_normalizers(obs, action, next_obs, torch.randn(2000))
+    spec = Bounded(-1.0, 1.0, shape=(ACTION_DIM,))
+    env = EnsembleModelEnv(ensemble, reward, action_spec=spec, feef=FEEF(1.0, 0.01), sample=sample)
+    return env, obs[:1].expand(400, OBS_DIM), torch.rand(400, 15, ACTION_DIM) * 2 - 1
+
+
+def spearman(a: torch.Tensor, b: torch.Tensor) -> float:
+    ranks = torch.stack([a.argsort().argsort(), b.argsort().argsort()]).float()
+    return torch.corrcoef(ranks)[0, 1].item()
+
+
+def both(env, obs, actions, dtype):
+    with torch.no_grad():
+        ref = env.imagine(obs, actions, torch.Generator().manual_seed(0))
+    got = PlanningModel(env, dtype).imagine(obs, actions, torch.Generator().manual_seed(0))
+    return ref, got
+
+
+@pytest.mark.parametrize("seed, sample", [(0, True), (1, False)])
+def test_bf16_values_agree_and_rank_like_fp32(seed, sample):
+    env, obs, actions = make_env(seed, sample)
+    ref, got = both(env, obs, actions, torch.bfloat16)
+    for name, r, g in zip(("value", "extrinsic", "info_gain"), ref, got, strict=True):
+        err = (g - r).abs().max() / r.abs().max()
+        assert err < VALUE_RTOL, f"{name}: bf16 error {err:.4f} of max |{name}|"
+    value_ref, value = ref[0], got[0]
+    assert spearman(value_ref, value) > MIN_SPEARMAN
+    top_ref = set(value_ref.topk(TOP_K).indices.tolist())
+    overlap = len(top_ref & set(value.topk(TOP_K).indices.tolist())) / TOP_K
+    assert overlap >= MIN_TOP_K_OVERLAP, f"top-{TOP_K} overlap {overlap}"
+
+
+@pytest.mark.parametrize("activation", ["relu", "silu"])
+def test_fp32_packing_is_exact(activation):
+    # Folded biases (relu) and separate biases (silu: silu(1) != 1) both reproduce imagine.
+    env, obs, actions = make_env(0, activation=activation, hidden=32)
+    ref, got = both(env, obs, actions, torch.float32)
+    for r, g in zip(ref, got, strict=True):
+        torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-4)
+
+
+def test_bf16_copy_is_refreshed_after_a_fit():
+    env, obs, actions = make_env(0, sample=False, hidden=32)
+    planner = FEEFPlanner(
+        env, planning_horizon=3, optim_steps=1, num_candidates=8, top_k=2, precision="bf16"
+    )
+    fast = planner.planning_model
+    assert not fast.is_stale()
+    n = 256
+    data = TensorDict(
+        {
+            "observation": torch.randn(n, OBS_DIM),
+            "action": torch.rand(n, ACTION_DIM) * 2 - 1,
+            "next": {"observation": torch.randn(n, OBS_DIM), "reward": torch.randn(n, 1)},
+        },
+        batch_size=[n],
+    )
+    buffer = ReplayBuffer(storage=LazyTensorStorage(n))
+    buffer.extend(data)
+    fit_world_model(WorldModelLoss(env.ensemble, env.reward), buffer, max_steps=5, batch_size=64)
+    assert fast.is_stale(), "a fit must mark the planning copy stale"
+    ref, got = both(env, obs[:16], actions[:16], torch.bfloat16)  # a fresh copy, for reference
+    value = fast.imagine(obs[:16], actions[:16], torch.Generator().manual_seed(0))[0]
+    assert not fast.is_stale()
+    torch.testing.assert_close(value, got[0])
+    # Writes through .data bypass version counters: sync_model() is the explicit refresh.
+    env.ensemble.net.weights[0].data.mul_(3.0)
+    assert not fast.is_stale()
+    planner.sync_model()
+    torch.testing.assert_close(
+        fast.imagine(obs[:16], actions[:16], torch.Generator().manual_seed(0))[0],
+        both(env, obs[:16], actions[:16], torch.bfloat16)[1][0],
+    )
+
+
+def test_precision_choice():
+    assert resolve_precision("fp32") == "fp32"
+    assert resolve_precision("auto") in ("bf16", "fp32")
+    env = make_env(0, hidden=8)[0]
+    assert FEEFPlanner(env, precision="fp32").planning_model.dtype == torch.float32
+    with pytest.raises(ValueError, match="precision"):
+        FEEFPlanner(env, precision="fp8")

@@ -1,0 +1,318 @@
+"""Planning-time imagination with a reduced-precision copy of the world model.
+
+:class:`PlanningModel` evaluates the FEEF of whole action sequences like
+:meth:`~torchrl_airl.world_model.EnsembleModelEnv.imagine`, but runs the matmuls of the ensemble
+and of a learned reward model on a packed copy of their weights in ``dtype`` (bfloat16 by default:
+on CPUs with AMX a bf16 matmul is ~6x faster than fp32). Everything where precision matters stays
+fp32: the state recursion, the input/target normalisation, the log-variance bounds, the aleatoric
+noise, the reward de-normalisation and the information gain (whose Gram determinant is float64).
+
+Packing folds each bias into its weight as an extra input row fed by a constant-1 feature that
+every hidden layer passes on (``relu(1) = elu(1) = 1``), so a layer is one ``bmm`` into a reused
+buffer plus one in-place activation; bf16 ReLU runs on the int16 view of the buffer
+(``clamp_min_(0)`` zeroes exactly the sign-bit-set values), ~5x faster than ``relu_`` in bf16 on
+this CPU.
+
+The copy is refreshed automatically when any parameter or buffer of the ensemble or reward model
+has changed since the last packing (tensor version counters: optimiser steps, ``load_state_dict``
+and normaliser updates all bump them), or explicitly with :meth:`PlanningModel.sync`. Only writes
+that bypass version counters (``param.data[...] = ...``) need the explicit call.
+
+Axis order: inputs and outputs follow the package's ``[E, P, H, D]``; internally the rollout is
+time-major, ``[H, E, P, D]``, so that each step reads and writes contiguous blocks.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+from torch.nn import functional as F
+
+from torchrl_airl.world_model import EnsembleModelEnv, RewardModel, _StackedMLP
+
+__all__ = ["PRECISIONS", "PlanningModel", "fast_bf16_available", "resolve_precision"]
+
+PRECISIONS = ("auto", "bf16", "fp32")
+_DTYPES = {"bf16": torch.bfloat16, "fp32": torch.float32}
+# Rows per reward-model pass: a [4096, 201] bf16 block is the same 1.6 MB as the fp32 [2048, 200]
+# block that measured best for the fp32 path (REWARD_CHUNK_ROWS in world_model).
+REWARD_CHUNK_ROWS_BF16 = 4096
+# Activations with act(1) == 1 pass the constant-1 bias feature on unchanged.
+_ONE_PRESERVING = ("relu", "elu")
+_INT_VIEW = {torch.bfloat16: torch.int16, torch.float16: torch.int16, torch.float32: torch.int32}
+
+
+def fast_bf16_available(device: torch.device | str = "cpu") -> bool:
+    """Whether bf16 matmul is fast on ``device``: AMX on CPU, bf16 support on CUDA."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    if device.type != "cpu":
+        return False
+    amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
+    return bool(amx is not None and amx() and torch.backends.mkldnn.is_available())
+
+
+def resolve_precision(precision: str, device: torch.device | str = "cpu") -> str:
+    """``"auto"`` -> ``"bf16"`` where :func:`fast_bf16_available`, else ``"fp32"``."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r}; expected one of {PRECISIONS}")
+    if precision == "auto":
+        return "bf16" if fast_bf16_available(device) else "fp32"
+    return precision
+
+
+def _relu_(x: Tensor) -> Tensor:
+    # Negative floats are exactly the negative integers of the same-width int view (sign bit).
+    view = _INT_VIEW.get(x.dtype)
+    if view is None:
+        return x.relu_()
+    x.view(view).clamp_min_(0)
+    return x
+
+
+class _PackedMLP:
+    """A :class:`_StackedMLP` as ``[E, in + 1, out (+1)]`` weights of ``dtype``, biases folded in.
+
+    The input carries a constant-1 last feature; each hidden layer's extra output unit copies it
+    (weight 1 from the constant, 0 from the rest) so the next layer finds it again. With an
+    activation that does not preserve 1 (silu, tanh), biases are kept apart (``baddbmm``).
+    """
+
+    def __init__(self, net: _StackedMLP, dtype: torch.dtype) -> None:
+        self.dtype = dtype
+        self.members = net.weights[0].shape[0]
+        self.folded = net.activation_name in _ONE_PRESERVING
+        self.act = _relu_ if net.activation_name == "relu" else net.act
+        self.in_features = net.weights[0].shape[1]
+        self.out_features = net.weights[-1].shape[2]
+        self.pack(net)
+
+    @torch.no_grad()
+    def pack(self, net: _StackedMLP) -> None:
+        layers = len(net.weights)
+        self.weights, self.biases = [], []
+        for i, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
+            if not self.folded:
+                self.weights.append(w.detach().to(self.dtype).contiguous())
+                self.biases.append(b.detach().to(self.dtype).contiguous())
+                continue
+            members, fan_in, fan_out = w.shape
+            last = i == layers - 1
+            packed = w.new_zeros(members, fan_in + 1, fan_out + (0 if last else 1))
+            packed[:, :fan_in, :fan_out] = w
+            packed[:, fan_in, :fan_out] = b[:, 0]
+            if not last:
+                packed[:, fan_in, fan_out] = 1.0
+            self.weights.append(packed.to(self.dtype))
+
+    @property
+    def input_width(self) -> int:
+        """Features of the input buffer: the model's inputs plus the constant 1 when folded."""
+        return self.in_features + (1 if self.folded else 0)
+
+    def buffers(self, rows: int, device) -> list[Tensor]:
+        """Reusable per-layer outputs ``[E, rows, width]`` for :meth:`forward`."""
+        return [
+            torch.empty(self.members, rows, w.shape[-1], device=device, dtype=self.dtype)
+            for w in self.weights
+        ]
+
+    def forward(self, x: Tensor, out: list[Tensor]) -> Tensor:
+        """``x [E, rows, input_width]`` -> ``[E, rows, out_features]`` (the last buffer)."""
+        last = len(self.weights) - 1
+        for i, w in enumerate(self.weights):
+            if self.folded:
+                torch.bmm(x, w, out=out[i])
+            else:
+                torch.baddbmm(self.biases[i], x, w, out=out[i])
+            x = out[i]
+            if i < last:
+                self.act(x)
+        return x
+
+    def matmul_flops(self, rows: int) -> int:
+        """FLOPs of the packed matmuls (slightly above the model's: the bias rows and units)."""
+        return sum(2 * rows * self.members * w.shape[1] * w.shape[2] for w in self.weights)
+
+
+def _model_tensors(module) -> list[Tensor]:
+    if not isinstance(module, torch.nn.Module):
+        return []
+    return [*module.parameters(), *module.buffers()]
+
+
+class PlanningModel:
+    """FEEF of action sequences on a ``dtype`` copy of an :class:`EnsembleModelEnv`'s networks.
+
+    Same contract as :meth:`EnsembleModelEnv.imagine` (``obs [P, D], actions [P, H, A]`` ->
+    ``value, extrinsic, info_gain``, each ``[P]``) and, given the same generator state, the same
+    aleatoric noise, so the two differ only by the matmuls' rounding. A known ``reward_fn`` (not a
+    :class:`RewardModel`) is called in fp32 on the fp32 imagined states.
+
+    Args:
+        env: the model env whose ensemble, reward and FEEF are used.
+        dtype: matmul dtype, ``torch.bfloat16`` or ``torch.float32``.
+
+    Example:
+        >>> import torch
+        >>> from torchrl.data import Bounded
+        >>> from torchrl_airl.world_model import ProbabilisticEnsemble
+        >>> env = EnsembleModelEnv(ProbabilisticEnsemble(3, 2, ensemble_size=4, hidden_size=16),
+        ...                        RewardModel(3, 2, hidden_size=16),
+        ...                        action_spec=Bounded(-1.0, 1.0, shape=(2,)), sample=False)
+        >>> fast = PlanningModel(env, torch.bfloat16)
+        >>> obs, actions = torch.randn(8, 3), torch.rand(8, 5, 2) * 2 - 1
+        >>> value, extrinsic, info_gain = fast.imagine(obs, actions)
+        >>> reference = env.imagine(obs, actions)[0]
+        >>> bool(((value - reference).abs() <= 0.05 * reference.abs() + 0.05).all())
+        True
+        >>> with torch.no_grad():  # a fit changes the weights: the copy follows on the next call
+        ...     _ = env.ensemble.net.weights[0].mul_(2.0)
+        >>> fast.is_stale()
+        True
+    """
+
+    def __init__(self, env: EnsembleModelEnv, dtype: torch.dtype = torch.bfloat16) -> None:
+        self.env = env
+        self.dtype = dtype
+        self.reward_is_model = isinstance(env.reward, RewardModel)
+        self._key: tuple | None = None
+        self._buffers: dict[tuple, list[Tensor]] = {}
+        self.sync()
+
+    def _version_key(self) -> tuple:
+        tensors = _model_tensors(self.env.ensemble) + _model_tensors(self.env.reward)
+        return tuple((id(t), t._version) for t in tensors)
+
+    def is_stale(self) -> bool:
+        """Whether the fp32 model changed since the copy was packed."""
+        return self._version_key() != self._key
+
+    @torch.no_grad()
+    def sync(self) -> None:
+        """Re-pack the ``dtype`` weights from the fp32 ensemble and reward model."""
+        self.dynamics = _PackedMLP(self.env.ensemble.net, self.dtype)
+        self.reward_net = (
+            _PackedMLP(self.env.reward.net, self.dtype) if self.reward_is_model else None
+        )
+        self._buffers.clear()
+        self._key = self._version_key()
+
+    def _scratch(self, name: str, make) -> list[Tensor]:
+        if name not in self._buffers:
+            self._buffers[name] = make()
+        return self._buffers[name]
+
+    @torch.no_grad()
+    def imagine(
+        self, obs: Tensor, actions: Tensor, generator: torch.Generator | None = None
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """FEEF of whole action sequences, ``obs [P, D], actions [P, H, A]`` -> three ``[P]``."""
+        if self.is_stale():
+            self.sync()
+        ensemble = self.env.ensemble
+        if actions.dim() != 3:
+            raise ValueError(f"actions must be [P, H, A], got shape {actions.shape}")
+        ensemble._check_inputs(obs, actions)
+        state0 = ensemble._members_first(obs)  # [E, P, D]
+        members, trajectories, dim = state0.shape
+        _, horizon, adim = actions.shape
+        if actions.shape[0] != trajectories:
+            raise ValueError(f"actions [P={actions.shape[0]}] vs obs [P={trajectories}]")
+        device = state0.device
+        net = self.dynamics
+        in_mean, in_std = ensemble.input_normalizer.mean, ensemble.input_normalizer.std
+        t_mean, t_std = ensemble.target_normalizer.mean, ensemble.target_normalizer.std
+        t_scale = ensemble.target_normalizer.var.sqrt()  # unfloored, as in denormalize
+        inv_std = in_std.reciprocal()
+        shift = -in_mean * inv_std  # x_norm = x * inv_std + shift: one addcmul per step
+
+        # First-layer inputs for all steps [H, E, P, D + A (+1)], actions and constant filled in
+        # up front; each step only writes its normalised state into the first D columns.
+        width = net.input_width
+        x = torch.empty(horizon, members, trajectories, width, device=device, dtype=self.dtype)
+        a_norm = torch.addcmul(shift[dim:], actions.transpose(0, 1), inv_std[dim:])  # [H, P, A]
+        x[..., dim : dim + adim] = a_norm.unsqueeze(1)
+        if net.folded:
+            x[..., -1] = 1.0
+        layers = self._scratch(
+            ("dyn", members, trajectories), lambda: net.buffers(trajectories, device)
+        )
+        states = torch.empty(horizon + 1, members, trajectories, dim, device=device)
+        raw = torch.empty(horizon, members, trajectories, 2 * dim, device=device)
+        states[0] = state0
+        noise = None
+        if self.env.sample:
+            # Drawn as EnsembleModelEnv.imagine draws it, so a shared generator state gives the
+            # same noise in both paths; pre-scaled by the target scale once for all steps.
+            noise = torch.randn(
+                (horizon, members, trajectories, dim), generator=generator, device=device
+            )
+            noise.mul_(t_scale)
+        max_lv, min_lv = ensemble.max_logvar, ensemble.min_logvar
+        logvar = torch.empty(horizon, members, trajectories, dim, device=device)
+        for t in range(horizon):
+            state = states[t]
+            torch.addcmul(shift[:dim], state, inv_std[:dim], out=x[t, ..., :dim])
+            raw[t].copy_(net.forward(x[t], layers))
+            mean = raw[t, ..., :dim]
+            lv = max_lv - F.softplus(max_lv - raw[t, ..., dim:])
+            torch.add(min_lv, F.softplus(lv - min_lv), out=logvar[t])
+            # o_t+1 = o_t + m_delta + s_delta * (mu + sigma * eps)
+            nxt = torch.addcmul(state + t_mean, mean, t_scale, out=states[t + 1])
+            if noise is not None:
+                nxt.addcmul_(logvar[t].mul(0.5).exp_(), noise[t])
+        # Each member's predictive Gaussian of o_t+1 in target-std units, all steps at once.
+        pred_mean = states[:-1] / t_std + raw[..., :dim] + t_mean / t_std
+        pred_var = logvar.exp_()
+        reward = self._reward(states, actions)  # [H, E, P]
+        to_epd = (1, 2, 0, 3)  # [H, E, P, D] -> [E, P, H, D]
+        return self.env.feef(
+            reward.permute(1, 2, 0),
+            pred_mean.permute(*to_epd),
+            pred_var.permute(*to_epd),
+            generator=generator,
+        )
+
+    def _reward(self, states: Tensor, actions: Tensor) -> Tensor:
+        """Reward ``[H, E, P]`` of the imagined transitions in ``states [H+1, E, P, D]``."""
+        horizon, members, trajectories, dim = states[1:].shape
+        act = actions.transpose(0, 1).unsqueeze(1).expand(-1, members, -1, -1)  # [H, E, P, A]
+        if not self.reward_is_model:
+            return self.env.reward_of(states[:-1], act, states[1:])
+        model, net = self.env.reward, self.reward_net
+        norm = model.input_normalizer
+        inv_std = norm.std.reciprocal()
+        shift = -norm.mean * inv_std
+        adim = actions.shape[-1]
+        rows = horizon * members * trajectories
+        # [o_t, a_t, o_t+1] normalised in fp32, written once into the dtype input buffer.
+        x = torch.empty(1, rows, net.input_width, device=states.device, dtype=self.dtype)
+        xv = x.view(horizon, members, trajectories, -1)
+        torch.addcmul(shift[:dim], states[:-1], inv_std[:dim], out=xv[..., :dim])
+        torch.addcmul(
+            shift[dim : dim + adim], act, inv_std[dim : dim + adim], out=xv[..., dim : dim + adim]
+        )
+        end = 2 * dim + adim
+        torch.addcmul(
+            shift[dim + adim : end],
+            states[1:],
+            inv_std[dim + adim : end],
+            out=xv[..., dim + adim : end],
+        )
+        if net.folded:
+            x[..., -1] = 1.0
+        out = torch.empty(rows, device=states.device)
+        chunk = REWARD_CHUNK_ROWS_BF16
+        layers = self._scratch(("rew", chunk), lambda: net.buffers(chunk, states.device))
+        for start in range(0, rows, chunk):
+            stop = min(start + chunk, rows)
+            bufs = layers if stop - start == chunk else net.buffers(stop - start, states.device)
+            out[start:stop] = net.forward(x[:, start:stop], bufs)[0, :, 0]
+        reward = model.target_normalizer.denormalize(out.unsqueeze(-1))[..., 0]
+        return reward.view(horizon, members, trajectories)
+
+    def imagine_flops(self, num_trajectories: int, horizon: int) -> int:
+        """Matmul FLOPs of the *model* (as :meth:`EnsembleModelEnv.imagine_flops` counts them)."""
+        return self.env.imagine_flops(num_trajectories, horizon)
