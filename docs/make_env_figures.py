@@ -5,10 +5,16 @@
 For each push task: the third-person view at the start and in contact, and the tactile RGB and
 depth images in contact (scripted pusher, seed 2). For ScrewNut: the view, and the tactile image
 with matched rotation and without rotation (shear) after 10 steps.
+
+    OMP_NUM_THREADS=1 .venv-tacto/bin/python docs/make_env_figures.py --tacto
+
+writes only the TACTO backend's tactile images of the same push contacts (``*_tactile_tacto.png``,
+next to the pybullet backend's); it needs the optional TACTO install (docs/envs.md).
 """
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import cv2
@@ -38,8 +44,8 @@ def tactile_panel(obs):
     return np.concatenate([big, np.full((big.shape[0], 8, 3), 255, np.uint8), d], axis=1)
 
 
-def push_figures(env_id, tag, half_size, seed=2):
-    env = gym.make(env_id, render_mode="rgb_array")
+def push_figures(env_id, tag, half_size, seed=2, backend="pybullet"):
+    env = gym.make(env_id, render_mode="rgb_array", tactile_backend=backend)
     pusher = ScriptedPusher(half_size)
     obs, _ = env.reset(seed=seed)
     pusher.reset()
@@ -52,9 +58,12 @@ def push_figures(env_id, tag, half_size, seed=2):
             best = (depth_sum, env.render(), tactile_panel(obs))
         if term or trunc:
             break
-    save_rgb(f"{tag}_contact.png", best[1])
-    save_rgb(f"{tag}_tactile.png", best[2])
-    save_rgb(f"{tag}_end.png", env.render())
+    if backend == "tacto":
+        save_rgb(f"{tag}_tactile_tacto.png", best[2])
+    else:
+        save_rgb(f"{tag}_contact.png", best[1])
+        save_rgb(f"{tag}_tactile.png", best[2])
+        save_rgb(f"{tag}_end.png", env.render())
     env.close()
 
 
@@ -73,9 +82,13 @@ def screw_figures():
 
 def main():
     OUT.mkdir(parents=True, exist_ok=True)
-    push_figures("TactileAIRL/PushBall-v0", "pushball", BALL_RADIUS)
-    push_figures("TactileAIRL/PushBox-v0", "pushbox", BOX_SIDE / 2)
-    screw_figures()
+    if "--tacto" in sys.argv[1:]:
+        push_figures("TactileAIRL/PushBall-v0", "pushball", BALL_RADIUS, backend="tacto")
+        push_figures("TactileAIRL/PushBox-v0", "pushbox", BOX_SIDE / 2, backend="tacto")
+    else:
+        push_figures("TactileAIRL/PushBall-v0", "pushball", BALL_RADIUS)
+        push_figures("TactileAIRL/PushBox-v0", "pushbox", BOX_SIDE / 2)
+        screw_figures()
     print("\n".join(sorted(str(p) for p in OUT.glob("*.png"))))
 
 

@@ -356,9 +356,10 @@ def _stable_program_cache(renderer) -> None:
 
     ``ShaderProgramCache.get_program`` keys its programs by ``OpenGL.contextdata.getContext()``,
     which under OSMesa is a fresh pointer object each call: every render missed the cache, compiled
-    its programs again and kept them (measured: 6 MB of memory and ~4 ms per TACTO frame, 3.6 GB
-    after 600 frames). This wraps the cache of this one renderer so that a program is looked up by
-    the context's address; nothing outside the TACTO backend's own renderer is changed.
+    its programs again and kept them (measured: 6 MB per frame, 3.6 GB after 600 frames, and
+    28 instead of 8 ms per frame on one core). This wraps the cache of this one renderer so that
+    a program is looked up by the context's address; nothing outside the TACTO backend's own
+    renderer is changed.
     """
     import OpenGL.contextdata
 
