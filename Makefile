@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean-venv
+.PHONY: demo test lint bench clean-venv tacto
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,16 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/tactile.py
+
+# Optional TACTO tactile backend (docs/envs.md, "TACTO backend"): OSMesa for headless OpenGL,
+# the `tacto` extra, then tacto, urdfpy and pyrender without their unresolvable pins. `make test`
+# does not need it. `make tacto VENV=.venv-tacto` installs into a separate environment.
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+tacto: $(STAMP)
+	ldconfig -p | grep -q libOSMesa.so || ($(SUDO) apt-get update && $(SUDO) apt-get install -y libosmesa6)
+	$(PY) -m pip install --quiet -e '.[dev,tacto]'
+	$(PY) -m pip install --quiet --no-deps tacto==0.0.3 urdfpy==0.0.22 pyrender==0.1.45
+	$(PY) -c "from tactile_airl_envs.tactile_sensor import TactoSensor as T; T((64, 64), {'o': ('sphere', 0.03)}).close(); print('TACTO backend OK')"
 
 clean-venv:
 	rm -rf $(VENV)
