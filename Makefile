@@ -22,7 +22,7 @@ lint: $(STAMP)
 	$(PY) -m ruff format --check .
 
 demo: $(STAMP)
-	$(PY) -m torchrl_airl.demo
+	$(PY) recipes/airl/train.py --config-name demo
 
 bench: $(STAMP)
 	$(PY) benchmarks/tactile.py

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.collectors import Collector
-from torchrl.data import Binary, Composite
+from torchrl.data import Binary, Composite, Unbounded
 from torchrl.envs import (
     CatTensors,
     Compose,
@@ -33,6 +33,7 @@ from torchrl.envs import (
     ObservationNorm,
     RewardSum,
     StepCounter,
+    Transform,
     TransformedEnv,
 )
 from torchrl.envs.gym_like import BaseInfoDictReader
@@ -56,6 +57,35 @@ TACTILE_NORM = {
 # Floor of the state normalisation scale: a coordinate that a random rollout barely moves (the
 # object's velocity before any contact) would otherwise be divided by ~0.
 STATE_SCALE_FLOOR = 0.05
+
+
+class RelativePosition(Transform):
+    """Appends ``obs[..., i] - obs[..., j]`` for each pair (i, j) to the ``observation``.
+
+    Contact, and so the object's motion, depends on where the object is relative to the tool; a
+    model sees that directly instead of having to learn the difference of two inputs.
+    """
+
+    def __init__(self, pairs, key: str = "observation"):
+        super().__init__(in_keys=[key], out_keys=[key])
+        self.pairs = [tuple(p) for p in pairs]
+        self._i = torch.tensor([p[0] for p in self.pairs], dtype=torch.long)
+        self._j = torch.tensor([p[1] for p in self.pairs], dtype=torch.long)
+
+    def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.cat([obs, obs[..., self._i] - obs[..., self._j]], dim=-1)
+
+    def _reset(self, tensordict, tensordict_reset):
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        spec = observation_spec[self.in_keys[0]]
+        observation_spec[self.in_keys[0]] = Unbounded(
+            shape=(*spec.shape[:-1], spec.shape[-1] + len(self.pairs)),
+            dtype=spec.dtype,
+            device=spec.device,
+        )
+        return observation_spec
 
 
 class SuccessReader(BaseInfoDictReader):
@@ -108,6 +138,10 @@ def make_env(
     transforms += [
         CatTensors(in_keys=in_keys, out_key="observation", del_keys=False),
         ExcludeTransform("tactile_depth", "tactile_rgb", "tactile_features"),
+    ]
+    if cfg.get("relative_position"):
+        transforms.append(RelativePosition(cfg.relative_position))
+    transforms += [
         DoubleToFloat(),
         RewardSum(),
         StepCounter(),
@@ -138,7 +172,7 @@ def observation_stats(env: TransformedEnv, cfg: DictConfig, seed: int, episodes:
             [env.rollout(10_000, break_when_any_done=True)["observation"] for _ in range(episodes)]
         )
     features = tuple(cfg.tactile_features)
-    n_state = data.shape[-1] - len(features)
+    n_state = data.shape[-1] - len(features) - len(cfg.get("relative_position") or [])
     loc = data.mean(0)
     scale = data.std(0).clamp_min(STATE_SCALE_FLOOR)
     for i, name in enumerate(features):
@@ -298,6 +332,19 @@ def plot_learning_curve(run_dir: Path, window: int = 10) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def learning_curve_table(run_dir: Path, block: int = 10) -> str:
+    """The learning curve as text: mean return and success rate per block of episodes."""
+    with (run_dir / "episodes.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    lines = ["episodes   mean return   success rate"]
+    for start in range(0, len(rows), block):
+        chunk = rows[start : start + block]
+        ret = np.mean([float(r["return"]) for r in chunk])
+        success = np.mean([float(r["success"]) for r in chunk])
+        lines.append(f"{start:4d}-{start + len(chunk) - 1:<4d}  {ret:11.2f}   {success:12.0%}")
+    return "\n".join(lines)
 
 
 def sliding_mean(x: np.ndarray, window: int) -> np.ndarray:

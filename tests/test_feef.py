@@ -112,3 +112,17 @@ def test_bad_inputs_raise_value_error():
         information_gain(mean, var, "entropy")
     with pytest.raises(ValueError, match="reward must be"):
         FEEF()(torch.zeros(3, 4), torch.zeros(3, 4, 5, 2), torch.ones(3, 4, 5, 2))
+
+
+def test_information_gain_can_be_restricted_to_task_relevant_features():
+    # Members disagree about feature 0 only (say, the object) and agree about feature 1 (the tool).
+    mean = torch.zeros(5, 7, 3, 2)
+    mean[..., 0] = torch.linspace(-1.0, 1.0, 5).view(5, 1, 1)
+    var = torch.ones(5, 7, 3, 2)
+    reward = torch.zeros(5, 7, 3)
+    _, _, on_object = FEEF(info_gain_dims=[0])(reward, mean, var)
+    _, _, on_tool = FEEF(info_gain_dims=[1])(reward, mean, var)
+    _, _, on_all = FEEF()(reward, mean, var)
+    assert torch.all(on_object > 0.1)
+    torch.testing.assert_close(on_tool, torch.zeros(7), atol=1e-5, rtol=0)
+    torch.testing.assert_close(on_all, on_object)

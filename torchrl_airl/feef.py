@@ -15,6 +15,7 @@ last; every function here reduces the member axis (and ``D``) and returns ``[...
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
@@ -275,6 +276,10 @@ class FEEF(nn.Module):
         estimator: information-gain estimator, see :func:`information_gain`.
         prior_mean, prior_std: Gaussian reward prior ``p^Phi(r)``; ``prior_mean=None`` uses the
             expected reward, see :func:`extrinsic_value`.
+        info_gain_dims: observation features the information gain is measured on (default all).
+            Information about the task-relevant part of the state (the object, the touch) is what
+            exploration should seek; a robot's own kinematics are easy to learn and, measured
+            over the whole state, send the exploration to the workspace's corners.
 
     Shapes (the package's imagined-rollout order ``[E, P, H, D]``: members, trajectories,
     horizon, features):
@@ -297,6 +302,7 @@ class FEEF(nn.Module):
         estimator: str = "gaussian",
         prior_mean: float | None = None,
         prior_std: float = 1.0,
+        info_gain_dims: Sequence[int] | None = None,
     ) -> None:
         super().__init__()
         if estimator not in ESTIMATORS:
@@ -306,6 +312,7 @@ class FEEF(nn.Module):
         self.estimator = estimator
         self.prior_mean = prior_mean
         self.prior_std = float(prior_std)
+        self.info_gain_dims = None if info_gain_dims is None else list(info_gain_dims)
 
     def extrinsic(self, reward: Tensor, reward_var: Tensor | None = None) -> Tensor:
         """Unweighted extrinsic value per step, ``[E, ...] -> [...]``."""
@@ -317,6 +324,8 @@ class FEEF(nn.Module):
         self, mean: Tensor, var: Tensor, generator: torch.Generator | None = None
     ) -> Tensor:
         """Unweighted information gain per step, ``[E, ..., D] -> [...]``."""
+        if self.info_gain_dims is not None:
+            mean, var = mean[..., self.info_gain_dims], var[..., self.info_gain_dims]
         return information_gain(mean, var, self.estimator, generator=generator)
 
     def combine(self, extrinsic: Tensor, info_gain: Tensor) -> Tensor:

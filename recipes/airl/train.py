@@ -29,6 +29,7 @@ from common import (  # noqa: E402
     episode_frames,
     episode_success,
     git_commit,
+    learning_curve_table,
     load_checkpoint,
     plot_learning_curve,
     rng_state,
@@ -185,6 +186,7 @@ def main(cfg: DictConfig) -> dict:
         "commit": git_commit(),
     }
     write_summary(run_dir, summary)
+    print(learning_curve_table(run_dir))
     if cfg.logger.plot:
         print(f"learning curve: {plot_learning_curve(run_dir)}")
     random_collector.shutdown()

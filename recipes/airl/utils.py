@@ -50,7 +50,12 @@ def make_planner(cfg: DictConfig, env, ensemble, reward_model, seed: int) -> FEE
         ensemble,
         reward_model,
         action_spec=env.action_spec_unbatched,
-        feef=FEEF(reward_scale=p.reward_scale, expl_scale=p.expl_scale, estimator=p.estimator),
+        feef=FEEF(
+            reward_scale=p.reward_scale,
+            expl_scale=p.expl_scale,
+            estimator=p.estimator,
+            info_gain_dims=p.get("info_gain_dims"),
+        ),
     )
     return FEEFPlanner(
         model_env,

@@ -1,0 +1,14 @@
+# `make demo`: a short Tactile-AIRL run on PushBall with dense reward that finishes in under
+# 15 minutes on 2 CPU cores, then prints and plots its learning curve.
+defaults:
+  - config
+  - _self_
+
+collector:
+  episodes: 40
+
+logger:
+  run_dir: runs/demo/airl-${env.name}-${env.kwargs.reward_type}
+
+eval:
+  every: 40                   # one evaluation episode at the end, saved as a video
