@@ -5,12 +5,24 @@ reward model, 400 candidates, horizon 15, 5 CEM iterations, 40 elites, "gaussian
 gain, a 10-D observation and 2-D action (the push task's state in the prototype), one env, one
 torch thread on CPU.
 
-- ``latency_ms``: median wall time of one ``planner(td)`` call.
-- ``model_gflop``: matmul FLOPs of the ensemble and reward model in one decision (2 per MAC).
-- ``fraction_of_peak``: ``model_gflop / latency`` over the best ``torch.matmul`` FLOP/s measured
-  in the same run (square fp32 matrices).
+Three planners are timed in interleaved rounds (one call of each per round, so a slow spell of the
+shared machine hits all of them) and each number is the median over rounds:
+
+- ``latency_ms``: one ``FEEFPlanner`` decision with ``--precision`` (default ``"auto"``, which is
+  ``"bf16"`` on a CPU with AMX: candidates scored on a bfloat16 copy of the weights, recursion,
+  normalisation, log-variance bounds and information gain in fp32); ``precision`` says which.
+- ``latency_ms_fp32``: the same planner with ``precision="fp32"`` (candidates scored by
+  ``EnsembleModelEnv.imagine``, every op fp32).
 - ``stock_cem_latency_ms``: ``torchrl.modules.CEMPlanner`` over the same ``EnsembleModelEnv``
-  with the same horizon, candidates, iterations and elites; ``speedup_vs_stock`` the ratio.
+  (fp32, stepped one horizon step at a time through ``_step``), same horizon, candidates,
+  iterations and elites; ``speedup_vs_stock`` and ``speedup_fp32_vs_stock`` the ratios.
+- ``model_gflop``: matmul FLOPs of the ensemble and reward model in one decision, 2 per MAC of the
+  model's own layers (the bias rows that the packed bf16 weights add are not counted).
+- ``matmul_peak_gflops_per_s``: best square ``torch.matmul`` FLOP/s per dtype (fp32 and bf16,
+  sizes 512-2048), measured in the same run.
+- ``fraction_of_peak``: ``model_gflop / latency_ms`` over the peak of the dtype the planner's
+  matmuls ran in (the bf16 peak for ``"bf16"``); ``fraction_of_peak_fp32``: the fp32 planner
+  over the fp32 peak.
 
 Usage: ``python benchmarks/planner.py [--device cuda] [--repeats 5]``.
 """

@@ -251,29 +251,30 @@ class PlanningModel:
             )
             noise.mul_(t_scale)
         max_lv, min_lv = ensemble.max_logvar, ensemble.min_logvar
-        logvar = torch.empty(horizon, members, trajectories, dim, device=device)
+        # Predictive Gaussians member-major [E, H, P, D]: the information gain then flattens them
+        # to [E, H * P, D] without a copy (a permuted [H, E, P, D] cost two full copies there).
+        logvar = torch.empty(members, horizon, trajectories, dim, device=device)
         for t in range(horizon):
             state = states[t]
             torch.addcmul(shift[:dim], state, inv_std[:dim], out=x[t, ..., :dim])
             raw[t].copy_(net.forward(x[t], layers))
             mean = raw[t, ..., :dim]
             lv = max_lv - F.softplus(max_lv - raw[t, ..., dim:])
-            torch.add(min_lv, F.softplus(lv - min_lv), out=logvar[t])
+            lv_t = torch.add(min_lv, F.softplus(lv - min_lv), out=logvar[:, t])
             # o_t+1 = o_t + m_delta + s_delta * (mu + sigma * eps)
             nxt = torch.addcmul(state + t_mean, mean, t_scale, out=states[t + 1])
             if noise is not None:
-                nxt.addcmul_(logvar[t].mul(0.5).exp_(), noise[t])
+                nxt.addcmul_(lv_t.mul(0.5).exp_(), noise[t])
         # Each member's predictive Gaussian of o_t+1 in target-std units, all steps at once.
-        pred_mean = states[:-1] / t_std + raw[..., :dim] + t_mean / t_std
+        pred_mean = torch.div(states[:-1].transpose(0, 1), t_std)
+        pred_mean.add_(raw[..., :dim].transpose(0, 1)).add_(t_mean / t_std)
         pred_var = logvar.exp_()
-        reward = self._reward(states, actions)  # [H, E, P]
-        to_epd = (1, 2, 0, 3)  # [H, E, P, D] -> [E, P, H, D]
-        return self.env.feef(
-            reward.permute(1, 2, 0),
-            pred_mean.permute(*to_epd),
-            pred_var.permute(*to_epd),
-            generator=generator,
-        )
+        reward = self._reward(states, actions).transpose(0, 1)  # [E, H, P]
+        # FEEF.forward's sum over the horizon, here over axis 0 of the [H, P] terms.
+        feef = self.env.feef
+        extrinsic = feef.extrinsic(reward).sum(0)
+        info_gain = feef.info_gain(pred_mean, pred_var, generator).sum(0)
+        return feef.combine(extrinsic, info_gain), extrinsic, info_gain
 
     def _reward(self, states: Tensor, actions: Tensor) -> Tensor:
         """Reward ``[H, E, P]`` of the imagined transitions in ``states [H+1, E, P, D]``."""

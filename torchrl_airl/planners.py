@@ -127,12 +127,15 @@ class FEEFPlanner(MPCPlannerBase):
         if precision not in PRECISIONS:
             raise ValueError(f"unknown precision {precision!r}; expected one of {PRECISIONS}")
         self.precision = resolve_precision(precision, env.device)
-        dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32
-        self.planning_model = PlanningModel(env, dtype)
+        # fp32 scores on the env's own imagine: the packed fp32 copy measured ~10% slower there
+        # (201-wide folded-bias matmuls cost more than baddbmm's bias in fp32).
+        self.planning_model = PlanningModel(env) if self.precision == "bf16" else None
+        self._imagine = self.planning_model.imagine if self.planning_model else env.imagine
 
     def sync_model(self) -> None:
-        """Refresh the planning copy of the weights now (automatic after in-place updates)."""
-        self.planning_model.sync()
+        """Refresh the bf16 planning copy of the weights now (automatic after in-place updates)."""
+        if self.planning_model is not None:
+            self.planning_model.sync()
 
     def reset(self) -> None:
         """Forget the warm start (call on env reset when no ``is_init`` flag is available)."""
@@ -172,7 +175,7 @@ class FEEFPlanner(MPCPlannerBase):
         cache: list[tuple[Tensor, Tensor]] = []
 
         def objective(actions: Tensor) -> Tensor:  # [B, N, H, A] -> [B, N]
-            value, extrinsic, info_gain = self.planning_model.imagine(
+            value, extrinsic, info_gain = self._imagine(
                 obs_rep, actions.reshape(batch * n, horizon, -1), generator=self.generator
             )
             cache.append((extrinsic.view(batch, n), info_gain.view(batch, n)))
@@ -190,9 +193,7 @@ class FEEFPlanner(MPCPlannerBase):
                 extrinsic, info_gain = (s[result.iteration, rows, result.index] for s in stacked)
                 value = result.value
             else:  # the elite mean was never scored: score it once
-                value, extrinsic, info_gain = self.planning_model.imagine(
-                    obs, result.actions, self.generator
-                )
+                value, extrinsic, info_gain = self._imagine(obs, result.actions, self.generator)
         shifted = torch.cat([result.mean[:, 1:], self._initial_mean(batch)[:, :1]], 1)
         self._mean = shifted
         self._last_terms = {
