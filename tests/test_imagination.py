@@ -114,3 +114,15 @@ def test_precision_choice():
     assert FEEFPlanner(env, precision="fp32").planning_model is None  # the env's fp32 imagine
     with pytest.raises(ValueError, match="precision"):
         FEEFPlanner(env, precision="fp8")
+
+
+def test_a_reward_model_on_a_subset_of_features_plans_like_fp32():
+    env, obs, actions = make_env(0, sample=False, hidden=32)
+    reward = RewardModel(OBS_DIM, ACTION_DIM, input_dims=[2, 5], hidden_size=32)
+    x = torch.randn(500, OBS_DIM)
+    reward.update_normalizers(x, torch.rand(500, ACTION_DIM), x + 1, torch.randn(500))
+    env.reward = reward
+    for dtype in (torch.float32, torch.bfloat16):
+        ref, got = both(env, obs, actions, dtype)
+        err = (got[1] - ref[1]).abs().max() / ref[1].abs().max()
+        assert err < VALUE_RTOL, f"{dtype}: extrinsic error {err:.4f}"

@@ -173,3 +173,13 @@ def test_ensemble_rejects_bad_input():
         model(torch.zeros(3, 4), torch.zeros(3, 1))
     with pytest.raises(ValueError, match="actions must be"):
         model.imagine(torch.zeros(3, 2), torch.zeros(3, 1))
+
+
+def test_a_reward_model_with_input_dims_ignores_the_other_features():
+    reward = RewardModel(4, 1, input_dims=[2], hidden_size=8)
+    obs, action, next_obs = torch.randn(10, 4), torch.randn(10, 1), torch.randn(10, 4)
+    other_obs, other_next = torch.randn(10, 4), torch.randn(10, 4)
+    other_obs[:, 2], other_next[:, 2] = obs[:, 2], next_obs[:, 2]
+    torch.testing.assert_close(reward(obs, action, next_obs), reward(other_obs, action, other_next))
+    with pytest.raises(ValueError, match="input_dims"):
+        RewardModel(4, 1, input_dims=[4])

@@ -278,11 +278,14 @@ class PlanningModel:
 
     def _reward(self, states: Tensor, actions: Tensor) -> Tensor:
         """Reward ``[H, E, P]`` of the imagined transitions in ``states [H+1, E, P, D]``."""
-        horizon, members, trajectories, dim = states[1:].shape
+        horizon, members, trajectories, _ = states[1:].shape
         act = actions.transpose(0, 1).unsqueeze(1).expand(-1, members, -1, -1)  # [H, E, P, A]
         if not self.reward_is_model:
             return self.env.reward_of(states[:-1], act, states[1:])
         model, net = self.env.reward, self.reward_net
+        if model.input_dims is not None:
+            states = states[..., model.input_dims]
+        dim = model.feature_dim
         norm = model.input_normalizer
         inv_std = norm.std.reciprocal()
         shift = -norm.mean * inv_std

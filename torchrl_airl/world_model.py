@@ -18,7 +18,7 @@ drops ``H``: ``[E, P, D]``.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -390,6 +390,11 @@ class RewardModel(nn.Module):
 
     Args:
         obs_dim, action_dim: ``D`` and ``A``.
+        input_dims: the observation features the reward depends on (default all ``D``). A task
+            that rewards where the object ends up needs only the object's coordinates; given the
+            whole state, a model fitted on a few episodes also learns whatever moved together
+            with the object (the tool), and a planner then earns imagined reward by moving the
+            tool alone.
         hidden_size, num_hidden_layers, activation: the MLP.
 
     Example:
@@ -405,6 +410,7 @@ class RewardModel(nn.Module):
         obs_dim: int,
         action_dim: int,
         *,
+        input_dims: Sequence[int] | None = None,
         hidden_size: int = 200,
         num_hidden_layers: int = 2,
         activation: str = "relu",
@@ -414,10 +420,16 @@ class RewardModel(nn.Module):
         super().__init__()
         self.obs_dim, self.action_dim = obs_dim, action_dim
         kw = {"device": device, "dtype": dtype}
-        self.net = _StackedMLP(
-            1, 2 * obs_dim + action_dim, 1, hidden_size, num_hidden_layers, activation, **kw
-        )
-        self.input_normalizer = RunningNormalizer(2 * obs_dim + action_dim, **kw)
+        if input_dims is not None:
+            input_dims = list(input_dims)
+            if not input_dims or not all(0 <= d < obs_dim for d in input_dims):
+                raise ValueError(f"input_dims must index the {obs_dim} features, got {input_dims}")
+        self.input_dims = input_dims
+        # Observation features the network reads (``D_r``), for o_t and for o_t+1.
+        self.feature_dim = obs_dim if input_dims is None else len(input_dims)
+        width = 2 * self.feature_dim + action_dim
+        self.net = _StackedMLP(1, width, 1, hidden_size, num_hidden_layers, activation, **kw)
+        self.input_normalizer = RunningNormalizer(width, **kw)
         self.target_normalizer = RunningNormalizer(1, **kw)
 
     def reset_parameters(self) -> None:
@@ -432,6 +444,8 @@ class RewardModel(nn.Module):
                 f"obs {obs.shape}, action {action.shape} and next_obs {next_obs.shape} must share "
                 "their leading axes"
             )
+        if self.input_dims is not None:
+            obs, next_obs = obs[..., self.input_dims], next_obs[..., self.input_dims]
         return torch.cat([obs, action, next_obs], -1)
 
     @torch.no_grad()

@@ -30,12 +30,13 @@ def make_world_model(cfg: DictConfig, env) -> tuple[ProbabilisticEnsemble, Rewar
         num_hidden_layers=wm.num_hidden_layers,
         activation=wm.activation,
     )
+    reward_kwargs = {
+        "hidden_size": wm.reward_hidden_size,
+        "num_hidden_layers": wm.reward_hidden_layers,
+        "activation": wm.activation,
+    }
     reward_model = RewardModel(
-        obs_dim,
-        act_dim,
-        hidden_size=wm.reward_hidden_size,
-        num_hidden_layers=wm.reward_hidden_layers,
-        activation=wm.activation,
+        obs_dim, act_dim, input_dims=wm.get("reward_input_dims"), **reward_kwargs
     )
     return ensemble, reward_model
 
