@@ -39,12 +39,29 @@ SUCCESS_LEVEL = 0.8
 METHODS = {
     "airl": ("airl", [], ""),
     "airl-noig": ("airl", ["planner.expl_scale=0"], "-noig"),
-    "airl-notactile": ("airl", ["env.tactile_features=[]"], "-notactile"),
+    # Without the three tactile features the relative position moves to indices 10-11.
+    "airl-notactile": (
+        "airl",
+        ["env.tactile_features=[]", "planner.info_gain_dims=[6,7,8,9,10,11]"],
+        "-notactile",
+    ),
     "sac": ("sac", [], ""),
 }
-# Task-specific overrides: the screwing task reads shear, so it adds the flow entropies.
+# Task-specific overrides of the recipes' PushBall defaults. PushBox's state has the box's yaw
+# at index 10, so its tactile features and relative position come one index later. The screwing
+# task reads shear, so it adds the flow entropies, and its state (descent, rotation) has no
+# object-tool pair.
 TASK_OVERRIDES = {
-    "ScrewNut": ["env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y]"],
+    "PushBox": [
+        "planner.info_gain_dims=[6,7,8,9,10,11,12,13,14,15]",
+        "world_model.reward_input_dims=[6,7]",
+    ],
+    "ScrewNut": [
+        "env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y]",
+        "env.relative_position=null",
+        "world_model.reward_input_dims=null",
+        "planner.info_gain_dims=null",
+    ],
 }
 
 

@@ -13,6 +13,9 @@ env:
     reward_type: dense
   action_repeat: 2            # authors
   tactile_features: [mu_x, mu_y, sigma]   # the paper's simulated tasks use mu and Sigma
+  # Appended to the observation: object minus tool, plane x and y (state indices of the push
+  # tasks). Contact, and so the object's motion, depends on them.
+  relative_position: [[6, 0], [7, 1]]
 
 collector:
   episodes: 100
@@ -26,6 +29,9 @@ world_model:
   activation: relu
   reward_hidden_size: 200
   reward_hidden_layers: 2
+  # The push tasks reward where the object is (its plane x, y): the reward model reads only those,
+  # so that it cannot credit the tool for moving alongside the object in the few episodes it has.
+  reward_input_dims: [6, 7]
   reset_each_episode: true    # authors: models re-initialised and refitted every episode
   lr: 1.0e-3
   batch_size: 256
@@ -35,15 +41,21 @@ world_model:
   patience: 5
 
 planner:
-  horizon: 20                 # authors
-  candidates: 500             # authors
-  iterations: 10              # authors
-  top_k: 20                   # authors
+  # Authors: horizon 20, 500 candidates, 10 iterations, top 20: about 2 s per decision here (80 s
+  # per episode). These take about 0.2 s (bf16 on this CPU) and improved on smaller settings in
+  # short runs (docs/results.md).
+  horizon: 15
+  candidates: 300
+  iterations: 5
+  top_k: 30
   momentum: 0.1
   min_std: 0.05
   reward_scale: 1.0
   expl_scale: 0.01            # authors; 0 is the "no information gain" ablation
   estimator: gaussian
+  # Information gain on the object, the touch and their relation (observation indices 6-14):
+  # over the whole state it sent the tool to the workspace's corners, away from the ball.
+  info_gain_dims: [6, 7, 8, 9, 10, 11, 12, 13, 14]
 
 replay_buffer:
   size: 100000                # transitions; 100 episodes are 4k

@@ -10,6 +10,7 @@ env:
     reward_type: dense
   action_repeat: 2            # as the AIRL recipe (authors' TactilePushBall setting)
   tactile_features: [mu_x, mu_y, sigma]
+  relative_position: [[6, 0], [7, 1]]   # as the AIRL recipe: the same observation for both
 
 collector:
   episodes: 1000              # the paper runs SAC for ~1000 episodes (dense) and more (sparse)
