@@ -51,17 +51,15 @@ METHODS = {
 # at index 10, so its tactile features and relative position come one index later. The screwing
 # task reads shear, so it adds the flow entropies, and its state (descent, rotation) has no
 # object-tool pair.
-TASK_OVERRIDES = {
-    "PushBox": [
-        "planner.info_gain_dims=[6,7,8,9,10,11,12,13,14,15]",
-        "world_model.reward_input_dims=[6,7]",
-    ],
-    "ScrewNut": [
-        "env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y]",
-        "env.relative_position=null",
-        "world_model.reward_input_dims=null",
-        "planner.info_gain_dims=null",
-    ],
+TASK_OVERRIDES = {  # task -> {"env": for both recipes, "airl": for the AIRL recipe only}
+    "PushBox": {
+        "env": [],
+        "airl": ["planner.info_gain_dims=[6,7,8,9,10,11,12,13,14,15]"],
+    },
+    "ScrewNut": {
+        "env": ["env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y]", "env.relative_position=null"],
+        "airl": ["world_model.reward_input_dims=null", "planner.info_gain_dims=null"],
+    },
 }
 
 
@@ -83,7 +81,8 @@ def command(method, task, reward_type, seed, episodes, runs: Path, extra) -> lis
         f"logger.run_dir={out}",
         "resume=true",
         *overrides,
-        *TASK_OVERRIDES.get(task, []),
+        *TASK_OVERRIDES.get(task, {}).get("env", []),
+        *(TASK_OVERRIDES.get(task, {}).get("airl", []) if recipe == "airl" else []),
         *extra,
     ]
 
