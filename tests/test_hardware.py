@@ -38,14 +38,16 @@ def open_fds() -> int:
     return len(os.listdir("/proc/self/fd"))
 
 
-def child_processes() -> list[int]:
-    me, children = os.getpid(), []
+def child_processes() -> set[int]:
+    """Live children of this process. Compare before and after: earlier tests in the same session
+    may leave long-lived helpers (multiprocessing's resource tracker after a ParallelEnv)."""
+    me, children = os.getpid(), set()
     for entry in os.listdir("/proc"):
         if entry.isdigit():
             try:
                 with open(f"/proc/{entry}/stat") as f:
                     if int(f.read().rsplit(")", 1)[1].split()[1]) == me:
-                        children.append(int(entry))
+                        children.add(int(entry))
             except (OSError, IndexError, ValueError):
                 continue
     return children
@@ -89,7 +91,7 @@ def test_file_end_without_loop_and_resize():
 
 
 def test_missing_or_unreadable_video_and_missing_camera(tmp_path):
-    before = open_fds()
+    before, children = open_fds(), child_processes()
     with pytest.raises(FileNotFoundError, match="video file not found"):
         GelSightSource(tmp_path / "nope.avi")
     junk = tmp_path / "junk.avi"
@@ -100,7 +102,7 @@ def test_missing_or_unreadable_video_and_missing_camera(tmp_path):
         GelSightSource(99)
     with pytest.raises(ValueError, match="camera index"):
         GelSightSource(-1)
-    assert open_fds() == before and not child_processes()
+    assert open_fds() == before and child_processes() <= children
 
 
 class FakeCapture:
@@ -296,7 +298,7 @@ class HangingRobot(SimulatedScrewRobot):
 
 @needs_recording
 def test_robot_that_stops_answering_raises_and_leaks_nothing():
-    fds, threads = open_fds(), threading.active_count()
+    fds, threads, children = open_fds(), threading.active_count(), child_processes()
     source = GelSightSource(RECORDING)
     source.capture_reference()
     robot = HangingRobot(answers=2)
@@ -309,7 +311,7 @@ def test_robot_that_stops_answering_raises_and_leaks_nothing():
         env.step(np.array([0.5], np.float32))
     assert time.monotonic() - t0 < 2.0
     assert robot.stopped and source.closed  # stopped, and the sensor released at once
-    assert open_fds() == fds and not child_processes()
+    assert open_fds() == fds and child_processes() <= children
     with pytest.raises(RobotError, match="unusable after a robot failure"):
         env.reset()
     # The abandoned call is a daemon thread; it ends as soon as the robot's call returns.
