@@ -7,6 +7,7 @@ import numpy as np
 import pybullet as p
 from gymnasium import spaces
 
+from .camera import third_person_image
 from .geometry import SlopeFrame
 from .robot import Arm
 from .tactile_sensor import make_tactile_sensor
@@ -304,23 +305,8 @@ class _PushEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        fr = self.frame
-        target = fr.to_world(0.4, 0.0, 0.0)
-        view = p.computeViewMatrixFromYawPitchRoll(
-            target.tolist(), 1.25, 60.0, -35.0, 0.0, 2, physicsClientId=self._client
-        )
-        proj = p.computeProjectionMatrixFOV(45.0, 4 / 3, 0.05, 5.0, physicsClientId=self._client)
-        w, h = 320, 240
-        img = p.getCameraImage(
-            w,
-            h,
-            view,
-            proj,
-            renderer=p.ER_TINY_RENDERER,
-            flags=p.ER_NO_SEGMENTATION_MASK,
-            physicsClientId=self._client,
-        )
-        return np.asarray(img[2], dtype=np.uint8).reshape(h, w, 4)[..., :3].copy()
+        target = self.frame.to_world(0.4, 0.0, 0.0)
+        return third_person_image(self._client, target, 1.25, 60.0, -35.0, near=0.05, far=5.0)
 
     def close(self):
         if self.sensor is not None:

@@ -10,6 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from torchrl_airl.tactile import TactileFeatureExtractor
 
+from .camera import third_person_image
 from .push import _parse_image_size, _validate_action
 from .tactile_sensor import GEL_THICKNESS_M, make_tactile_sensor
 
@@ -207,21 +208,8 @@ class ScrewNutEnv(gym.Env):
         if self._client is None:
             self._build_scene()
         self._place_scene()
-        view = p.computeViewMatrixFromYawPitchRoll(
-            [0, 0, START_HEIGHT_M * 0.8], 0.16, 35.0, -20.0, 0.0, 2, physicsClientId=self._client
-        )
-        proj = p.computeProjectionMatrixFOV(45.0, 4 / 3, 0.01, 2.0, physicsClientId=self._client)
-        w, h = 320, 240
-        img = p.getCameraImage(
-            w,
-            h,
-            view,
-            proj,
-            renderer=p.ER_TINY_RENDERER,
-            flags=p.ER_NO_SEGMENTATION_MASK,
-            physicsClientId=self._client,
-        )
-        return np.asarray(img[2], dtype=np.uint8).reshape(h, w, 4)[..., :3].copy()
+        target = [0, 0, START_HEIGHT_M * 0.8]
+        return third_person_image(self._client, target, 0.16, 35.0, -20.0, near=0.01, far=2.0)
 
     def close(self):
         if getattr(self, "sensor", None) is not None:
