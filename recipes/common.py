@@ -368,6 +368,22 @@ class Timer:
         return self.offset + time.perf_counter() - self.start
 
 
+def evaluate(env, policy, episodes: int, max_steps: int, video: Path | None, before_episode=None):
+    """Mean return and success rate of ``episodes`` rollouts; the first saved to ``video``."""
+    returns, successes = [], []
+    with torch.no_grad():
+        for k in range(episodes):
+            if before_episode is not None:
+                before_episode()
+            rollout = env.rollout(max_steps, policy)
+            returns.append(rollout["next", "reward"].sum().item())
+            successes.append(episode_success(rollout))
+            if video is not None and k == 0:
+                video.parent.mkdir(exist_ok=True)
+                save_video(rollout["pixels"].numpy(), video)
+    return round(sum(returns) / len(returns), 4), sum(successes) / len(successes)
+
+
 def save_video(frames, path: Path, fps: int = 10) -> None:
     """Frames ``[T, H, W, 3]`` uint8 (RGB) to an mp4 file."""
     import cv2

@@ -79,9 +79,11 @@ def test_sac_recipe_runs_and_logs_every_episode(tmp_path):
 
 def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     run_dir = tmp_path / "airl"
-    run("airl", run_dir, "collector.episodes=3", *TINY_AIRL)
+    run("airl", run_dir, "collector.episodes=3", "eval.every=3", *TINY_AIRL)
     rows = episodes(run_dir)
     assert [int(r["episode"]) for r in rows] == [0, 1, 2]
+    assert rows[-1]["eval/return"] != ""
+    assert (run_dir / "videos" / "eval_00003.mp4").stat().st_size > 1000
     # Seed episodes act at random; the planner's FEEF terms are logged from then on.
     assert rows[1]["charts/info_gain"] == "" and rows[2]["charts/info_gain"] != ""
     assert float(rows[2]["losses/val_nll"]) == pytest.approx(float(rows[2]["losses/val_nll"]))

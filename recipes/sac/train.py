@@ -27,13 +27,13 @@ from common import (  # noqa: E402
     Timer,
     episode_frames,
     episode_success,
+    evaluate,
     git_commit,
     learning_curve_table,
     load_checkpoint,
     plot_learning_curve,
     rng_state,
     save_checkpoint,
-    save_video,
     set_rng_state,
     set_seed,
     write_summary,
@@ -142,20 +142,11 @@ def main(cfg: DictConfig) -> dict:
                     obs_norm.scale.clone(),
                     from_pixels=True,
                 )
-            returns, successes = [], []
-            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-                for k in range(cfg.eval.episodes):
-                    rollout = eval_env.rollout(frames_per_episode, model[0])
-                    returns.append(rollout["next", "reward"].sum().item())
-                    successes.append(episode_success(rollout))
-                    if cfg.eval.video and k == 0:
-                        (run_dir / "videos").mkdir(exist_ok=True)
-                        save_video(
-                            rollout["pixels"].numpy(),
-                            run_dir / "videos" / f"eval_{episode + 1:05d}.mp4",
-                        )
-            row["eval/return"] = round(sum(returns) / len(returns), 4)
-            row["eval/success"] = sum(successes) / len(successes)
+            video = run_dir / "videos" / f"eval_{episode + 1:05d}.mp4" if cfg.eval.video else None
+            with set_exploration_type(ExplorationType.DETERMINISTIC):
+                row["eval/return"], row["eval/success"] = evaluate(
+                    eval_env, model[0], cfg.eval.episodes, frames_per_episode, video
+                )
         log.log(row)
         bar.set_postfix(ret=f"{ep_return:.1f}", success=int(success))
 
