@@ -201,6 +201,7 @@ def main() -> None:
         f"{platform.machine()} ({os.cpu_count()} cores), one torch thread per run.",
         "Success: the object in the goal region at the episode's end. `episodes to 80%`: episodes",
         f"until the {WINDOW}-episode success rate first reaches 80% (- where it never does).",
+        "The one-seed runs that set the AIRL defaults: [tuning.md](tuning.md).",
         "",
     ]
     for t in args.tasks:
