@@ -112,12 +112,19 @@ def read_run(path: Path) -> dict | None:
         "success": success,
         "episodes_to_80": reached[0] if reached else None,
         "final_success": float(success[-WINDOW:].mean()),
+        "best_success": float(rate[WINDOW - 1 :].max()) if len(rate) >= WINDOW else None,
+        "successes": int(success.sum()),
+        "final_return": float(returns[-WINDOW:].mean()),
         "episodes": len(rows),
         "wall_s": float(rows[-1]["wall_s"]),
         "finished": bool(summary),
         "commit": summary.get("commit"),
         "config": config,
     }
+
+
+def per_seed(infos: list[dict], key: str, fmt: str = "{}") -> str:
+    return ", ".join("-" if i[key] is None else fmt.format(i[key]) for i in infos)
 
 
 def plot(task: str, reward_type: str, curves: dict, out: Path) -> None:
@@ -209,10 +216,10 @@ def main() -> None:
             curves = {}
             lines += [f"## {t}, {r} reward", ""]
             lines += [
-                "| method | seeds | episodes | episodes to 80% (per seed) | final success "
-                "| wall time (min) |"
+                "| method | seeds | episodes | episodes to 80% | successes | best 10-ep rate "
+                "| final success | final return | wall time (min) |"
             ]
-            lines += ["|---|---|---|---|---|---|"]
+            lines += ["|---|---|---|---|---|---|---|---|---|"]
             for m in args.methods:
                 runs = [(s, read_run(run_dir(args.runs, m, t, r, s))) for s in args.seeds]
                 runs = [(s, info) for s, info in runs if info is not None]
@@ -224,31 +231,34 @@ def main() -> None:
                     "seeds": [s for s, _ in runs],
                     "episodes_to_80": [i["episodes_to_80"] for i in infos],
                     "final_success": [i["final_success"] for i in infos],
+                    "best_success": [i["best_success"] for i in infos],
+                    "successes": [i["successes"] for i in infos],
+                    "final_return": [i["final_return"] for i in infos],
                     "episodes": [i["episodes"] for i in infos],
                     "wall_s": [i["wall_s"] for i in infos],
                     "finished": [i["finished"] for i in infos],
                     "commit": [i["commit"] for i in infos],
                     "config": infos[0]["config"],
                     "command": " ".join(
-                        Path(c).name if c == sys.executable else str(c)
+                        "python" if c == sys.executable else str(c).replace(f"{ROOT}/", "")
                         for c in commands[(m, t, r, runs[0][0])]
                     ),
                 }
-                e80 = ", ".join(
-                    "-" if i["episodes_to_80"] is None else str(i["episodes_to_80"]) for i in infos
-                )
                 final = np.mean([i["final_success"] for i in infos])
+                final_ret = np.mean([i["final_return"] for i in infos])
                 wall = np.mean([i["wall_s"] for i in infos]) / 60
-                episodes = "/".join(str(i["episodes"]) for i in infos)
-                lines.append(
-                    f"| {m} | {len(infos)} | {episodes} | {e80} | {final:.2f} | {wall:.1f} |"
-                )
+                cells = [m, str(len(infos)), per_seed(infos, "episodes")]
+                cells += [per_seed(infos, "episodes_to_80"), per_seed(infos, "successes")]
+                cells += [per_seed(infos, "best_success", "{:.1f}"), f"{final:.2f}"]
+                cells += [f"{final_ret:.1f}", f"{wall:.1f}"]
+                lines.append("| " + " | ".join(cells) + " |")
             if curves:
                 name = f"results_{t}_{r}.png"
                 plot(t, r, curves, args.docs / "img" / name)
                 lines += ["", f"![{t} {r}](img/{name})", ""]
                 for m in curves:
-                    lines += [f"- `{m}`: `{results[t][r][m]['command']}`"]
+                    lines += [f"- `{m}` (seed 0; the others change `seed=`): "]
+                    lines += [f"  `{results[t][r][m]['command']}`"]
                 lines.append("")
     (args.docs / "results.json").write_text(json.dumps({"results": results}, indent=2))
     (args.docs / "results.md").write_text("\n".join(lines) + "\n")
