@@ -211,6 +211,9 @@ def main() -> None:
         "The one-seed runs that set the AIRL defaults: [tuning.md](tuning.md).",
         "",
     ]
+    if (args.docs / "results_discussion.md").exists():
+        lines += ["What these runs show, and what they do not: "]
+        lines += ["[results_discussion.md](results_discussion.md).", ""]
     for t in args.tasks:
         for r in args.reward_types:
             curves = {}
