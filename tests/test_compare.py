@@ -1,0 +1,53 @@
+"""recipes/compare.py reads runs and reports episodes to 80 % success as the paper counts them."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "recipes"))
+import compare  # noqa: E402
+
+
+def write_run(path: Path, successes: list[int]) -> None:
+    path.mkdir(parents=True)
+    with (path / "episodes.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["episode", "return", "success", "wall_s"])
+        writer.writeheader()
+        for i, s in enumerate(successes):
+            writer.writerow({"episode": i, "return": 10.0 * s - 5, "success": s, "wall_s": i})
+    (path / "summary.json").write_text(json.dumps({"commit": "abc"}))
+    (path / "config.yaml").write_text("seed: 0\n")
+
+
+def test_episodes_to_80_is_the_first_full_window_at_80_percent(tmp_path):
+    # Window of 10: episodes 3-12 hold 8 successes, the first window that does.
+    successes = [0, 0, 0] + [1, 1, 1, 1, 0, 1, 1, 0, 1, 1] + [0] * 7
+    write_run(tmp_path / "run", successes)
+    info = compare.read_run(tmp_path / "run")
+    assert info["episodes_to_80"] == 13
+    assert info["successes"] == sum(successes)
+    assert info["final_success"] == 0.2 and info["best_success"] == 0.8
+
+
+def test_a_run_that_never_gets_there_reports_null(tmp_path):
+    write_run(tmp_path / "run", [1, 0] * 10)
+    assert compare.read_run(tmp_path / "run")["episodes_to_80"] is None
+
+
+def test_report_nests_results_by_task_reward_and_method(tmp_path):
+    runs, docs = tmp_path / "runs", tmp_path / "docs"
+    for seed in (0, 1):
+        write_run(compare.run_dir(runs, "airl", "PushBall", "dense", seed), [1] * 12)
+    cmd = [sys.executable, str(ROOT / "recipes" / "compare.py"), "--runs", str(runs)]
+    cmd += ["--docs", str(docs), "--reward-types", "dense", "--methods", "airl", "sac"]
+    cmd += ["--seeds", "0", "1"]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=120)
+    results = json.loads((docs / "results.json").read_text())["results"]
+    airl = results["PushBall"]["dense"]["airl"]
+    assert airl["episodes_to_80"] == [10, 10] and airl["seeds"] == [0, 1]
+    assert "sac" not in results["PushBall"]["dense"]  # no run, no entry
+    assert (docs / "img" / "results_PushBall_dense.png").exists()
+    assert "| airl | 2 |" in (docs / "results.md").read_text()
