@@ -67,6 +67,13 @@ def _validate_action(action, shape) -> np.ndarray:
     return np.clip(a, -1.0, 1.0)
 
 
+def _validate_modes(reward_type: str, render_mode: str | None) -> None:
+    if reward_type not in ("dense", "sparse"):
+        raise ValueError(f"reward_type must be 'dense' or 'sparse', got {reward_type!r}")
+    if render_mode not in (None, "rgb_array"):
+        raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+
+
 def _parse_image_size(image_size) -> tuple[int, int]:
     size = (image_size, image_size) if np.isscalar(image_size) else tuple(image_size)
     if len(size) != 2 or any(int(s) != s or s < 8 for s in size):
@@ -93,10 +100,7 @@ class _PushEnv(gym.Env):
         distance_weight: float = 1.0,
         render_mode: str | None = None,
     ):
-        if reward_type not in ("dense", "sparse"):
-            raise ValueError(f"reward_type must be 'dense' or 'sparse', got {reward_type!r}")
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        _validate_modes(reward_type, render_mode)
         if not object_mass > 0:
             raise ValueError(f"object_mass must be positive, got {object_mass}")
         self.reward_type = reward_type

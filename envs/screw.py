@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from torchrl_airl.tactile import TactileFeatureExtractor
 
 from .camera import third_person_image
-from .push import _parse_image_size, _validate_action
+from .push import _parse_image_size, _validate_action, _validate_modes
 from .tactile_sensor import GEL_THICKNESS_M, make_tactile_sensor
 
 # Paper, "Simulator and Physical Setting": each turn lowers the nut by one pitch, 1.5-2 mm,
@@ -125,10 +125,7 @@ class ScrewNutEnv(gym.Env):
         goal_reward: float = 1.0,
         render_mode: str | None = None,
     ):
-        if reward_type not in ("dense", "sparse"):
-            raise ValueError(f"reward_type must be 'dense' or 'sparse', got {reward_type!r}")
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        _validate_modes(reward_type, render_mode)
         lo, hi = (float(v) for v in pitch_range_mm)
         if not 0 < lo <= hi:
             raise ValueError(f"pitch_range_mm must be 0 < low <= high, got {pitch_range_mm}")
