@@ -355,8 +355,24 @@ def sliding_mean(x: np.ndarray, window: int) -> np.ndarray:
     return (c[idx] - c[lo]) / (idx - lo)
 
 
-def write_summary(run_dir: Path, summary: dict) -> None:
+def finish_run(run_dir: Path, cfg, frames: int, wall_s: float, collectors, envs) -> dict:
+    """Write summary.json, print (and plot) the learning curve, release collectors and envs."""
+    summary = {
+        "episodes": cfg.collector.episodes,
+        "frames": frames,
+        "wall_s": wall_s,
+        "commit": git_commit(),
+    }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(learning_curve_table(run_dir))
+    if cfg.logger.plot:
+        print(f"learning curve: {plot_learning_curve(run_dir)}")
+    for collector in collectors:
+        collector.shutdown()
+    for env in envs:
+        if env is not None:
+            env.close()
+    return summary
 
 
 class Timer:

@@ -29,15 +29,12 @@ from common import (  # noqa: E402
     episode_frames,
     episode_success,
     evaluate,
-    git_commit,
-    learning_curve_table,
+    finish_run,
     load_checkpoint,
-    plot_learning_curve,
     rng_state,
     save_checkpoint,
     set_rng_state,
     set_seed,
-    write_summary,
 )
 from utils import (  # noqa: E402
     make_collector,
@@ -170,22 +167,9 @@ def main(cfg: DictConfig) -> dict:
                 buffer,
             )
 
-    summary = {
-        "episodes": cfg.collector.episodes,
-        "frames": frames,
-        "wall_s": timer(),
-        "commit": git_commit(),
-    }
-    write_summary(run_dir, summary)
-    print(learning_curve_table(run_dir))
-    if cfg.logger.plot:
-        print(f"learning curve: {plot_learning_curve(run_dir)}")
-    random_collector.shutdown()
-    planner_collector.shutdown()
-    env.close()
-    if eval_env is not None:
-        eval_env.close()
-    return summary
+    return finish_run(
+        run_dir, cfg, frames, timer(), [random_collector, planner_collector], [env, eval_env]
+    )
 
 
 if __name__ == "__main__":
