@@ -126,3 +126,16 @@ def test_a_reward_model_on_a_subset_of_features_plans_like_fp32():
         ref, got = both(env, obs, actions, dtype)
         err = (got[1] - ref[1]).abs().max() / ref[1].abs().max()
         assert err < VALUE_RTOL, f"{dtype}: extrinsic error {err:.4f}"
+
+
+def test_an_ensemble_on_a_subset_of_features_plans_like_fp32():
+    env, obs, actions = make_env(0, sample=True, hidden=32)
+    ensemble = ProbabilisticEnsemble(OBS_DIM, ACTION_DIM, hidden_size=32, input_dims=[1, 4, 7])
+    x = torch.randn(500, OBS_DIM) * 2
+    action = torch.rand(500, ACTION_DIM) * 2 - 1
+    ensemble.update_normalizers(x, action, x + 0.1 * torch.randn(500, OBS_DIM))
+    env.ensemble = ensemble
+    for dtype in (torch.float32, torch.bfloat16):
+        ref, got = both(env, obs, actions, dtype)
+        err = (got[0] - ref[0]).abs().max() / ref[0].abs().max()
+        assert err < VALUE_RTOL, f"{dtype}: value error {err:.4f}"

@@ -183,3 +183,67 @@ def test_a_reward_model_with_input_dims_ignores_the_other_features():
     torch.testing.assert_close(reward(obs, action, next_obs), reward(other_obs, action, other_next))
     with pytest.raises(ValueError, match="input_dims"):
         RewardModel(4, 1, input_dims=[4])
+
+
+def test_an_ensemble_that_does_not_read_positions_predicts_the_same_change_anywhere():
+    # Features 0 and 1 are positions the members do not read: shifting them shifts the
+    # predicted next state by the same amount and leaves the predicted change alone.
+    model = ProbabilisticEnsemble(4, 1, ensemble_size=3, hidden_size=16, input_dims=[2, 3])
+    obs, action = torch.randn(10, 4), torch.randn(10, 1)
+    moved = obs.clone()
+    moved[:, :2] += torch.randn(10, 2) * 5
+    mean, var = model.predict_next(obs, action)
+    mean_moved, var_moved = model.predict_next(moved, action)
+    torch.testing.assert_close(mean_moved - moved, mean - obs)
+    torch.testing.assert_close(var_moved, var)
+    states = model.imagine(moved, torch.randn(10, 4, 1), sample=False)[0]
+    assert states.shape == (3, 10, 5, 4)  # all four features are predicted
+    for bad in ([], [4], [1, 1]):
+        with pytest.raises(ValueError, match="input_dims"):
+            ProbabilisticEnsemble(4, 1, input_dims=bad)
+
+
+def test_beta_nll_gradient_of_the_mean_does_not_depend_on_the_variance():
+    # nll_beta=1 weights each point by its (detached) variance: the mean then moves as under
+    # MSE, whatever variance the member predicts, so a rare large change is fitted rather than
+    # explained as noise.
+    class FixedOutput(ProbabilisticEnsemble):
+        def forward(self, obs, action):
+            return self.mean_out, self.logvar_out
+
+    data = linear_gaussian_data(32)[:32]
+    grads = []
+    for logvar in (-3.0, 0.0):
+        model = FixedOutput(2, 1, ensemble_size=1, hidden_size=4)
+        model.mean_out = torch.zeros(1, 32, 2, requires_grad=True)
+        model.logvar_out = torch.full((1, 32, 2), logvar)
+        WorldModelLoss(model, bootstrap=False, nll_beta=1.0)(data)["loss_dynamics"].backward()
+        grads.append(model.mean_out.grad)
+    torch.testing.assert_close(grads[0], grads[1])
+    with pytest.raises(ValueError, match="nll_beta"):
+        WorldModelLoss(model, nll_beta=2.0)
+
+
+def test_fit_can_end_on_the_last_weights_instead_of_the_best_held_out_snapshot():
+    data = linear_gaussian_data(400)
+    last = {}
+    for restore_best in (True, False):
+        torch.manual_seed(0)
+        model = ProbabilisticEnsemble(2, 1, ensemble_size=2, hidden_size=16)
+        loss = WorldModelLoss(model)
+        optimizer = torch.optim.Adam(loss.parameters(), lr=3e-2)  # noisy: snapshots differ
+        optimizer.register_step_post_hook(
+            lambda *_, model=model: last.update(w=model.net.weights[0].detach().clone())
+        )
+        g = torch.Generator().manual_seed(0)
+        fit_world_model(
+            loss,
+            data,
+            optimizer=optimizer,
+            max_epochs=20,
+            patience=100,
+            restore_best=restore_best,
+            generator=g,
+        )
+        ends_on_last = torch.equal(model.net.weights[0], last["w"])
+        assert ends_on_last == (not restore_best)

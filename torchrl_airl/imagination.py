@@ -232,8 +232,9 @@ class PlanningModel:
         # up front; each step only writes its normalised state into the first D columns.
         width = net.input_width
         x = torch.empty(horizon, members, trajectories, width, device=device, dtype=self.dtype)
-        a_norm = torch.addcmul(shift[dim:], actions.transpose(0, 1), inv_std[dim:])  # [H, P, A]
-        x[..., dim : dim + adim] = a_norm.unsqueeze(1)
+        k = ensemble.input_feature_dim
+        a_norm = torch.addcmul(shift[k:], actions.transpose(0, 1), inv_std[k:])  # [H, P, A]
+        x[..., k : k + adim] = a_norm.unsqueeze(1)
         if net.folded:
             x[..., -1] = 1.0
         layers = self._scratch(
@@ -256,7 +257,7 @@ class PlanningModel:
         logvar = torch.empty(members, horizon, trajectories, dim, device=device)
         for t in range(horizon):
             state = states[t]
-            torch.addcmul(shift[:dim], state, inv_std[:dim], out=x[t, ..., :dim])
+            torch.addcmul(shift[:k], ensemble.read(state), inv_std[:k], out=x[t, ..., :k])
             raw[t].copy_(net.forward(x[t], layers))
             mean = raw[t, ..., :dim]
             lv = max_lv - F.softplus(max_lv - raw[t, ..., dim:])

@@ -52,6 +52,10 @@ class WorldModelLoss(LossModule):
         bootstrap: per-member bootstrap of each batch.
         logvar_bound_coef: weight of the log-variance-bound term.
         reward_coef: weight of the reward loss.
+        nll_beta: beta-NLL (Seitzer et al., 2022): each point's NLL is weighted by its predicted
+            variance to the power ``beta`` (detached). 0 is the plain Gaussian NLL; there, a
+            member can explain rare, large changes (the object moving on contact) as noise
+            rather than learn their mean. 0.5 keeps the variance and fits those means.
         generator: random source of the bootstrap indices.
 
     Returns (``forward``), a TensorDict with ``loss_dynamics``, ``loss_logvar_bounds``,
@@ -104,9 +108,13 @@ class WorldModelLoss(LossModule):
         bootstrap: bool = True,
         logvar_bound_coef: float = LOGVAR_BOUND_COEF,
         reward_coef: float = 1.0,
+        nll_beta: float = 0.0,
         generator: torch.Generator | None = None,
     ) -> None:
         super().__init__()
+        if not 0.0 <= nll_beta <= 1.0:
+            raise ValueError(f"nll_beta must be in [0, 1], got {nll_beta}")
+        self.nll_beta = float(nll_beta)
         self.ensemble = ensemble
         self.reward_model = reward_model
         self.bootstrap = bootstrap
@@ -190,6 +198,8 @@ class WorldModelLoss(LossModule):
         target = self.ensemble.target_normalizer.normalize(next_obs - obs)
         mean, logvar = self.ensemble(obs, action)
         nll = 0.5 * ((target - mean) ** 2 * torch.exp(-logvar) + logvar)
+        if self.nll_beta:
+            nll = nll * torch.exp(self.nll_beta * logvar.detach())
         with torch.no_grad():
             if idx is None:
                 shared_mean = mean
@@ -254,6 +264,7 @@ def fit_world_model(
     patience: int = FIT_PATIENCE,
     min_improvement: float = FIT_MIN_IMPROVEMENT,
     reinit: bool = False,
+    restore_best: bool = True,
     update_normalizers: bool = True,
     generator: torch.Generator | None = None,
 ) -> dict:
@@ -263,13 +274,19 @@ def fit_world_model(
     the transitions is held out, and training runs in epochs of minibatches until no member's
     held-out NLL improved by ``min_improvement`` (relative) for ``patience`` epochs, or
     ``max_epochs`` / ``max_steps`` run out. Each member, and the reward model, is then restored to
-    its own best held-out snapshot (mbrl-lib's ModelTrainer).
+    its own best held-out snapshot (mbrl-lib's ModelTrainer), unless ``restore_best`` is off.
 
     Args:
         loss: the :class:`WorldModelLoss` (its keys say where the transitions are).
         data: a TorchRL ``ReplayBuffer`` (all its content is used) or a tensordict of transitions.
         optimizer: reuse an optimiser across calls; default a fresh ``Adam(lr)``.
         reinit: re-initialise the weights first, as the reference did each episode.
+        restore_best: end on each member's best held-out snapshot. With a few hundred
+            transitions the held-out NLL is dominated by the steps where nothing moves, and its
+            best snapshot is an early, underfitted one: on the push task it predicted about half
+            of the object's motion on contact where the last weights predicted 0.9 of it.
+            Continued training (``reinit=False`` across episodes) with the last weights is the
+            alternative.
         generator: random source for the split, the minibatches and the bootstrap.
 
     Returns:
@@ -372,7 +389,7 @@ def fit_world_model(
         stale = 0 if (improved.any() or reward_improved) else stale + 1
         if stale >= patience:
             break
-    if n_val > 0:
+    if n_val > 0 and restore_best:
         with torch.no_grad():
             for name, param in ensemble.named_parameters():
                 param.copy_(best_members[name])

@@ -67,6 +67,17 @@ def _check_finite(name: str, x: Tensor) -> None:
         raise ValueError(f"{name} contains NaN")
 
 
+def _check_input_dims(input_dims: Sequence[int] | None, obs_dim: int) -> list[int] | None:
+    if input_dims is None:
+        return None
+    dims = [int(d) for d in input_dims]
+    if not dims or not all(0 <= d < obs_dim for d in dims) or len(set(dims)) != len(dims):
+        raise ValueError(
+            f"input_dims must be distinct indices of the {obs_dim} features, got {list(input_dims)}"
+        )
+    return dims
+
+
 def _check_last_dim(name: str, x: Tensor, dim: int) -> None:
     if x.dim() == 0 or x.shape[-1] != dim:
         raise ValueError(f"{name} must end with a feature axis of size {dim}, got shape {x.shape}")
@@ -211,6 +222,11 @@ class ProbabilisticEnsemble(nn.Module):
         num_hidden_layers: hidden layers.
         activation: ``"relu"`` (default: the cheapest in place on CPU), ``"silu"``, ``"elu"``,
             ``"tanh"``.
+        input_dims: the observation features the members read (default all ``D``); they still
+            predict the change of all ``D``. Leaving out absolute positions makes the model
+            translation invariant: on the push tasks the object moves with the tool wherever the
+            two touch, and a model that reads the absolute positions learns that only where it
+            has seen pushes (near the start), and predicts the object stops beyond.
 
     Example:
         >>> import torch
@@ -233,6 +249,7 @@ class ProbabilisticEnsemble(nn.Module):
         hidden_size: int = 200,
         num_hidden_layers: int = 3,
         activation: str = "relu",
+        input_dims: Sequence[int] | None = None,
         device=None,
         dtype=None,
     ) -> None:
@@ -241,9 +258,12 @@ class ProbabilisticEnsemble(nn.Module):
             raise ValueError("ensemble_size must be >= 1")
         self.obs_dim, self.action_dim, self.ensemble_size = obs_dim, action_dim, ensemble_size
         kw = {"device": device, "dtype": dtype}
+        self.input_dims = _check_input_dims(input_dims, obs_dim)
+        # Observation features the members read, ``D_in``.
+        self.input_feature_dim = obs_dim if self.input_dims is None else len(self.input_dims)
         self.net = _StackedMLP(
             ensemble_size,
-            obs_dim + action_dim,
+            self.input_feature_dim + action_dim,
             2 * obs_dim,
             hidden_size,
             num_hidden_layers,
@@ -256,8 +276,12 @@ class ProbabilisticEnsemble(nn.Module):
         self.min_logvar = nn.Parameter(
             torch.full((ensemble_size, 1, obs_dim), LOGVAR_MIN_INIT, **kw)
         )
-        self.input_normalizer = RunningNormalizer(obs_dim + action_dim, **kw)
+        self.input_normalizer = RunningNormalizer(self.input_feature_dim + action_dim, **kw)
         self.target_normalizer = RunningNormalizer(obs_dim, **kw)
+
+    def read(self, obs: Tensor) -> Tensor:
+        """The features the members read, ``[..., D] -> [..., D_in]``."""
+        return obs if self.input_dims is None else obs[..., self.input_dims]
 
     def reset_parameters(self) -> None:
         """Re-initialise the weights and log-variance bounds; keeps the normalisers."""
@@ -271,7 +295,7 @@ class ProbabilisticEnsemble(nn.Module):
         """Merge a batch of transitions ``[..., D]``, ``[..., A]``, ``[..., D]`` into the stats."""
         self._check_inputs(obs, action)
         _check_last_dim("next_obs", next_obs, self.obs_dim)
-        self.input_normalizer.update(torch.cat([obs, action], -1))
+        self.input_normalizer.update(torch.cat([self.read(obs), action], -1))
         self.target_normalizer.update(next_obs - obs)
 
     def _check_inputs(self, obs: Tensor, action: Tensor) -> None:
@@ -300,7 +324,7 @@ class ProbabilisticEnsemble(nn.Module):
         obs, action = self._members_first(obs), self._members_first(action)
         if obs.shape[:2] != action.shape[:2]:
             raise ValueError(f"obs {obs.shape} and action {action.shape} batch axes differ")
-        x = self.input_normalizer.normalize(torch.cat([obs, action], -1))
+        x = self.input_normalizer.normalize(torch.cat([self.read(obs), action], -1))
         out = self.net(x)
         return out[..., : self.obs_dim], self._bound_logvar(out[..., self.obs_dim :])
 
@@ -351,8 +375,9 @@ class ProbabilisticEnsemble(nn.Module):
         # Normalised actions, time-major [H, P, A] so each step reads a contiguous slice. (A
         # precomputed first-layer action projection for all H steps was slower: it streams an
         # [E, P*H, hidden] block through memory instead of a cache-sized [E, P, hidden] one.)
-        a_norm = ((actions - in_mean[dim:]) / in_std[dim:]).transpose(0, 1).contiguous()
-        x = state.new_empty(members, trajectories, dim + adim)  # reused first-layer input
+        k = self.input_feature_dim
+        a_norm = ((actions - in_mean[k:]) / in_std[k:]).transpose(0, 1).contiguous()
+        x = state.new_empty(members, trajectories, k + adim)  # reused first-layer input
         states = state.new_empty(members, trajectories, horizon + 1, dim)
         pred_mean = state.new_empty(members, trajectories, horizon, dim)
         pred_var = state.new_empty(members, trajectories, horizon, dim)
@@ -366,8 +391,8 @@ class ProbabilisticEnsemble(nn.Module):
                 dtype=state.dtype,
             )
         for t in range(horizon):
-            torch.div(state - in_mean[:dim], in_std[:dim], out=x[..., :dim])
-            x[..., dim:] = a_norm[t]
+            torch.div(self.read(state) - in_mean[:k], in_std[:k], out=x[..., :k])
+            x[..., k:] = a_norm[t]
             out = self.net(x)
             mean, logvar = out[..., :dim], self._bound_logvar(out[..., dim:])
             var = logvar.exp()
@@ -420,11 +445,7 @@ class RewardModel(nn.Module):
         super().__init__()
         self.obs_dim, self.action_dim = obs_dim, action_dim
         kw = {"device": device, "dtype": dtype}
-        if input_dims is not None:
-            input_dims = list(input_dims)
-            if not input_dims or not all(0 <= d < obs_dim for d in input_dims):
-                raise ValueError(f"input_dims must index the {obs_dim} features, got {input_dims}")
-        self.input_dims = input_dims
+        self.input_dims = input_dims = _check_input_dims(input_dims, obs_dim)
         # Observation features the network reads (``D_r``), for o_t and for o_t+1.
         self.feature_dim = obs_dim if input_dims is None else len(input_dims)
         width = 2 * self.feature_dim + action_dim

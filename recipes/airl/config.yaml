@@ -27,12 +27,15 @@ world_model:
   hidden_size: 200
   num_hidden_layers: 3
   activation: relu
+  input_dims: null            # observation features the dynamics members read (null: all)
   reward_hidden_size: 200
   reward_hidden_layers: 2
   # The push tasks reward where the object is (its plane x, y): the reward model reads only those,
   # so that it cannot credit the tool for moving alongside the object in the few episodes it has.
   reward_input_dims: [6, 7]
   reset_each_episode: true    # authors: models re-initialised and refitted every episode
+  restore_best: true          # end each fit on the best held-out snapshot
+  nll_beta: 0.0               # beta-NLL weight (0: the plain Gaussian NLL)
   lr: 1.0e-3
   batch_size: 256
   max_epochs: 100

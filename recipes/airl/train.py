@@ -67,7 +67,7 @@ def main(cfg: DictConfig) -> dict:
     # World model, its loss and the planner that imagines with it.
     ensemble, reward_model = make_world_model(cfg, env)
     fit_generator = torch.Generator().manual_seed(cfg.seed)
-    loss = make_loss_module(ensemble, reward_model, fit_generator)
+    loss = make_loss_module(cfg, ensemble, reward_model, fit_generator)
     optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.world_model.lr)
     planner = make_planner(cfg, env, ensemble, reward_model, seed=cfg.seed)
     start_episode, frames, wall = 0, 0, 0.0
@@ -111,6 +111,7 @@ def main(cfg: DictConfig) -> dict:
                 holdout_fraction=wm.holdout_fraction,
                 patience=wm.patience,
                 reinit=wm.reset_each_episode,
+                restore_best=wm.restore_best,
                 generator=fit_generator,
             )
             t1 = timer()

@@ -29,6 +29,7 @@ def make_world_model(cfg: DictConfig, env) -> tuple[ProbabilisticEnsemble, Rewar
         hidden_size=wm.hidden_size,
         num_hidden_layers=wm.num_hidden_layers,
         activation=wm.activation,
+        input_dims=wm.get("input_dims"),
     )
     reward_kwargs = {
         "hidden_size": wm.reward_hidden_size,
@@ -41,8 +42,12 @@ def make_world_model(cfg: DictConfig, env) -> tuple[ProbabilisticEnsemble, Rewar
     return ensemble, reward_model
 
 
-def make_loss_module(ensemble, reward_model, generator: torch.Generator) -> WorldModelLoss:
-    return WorldModelLoss(ensemble, reward_model, generator=generator)
+def make_loss_module(
+    cfg: DictConfig, ensemble, reward_model, generator: torch.Generator
+) -> WorldModelLoss:
+    return WorldModelLoss(
+        ensemble, reward_model, nll_beta=cfg.world_model.nll_beta, generator=generator
+    )
 
 
 def make_planner(cfg: DictConfig, env, ensemble, reward_model, seed: int) -> FEEFPlanner:
