@@ -2,7 +2,7 @@
 # -FEEF = reward_scale * extrinsic value + expl_scale * information gain (docs/method.md).
 # Defaults start from the authors' published TactilePushBall settings (action repeat 2, horizon
 # 20, 500 candidates, 10 iterations, top 20, expl_scale 0.01, models reset each episode); the
-# values changed to fit this 2-core CPU say so.
+# values changed, for this 2-core CPU or after the runs in docs/tuning.md, say so.
 seed: 0
 tag: ""
 
@@ -11,7 +11,9 @@ env:
   id: TactileAIRL/${env.name}-v0
   kwargs:
     reward_type: dense
-  action_repeat: 2            # authors
+  # Authors: 2. 4 halves the decisions (and the planning cost) per episode, and a horizon of 10
+  # decisions then sees 40 of the 80 steps (docs/tuning.md).
+  action_repeat: 4
   tactile_features: [mu_x, mu_y, sigma]   # the paper's simulated tasks use mu and Sigma
   # Appended to the observation: object minus tool, plane x and y (state indices of the push
   # tasks). Contact, and so the object's motion, depends on them.
@@ -33,21 +35,25 @@ world_model:
   # The push tasks reward where the object is (its plane x, y): the reward model reads only those,
   # so that it cannot credit the tool for moving alongside the object in the few episodes it has.
   reward_input_dims: [6, 7]
-  reset_each_episode: true    # authors: models re-initialised and refitted every episode
-  restore_best: true          # end each fit on the best held-out snapshot
-  nll_beta: 0.0               # beta-NLL weight (0: the plain Gaussian NLL)
+  # Authors: re-initialised and refitted every episode, each fit ending on its best held-out
+  # snapshot. That snapshot is an early, underfitted one here (it predicted about half of the
+  # ball's motion on contact, docs/tuning.md): the models keep training across episodes instead,
+  # a fixed number of steps per episode, and keep their last weights.
+  reset_each_episode: false
+  restore_best: false
+  nll_beta: 0.5               # beta-NLL: fit the rare contact transitions instead of calling them noise
   lr: 1.0e-3
   batch_size: 256
-  max_epochs: 100
-  max_steps: 600              # cap on gradient steps per fit (CPU budget)
-  holdout_fraction: 0.1
-  patience: 5
+  max_epochs: 1000
+  max_steps: 300              # gradient steps per episode (CPU budget: ~4 s on one thread)
+  holdout_fraction: 0.1       # held out for the logged validation NLL
+  patience: 1000              # no early stop: max_steps ends each fit
 
 planner:
   # Authors: horizon 20, 500 candidates, 10 iterations, top 20: about 2 s per decision here (80 s
   # per episode). These take about 0.2 s (bf16 on this CPU) and improved on smaller settings in
   # short runs (docs/results.md).
-  horizon: 15
+  horizon: 10                 # decisions: 40 env steps with action repeat 4
   candidates: 300
   iterations: 5
   top_k: 30
