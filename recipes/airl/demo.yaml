@@ -5,7 +5,7 @@ defaults:
   - _self_
 
 collector:
-  episodes: 40
+  episodes: 60
 
 logger:
   run_dir: runs/demo/airl-${env.name}-${env.kwargs.reward_type}

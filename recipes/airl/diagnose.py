@@ -1,0 +1,119 @@
+"""How well does a run's world model predict pushes? One JSON object from a run folder.
+
+    python recipes/airl/diagnose.py runs/airl/PushBall-dense/seed0
+    # refit a fresh model on the run's replay buffer with other settings, then the same report
+    python recipes/airl/diagnose.py RUN --refit world_model.max_steps=1500 world_model.patience=1000
+
+Two measures, both in metres of the object's plane x (push tasks):
+
+- ``one_step_push_ratio``: median of predicted / real object displacement over the stored
+  transitions in which the object moved more than ``PUSHED_M`` (the contact transitions the
+  planner's extrinsic value depends on). 1 is a model that has learnt to push.
+- ``forward_push``: from ``--starts`` reset states, ``--horizon`` decisions of full forward
+  action, imagined (member mean, no noise) against the real env: the object's x at the end.
+  A model that predicts the object stops while the tool moves on gives the planner no reason
+  to push.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from utils import make_env, make_loss_module, make_world_model  # noqa: E402
+
+from torchrl_airl.objectives import fit_world_model  # noqa: E402
+
+PUSHED_M = 0.02  # object displacement per decision that counts as pushed
+OBJECT_X = 6  # state index of the object's plane x in the push tasks
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--refit", nargs="*", default=None, help="world_model.* overrides")
+    parser.add_argument("--starts", type=int, default=3)
+    parser.add_argument("--horizon", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=123)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+
+    # The recipe's defaults under the run's own config: runs older than a key still load.
+    defaults = OmegaConf.load(Path(__file__).resolve().parent / "config.yaml")
+    cfg = OmegaConf.merge(defaults, OmegaConf.load(args.run_dir / "config.yaml"))
+    state = torch.load(args.run_dir / "checkpoint.pt", weights_only=False)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.replay_buffer.size))
+    buffer.loads(args.run_dir / state["buffer_dir"])
+    loc, scale = state["obs_loc"], state["obs_scale"]
+    env = make_env(cfg.env, args.seed, loc, scale)
+
+    report = {"run_dir": str(args.run_dir), "episodes": state["episode"], "transitions": len(buffer)}
+    if args.refit is None:
+        ensemble, reward_model = make_world_model(cfg, env)
+        make_loss_module(cfg, ensemble, reward_model, torch.Generator()).load_state_dict(
+            state["loss"]
+        )
+    else:
+        cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(args.refit))
+        torch.manual_seed(0)
+        ensemble, reward_model = make_world_model(cfg, env)
+        generator = torch.Generator().manual_seed(0)
+        loss = make_loss_module(cfg, ensemble, reward_model, generator)
+        wm = cfg.world_model
+        info = fit_world_model(
+            loss,
+            buffer,
+            lr=wm.lr,
+            batch_size=wm.batch_size,
+            max_epochs=wm.max_epochs,
+            max_steps=wm.max_steps,
+            holdout_fraction=wm.holdout_fraction,
+            patience=wm.patience,
+            restore_best=wm.restore_best,
+            generator=generator,
+        )
+        report["refit"] = {"overrides": args.refit, "steps": info["steps"]}
+
+    data = buffer[: len(buffer)]
+    obs, nxt = data["observation"], data["next", "observation"]
+    real = ((nxt - obs) * scale)[:, OBJECT_X]
+    pushed = real > PUSHED_M
+    with torch.no_grad():
+        mean, _ = ensemble.predict_next(obs[pushed], data["action"][pushed])
+    predicted = ((mean.mean(0) - obs[pushed]) * scale)[:, OBJECT_X]
+    report["pushed_transitions"] = int(pushed.sum())
+    report["one_step_push_ratio"] = (predicted / real[pushed]).median().item()
+
+    action = torch.zeros(env.action_spec.shape)
+    action[0] = 1.0
+    imagined_x, real_x = [], []
+    for _ in range(args.starts):
+        td = env.reset()
+        start = td["observation"]
+        states = ensemble.imagine(
+            start.unsqueeze(0), action.expand(1, args.horizon, -1), sample=False
+        )[0]
+        imagined_x.append((states[:, 0, -1] * scale + loc)[:, OBJECT_X].mean().item())
+        for _ in range(args.horizon):
+            td["action"] = action
+            td = env.step(td)["next"]
+        real_x.append((td["observation"] * scale + loc)[OBJECT_X].item())
+    report["forward_push"] = {
+        "horizon": args.horizon,
+        "start_x": round((start * scale + loc)[OBJECT_X].item(), 3),
+        "imagined_end_x": [round(x, 3) for x in imagined_x],
+        "real_end_x": [round(x, 3) for x in real_x],
+    }
+    env.close()
+    print(json.dumps(report))
+
+
+if __name__ == "__main__":
+    main()
