@@ -1,6 +1,7 @@
 """The recipes run end to end with a tiny budget, and a killed run resumes without losing data."""
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -87,6 +88,19 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     # Seed episodes act at random; the planner's FEEF terms are logged from then on.
     assert rows[1]["charts/info_gain"] == "" and rows[2]["charts/info_gain"] != ""
     assert float(rows[2]["losses/val_nll"]) == pytest.approx(float(rows[2]["losses/val_nll"]))
+
+    # The diagnosis of its world model reads the same folder.
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "airl" / "diagnose.py"), str(run_dir)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    ).stdout
+    report = json.loads(out.strip().splitlines()[-1])
+    assert report["episodes"] == 3 and report["transitions"] == int(rows[-1]["frames"])
+    assert len(report["forward_push"]["real_end_x"]) == 3
+    assert report["forward_push"]["real_end_x"][0] > report["forward_push"]["start_x"]
 
 
 def test_a_run_killed_mid_episode_resumes_without_losing_stored_transitions(tmp_path):

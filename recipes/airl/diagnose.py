@@ -54,7 +54,11 @@ def main() -> None:
     loc, scale = state["obs_loc"], state["obs_scale"]
     env = make_env(cfg.env, args.seed, loc, scale)
 
-    report = {"run_dir": str(args.run_dir), "episodes": state["episode"], "transitions": len(buffer)}
+    report = {
+        "run_dir": str(args.run_dir),
+        "episodes": state["episode"],
+        "transitions": len(buffer),
+    }
     if args.refit is None:
         ensemble, reward_model = make_world_model(cfg, env)
         make_loss_module(cfg, ensemble, reward_model, torch.Generator()).load_state_dict(
@@ -89,7 +93,9 @@ def main() -> None:
         mean, _ = ensemble.predict_next(obs[pushed], data["action"][pushed])
     predicted = ((mean.mean(0) - obs[pushed]) * scale)[:, OBJECT_X]
     report["pushed_transitions"] = int(pushed.sum())
-    report["one_step_push_ratio"] = (predicted / real[pushed]).median().item()
+    # null until the run has pushed the object at least once
+    ratio = (predicted / real[pushed]).median().item() if pushed.any() else None
+    report["one_step_push_ratio"] = ratio
 
     action = torch.zeros(env.action_spec.shape)
     action[0] = 1.0
