@@ -242,9 +242,12 @@ def main() -> None:
                     "finished": [i["finished"] for i in infos],
                     "commit": [i["commit"] for i in infos],
                     "config": infos[0]["config"],
+                    # The episodes the runs have, which can differ from this call's budget.
                     "command": " ".join(
                         "python" if c == sys.executable else str(c).replace(f"{ROOT}/", "")
-                        for c in commands[(m, t, r, runs[0][0])]
+                        for c in command(
+                            m, t, r, runs[0][0], infos[0]["episodes"], args.runs, args.extra
+                        )
                     ),
                 }
                 final = np.mean([i["final_success"] for i in infos])
