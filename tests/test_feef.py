@@ -126,3 +126,50 @@ def test_information_gain_can_be_restricted_to_task_relevant_features():
     assert torch.all(on_object > 0.1)
     torch.testing.assert_close(on_tool, torch.zeros(7), atol=1e-5, rtol=0)
     torch.testing.assert_close(on_all, on_object)
+
+
+@pytest.mark.parametrize("members, dim", [(5, 10), (7, 3), (2, 1)])
+def test_gaussian_information_gain_stays_exact_when_members_disagree_by_1e4_stds(members, dim):
+    # The planner meets such members after a poor fit: the float64 identity-plus-Gram determinant
+    # must neither fail nor lose the identity (a float32 Cholesky of it failed in a run).
+    g = torch.Generator().manual_seed(0)
+    mean = torch.randn(members, 50, dim, generator=g).double()
+    mean[:, :25] *= 1e4
+    var = (torch.rand(members, 50, dim, generator=g) + 0.1).double()
+    centred = mean - mean.mean(0)
+    cov = torch.diag_embed(var.mean(0)) + torch.einsum("ebi,ebj->bij", centred, centred) / members
+    expected = 0.5 * (torch.logdet(cov) - torch.log(var).sum(-1).mean(0))
+    got = information_gain(mean.float(), var.float())
+    assert torch.isfinite(got).all()
+    torch.testing.assert_close(got.double(), expected, rtol=1e-4, atol=1e-4)
+
+
+def test_gaussian_information_gain_is_the_same_for_any_memory_layout_and_given_log_var():
+    # PlanningModel hands over feature-major permuted views and the log-variance it already has.
+    g = torch.Generator().manual_seed(0)
+    mean = torch.randn(5, 4, 6, 3, generator=g)
+    var = torch.rand(5, 4, 6, 3, generator=g) + 0.1
+    expected = information_gain(mean, var)
+    permuted = [x.permute(0, 3, 1, 2).contiguous().permute(0, 2, 3, 1) for x in (mean, var)]
+    got = information_gain(*permuted, log_var=permuted[1].log())
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+    feef = FEEF(info_gain_dims=[0, 2])
+    torch.testing.assert_close(
+        feef.info_gain(mean, var, log_var=var.log()), feef.info_gain(mean, var)
+    )
+
+
+def test_the_unrolled_determinant_matches_logdet_and_falls_back_on_a_non_positive_pivot():
+    from torchrl_airl.feef import _logdet_identity_plus, _logdet_identity_plus_gram
+
+    g = torch.Generator().manual_seed(0)
+    w = torch.randn(4, 3, 8, generator=g, dtype=torch.float64)
+    identity = torch.eye(4, dtype=torch.float64)
+    gram = torch.einsum("edn,fdn->nef", w, w)
+    torch.testing.assert_close(_logdet_identity_plus_gram(w), torch.logdet(identity + gram))
+    # No real w gives a negative Gram diagonal, but rounding can give a non-positive pivot: those
+    # entries must come back as log|det| (slogdet), the others untouched.
+    gram[:2, 0, 0] = -3.0
+    lower = {(i, j): gram[:, i, j] for i in range(4) for j in range(i + 1)}
+    expected = torch.linalg.slogdet(identity + gram).logabsdet
+    torch.testing.assert_close(_logdet_identity_plus(lower, 4), expected)

@@ -108,34 +108,87 @@ def knn_entropy(samples: Tensor, k: int = KNN_DEFAULT_K) -> Tensor:
     )
 
 
-def _gaussian_information_gain(mean: Tensor, var: Tensor) -> Tensor:
+def _gaussian_information_gain(mean: Tensor, var: Tensor, log_var: Tensor | None = None) -> Tensor:
     # Entropy of the moment-matched mixture minus the mean member entropy, in closed form.
     # Mixture covariance: Sigma = diag(v_bar) + U U^T, U = (mu_e - mu_bar) / sqrt(E) [..., D, E].
     # Matrix determinant lemma: logdet Sigma = sum log v_bar + logdet(I_E + U^T diag(1/v_bar) U),
     # an E x E determinant, cheap however large D is. The 2*pi*e constants cancel.
     members, lead, dim = mean.shape[0], mean.shape[1:-1], mean.shape[-1]
     if mean.dtype in (torch.float16, torch.bfloat16):
-        # CPU Cholesky has no half-precision kernel, and nats need more than 3 digits anyway.
+        # nats need more than 3 digits.
         mean, var = mean.float(), var.float()
-    # Flattened to [E, N, D] once: the planner passes permuted views, and every op below on a
-    # strided view cost a copy (measured: half the time of this function at N = 6000).
-    mean, var = mean.reshape(members, -1, dim), var.reshape(members, -1, dim)
-    v_bar = var.mean(0)  # [N, D]
-    w = (mean - mean.mean(0)) * (v_bar.rsqrt() / math.sqrt(members))  # [E, N, D]
-    # In float64: members that disagree by many standard deviations give a Gram matrix of 1e8 or
-    # more, whose float32 Cholesky fails although I + W^T W is positive definite (seen in a run).
-    w64 = w.double().transpose(0, 1)  # [N, E, D]
-    gram = torch.einsum("ned,nfd->nef", w64, w64)  # [N, E, E]
-    gram.diagonal(dim1=-2, dim2=-1).add_(1.0)
-    factor, info = torch.linalg.cholesky_ex(gram)
-    logdet_small = 2.0 * factor.diagonal(dim1=-2, dim2=-1).log().sum(-1)
-    failed = info != 0
+        log_var = None if log_var is None else log_var.float()
+    # Feature-major [E, D, N]: every reduction over members or features then adds contiguous
+    # rows of N. A caller that stores its tensors that way (PlanningModel) pays no copy here.
+    mean = mean.movedim(-1, 1).reshape(members, dim, -1)
+    var = var.movedim(-1, 1).reshape(members, dim, -1)
+    if log_var is None:
+        log_var = torch.log(var)
+    else:
+        log_var = log_var.movedim(-1, 1).reshape(members, dim, -1)
+    v_bar = var.mean(0)  # [D, N]
+    w = (mean - mean.mean(0)).mul_(v_bar.rsqrt().mul_(1 / math.sqrt(members)))  # [E, D, N]
+    # The E x E Gram and its factorisation in float64: members that disagree by many standard
+    # deviations give a Gram matrix of 1e8 or more, whose float32 Cholesky fails although
+    # I + W^T W is positive definite (seen in a run). Computed from the rounded w in float64,
+    # the Gram stays positive semi-definite.
+    w64 = w.double()
+    logdet_small = _logdet_identity_plus_gram(w64)
+    logdet_ratio = (torch.log(v_bar) - log_var.mean(0)).sum(0)  # sum log v_bar - mean logdet_e
+    return (0.5 * (logdet_ratio + logdet_small.to(v_bar.dtype))).view(lead)
+
+
+def _logdet_identity_plus_gram(w: Tensor) -> Tensor:
+    """``logdet(I + G)``, ``G[e, f] = sum_d w[e, d] * w[f, d]``, for ``w [E, D, N]`` -> ``[N]``.
+
+    An LDL^T factorisation unrolled over the E x E entries, each op a vector over ``N``: for the
+    few members of an ensemble this is a few dozen vector ops, where ``cholesky_ex`` on ``N``
+    batched 5 x 5 matrices spent most of its time in per-matrix overhead (and a batched
+    ``einsum`` Gram in 5 x 10 matmuls). Entries with a non-positive pivot (rounding on a
+    near-singular Gram) fall back to ``cholesky_ex`` and then ``slogdet``.
+    """
+    members = w.shape[0]
+    gram = {}
+    scratch = torch.empty_like(w[0])
+    for i in range(members):
+        for j in range(i + 1):
+            gram[i, j] = torch.mul(w[i], w[j], out=scratch).sum(0)
+    return _logdet_identity_plus(gram, members)
+
+
+def _logdet_identity_plus(gram: dict[tuple[int, int], Tensor], members: int) -> Tensor:
+    """``logdet(I + G)`` from the lower triangle ``gram[i, j] [N]`` (``i >= j``) of ``G``."""
+    # pivots[j] = D_jj; lower[i, j] = L_ij; scaled[i, j] = L_ij * D_jj.
+    pivots, lower, scaled = [], {}, {}
+    for j in range(members):
+        pivot = gram[j, j] + 1.0
+        for k in range(j):
+            pivot = pivot - lower[j, k] * scaled[j, k]
+        pivots.append(pivot)
+        for i in range(j + 1, members):
+            entry = gram[i, j]
+            for k in range(j):
+                entry = entry - lower[i, k] * scaled[j, k]
+            scaled[i, j] = entry
+            lower[i, j] = entry / pivot
+    pivots = torch.stack(pivots)  # [E, N]
+    logdet = pivots.log().sum(0)
+    failed = ~(pivots > 0).all(0)
     if failed.any():
-        logdet_small[failed] = torch.linalg.slogdet(gram[failed]).logabsdet
-    logdet_small = logdet_small.to(v_bar.dtype)
-    logdet_mixture = torch.log(v_bar).sum(-1) + logdet_small
-    mean_member_logdet = torch.log(var).sum(-1).mean(0)
-    return (0.5 * (logdet_mixture - mean_member_logdet)).view(lead)
+        diagonal = gram[0, 0]
+        matrix = torch.eye(members, dtype=diagonal.dtype, device=diagonal.device)
+        matrix = matrix.repeat(int(failed.sum()), 1, 1)
+        for (i, j), g in gram.items():
+            matrix[:, i, j] += g[failed]
+            if i != j:
+                matrix[:, j, i] += g[failed]
+        factor, info = torch.linalg.cholesky_ex(matrix)
+        fallback = 2.0 * factor.diagonal(dim1=-2, dim2=-1).log().sum(-1)
+        bad = info != 0
+        if bad.any():
+            fallback[bad] = torch.linalg.slogdet(matrix[bad]).logabsdet
+        logdet[failed] = fallback
+    return logdet
 
 
 def _knn_information_gain(
@@ -166,6 +219,7 @@ def information_gain(
     num_samples: int = KNN_DEFAULT_SAMPLES_PER_MEMBER,
     k: int = KNN_DEFAULT_K,
     generator: torch.Generator | None = None,
+    log_var: Tensor | None = None,
 ) -> Tensor:
     """Expected information gain about the model parameters, the paper's state term ``c``.
 
@@ -184,6 +238,8 @@ def information_gain(
         num_samples: draws per member for ``"knn"``.
         k: neighbour index for ``"knn"``.
         generator: random source for ``"knn"``.
+        log_var: ``log(var)`` where the caller has it (a model's log-variance head), so
+            ``"gaussian"`` need not take the log again; ``var`` is still required.
 
     Returns:
         ``[...]`` information gain per batch entry; ~0 when all members agree.
@@ -201,7 +257,7 @@ def information_gain(
     """
     _check_mean_var(mean, var)
     if estimator == "gaussian":
-        return _gaussian_information_gain(mean, var)
+        return _gaussian_information_gain(mean, var, log_var)
     if estimator == "knn":
         return _knn_information_gain(mean, var, num_samples, k, generator)
     if estimator == "disagreement":
@@ -321,12 +377,17 @@ class FEEF(nn.Module):
         )
 
     def info_gain(
-        self, mean: Tensor, var: Tensor, generator: torch.Generator | None = None
+        self,
+        mean: Tensor,
+        var: Tensor,
+        generator: torch.Generator | None = None,
+        log_var: Tensor | None = None,
     ) -> Tensor:
         """Unweighted information gain per step, ``[E, ..., D] -> [...]``."""
         if self.info_gain_dims is not None:
             mean, var = mean[..., self.info_gain_dims], var[..., self.info_gain_dims]
-        return information_gain(mean, var, self.estimator, generator=generator)
+            log_var = None if log_var is None else log_var[..., self.info_gain_dims]
+        return information_gain(mean, var, self.estimator, generator=generator, log_var=log_var)
 
     def combine(self, extrinsic: Tensor, info_gain: Tensor) -> Tensor:
         """``reward_scale * extrinsic + expl_scale * info_gain``; the only place weights enter."""
