@@ -73,6 +73,20 @@ def test_fp32_packing_is_exact(activation):
         torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-4)
 
 
+@pytest.mark.parametrize("activation", ["relu", "silu"])
+@pytest.mark.parametrize("align", [1, 16, 32])
+def test_zero_padding_of_the_packed_weights_leaves_the_values_unchanged(activation, align):
+    # Padding is a speed choice (AMX tiles): fp32 values must not depend on it.
+    env, obs, actions = make_env(0, activation=activation, hidden=20)
+    generator = torch.Generator().manual_seed(0)
+    ref = PlanningModel(env, torch.float32, align=1).imagine(obs, actions, generator)
+    padded = PlanningModel(env, torch.float32, align=align)
+    assert padded.dynamics.input_width % align == 0
+    got = padded.imagine(obs, actions, torch.Generator().manual_seed(0))
+    for r, g in zip(ref, got, strict=True):
+        torch.testing.assert_close(g, r, rtol=1e-5, atol=1e-5)
+
+
 def test_bf16_copy_is_refreshed_after_a_fit():
     env, obs, actions = make_env(0, sample=False, hidden=32)
     planner = FEEFPlanner(

@@ -39,6 +39,9 @@ _DTYPES = {"bf16": torch.bfloat16, "fp32": torch.float32}
 REWARD_CHUNK_ROWS_BF16 = 4096
 # Activations with act(1) == 1 pass the constant-1 bias feature on unchanged.
 _ONE_PRESERVING = ("relu", "elu")
+# Feature padding of the packed weights (see _PackedMLP): a multiple of oneDNN's 16-wide AMX
+# bf16 tile rows; 32 measured no better on this CPU.
+FEATURE_ALIGN = 16
 _INT_VIEW = {torch.bfloat16: torch.int16, torch.float16: torch.int16, torch.float32: torch.int32}
 
 
@@ -71,16 +74,26 @@ def _relu_(x: Tensor) -> Tensor:
     return x
 
 
+def _round_up(n: int, multiple: int) -> int:
+    return -(-n // multiple) * multiple
+
+
 class _PackedMLP:
     """A :class:`_StackedMLP` as ``[E, in + 1, out (+1)]`` weights of ``dtype``, biases folded in.
 
-    The input carries a constant-1 last feature; each hidden layer's extra output unit copies it
-    (weight 1 from the constant, 0 from the rest) so the next layer finds it again. With an
-    activation that does not preserve 1 (silu, tanh), biases are kept apart (``baddbmm``).
+    The input carries a constant 1 right after its features; each hidden layer's extra output
+    unit copies it (weight 1 from the constant, 0 from the rest) so the next layer finds it again.
+    With an activation that does not preserve 1 (silu, tanh), biases are kept apart
+    (``baddbmm``). Inputs and hidden layers are zero-padded to a multiple of ``align`` features:
+    oneDNN's AMX kernels run 13- and 201-wide operands in partial tiles (a [400, 224] x [224, 224]
+    bmm measured as fast as [400, 201] x [201, 201] here, and K = 23 -> 32 cut the reward model's
+    first layer by a quarter). Padded units have zero weights in and out, so the values are those
+    of the unpadded network exactly.
     """
 
-    def __init__(self, net: _StackedMLP, dtype: torch.dtype) -> None:
+    def __init__(self, net: _StackedMLP, dtype: torch.dtype, align: int = 1) -> None:
         self.dtype = dtype
+        self.align = align
         self.members = net.weights[0].shape[0]
         self.folded = net.activation_name in _ONE_PRESERVING
         self.act = _relu_ if net.activation_name == "relu" else net.act
@@ -92,24 +105,38 @@ class _PackedMLP:
     def pack(self, net: _StackedMLP) -> None:
         layers = len(net.weights)
         self.weights, self.biases = [], []
+        rows = self.input_width
         for i, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
-            if not self.folded:
-                self.weights.append(w.detach().to(self.dtype).contiguous())
-                self.biases.append(b.detach().to(self.dtype).contiguous())
-                continue
             members, fan_in, fan_out = w.shape
             last = i == layers - 1
-            packed = w.new_zeros(members, fan_in + 1, fan_out + (0 if last else 1))
+            cols = fan_out if last else _round_up(fan_out + int(self.folded), self.align)
+            packed = w.new_zeros(members, rows, cols)
             packed[:, :fan_in, :fan_out] = w
-            packed[:, fan_in, :fan_out] = b[:, 0]
-            if not last:
-                packed[:, fan_in, fan_out] = 1.0
+            if self.folded:
+                packed[:, fan_in, :fan_out] = b[:, 0]
+                if not last:
+                    packed[:, fan_in, fan_out] = 1.0
+            else:
+                bias = b.new_zeros(members, 1, cols)
+                bias[..., :fan_out] = b
+                self.biases.append(bias.to(self.dtype))
             self.weights.append(packed.to(self.dtype))
+            rows = cols
 
     @property
     def input_width(self) -> int:
-        """Features of the input buffer: the model's inputs plus the constant 1 when folded."""
-        return self.in_features + (1 if self.folded else 0)
+        """Features of the input buffer: inputs, the constant 1 when folded, zero padding."""
+        return _round_up(self.in_features + int(self.folded), self.align)
+
+    def input_buffer(self, *lead: int, device) -> Tensor:
+        """``[*lead, input_width]`` with the padding zeroed and the constant 1 set.
+
+        Only the first ``in_features`` columns are left for the caller to write.
+        """
+        x = torch.zeros(*lead, self.input_width, device=device, dtype=self.dtype)
+        if self.folded:
+            x[..., self.in_features] = 1.0
+        return x
 
     def buffers(self, rows: int, device) -> list[Tensor]:
         """Reusable per-layer outputs ``[E, rows, width]`` for :meth:`forward`."""
@@ -132,7 +159,7 @@ class _PackedMLP:
         return x
 
     def matmul_flops(self, rows: int) -> int:
-        """FLOPs of the packed matmuls (slightly above the model's: the bias rows and units)."""
+        """FLOPs of the packed matmuls (above the model's: bias rows, constant and padding)."""
         return sum(2 * rows * self.members * w.shape[1] * w.shape[2] for w in self.weights)
 
 
@@ -153,6 +180,8 @@ class PlanningModel:
     Args:
         env: the model env whose ensemble, reward and FEEF are used.
         dtype: matmul dtype, ``torch.bfloat16`` or ``torch.float32``.
+        align: pad inputs and hidden layers to a multiple of this many features (zero weights:
+            the values do not change, only the matmuls' tiling); 1 packs them unpadded.
 
     Example:
         >>> import torch
@@ -173,9 +202,12 @@ class PlanningModel:
         True
     """
 
-    def __init__(self, env: EnsembleModelEnv, dtype: torch.dtype = torch.bfloat16) -> None:
+    def __init__(
+        self, env: EnsembleModelEnv, dtype: torch.dtype = torch.bfloat16, align: int = FEATURE_ALIGN
+    ) -> None:
         self.env = env
         self.dtype = dtype
+        self.align = align
         self.reward_is_model = isinstance(env.reward, RewardModel)
         self._key: tuple | None = None
         self._buffers: dict[tuple, list[Tensor]] = {}
@@ -192,9 +224,11 @@ class PlanningModel:
     @torch.no_grad()
     def sync(self) -> None:
         """Re-pack the ``dtype`` weights from the fp32 ensemble and reward model."""
-        self.dynamics = _PackedMLP(self.env.ensemble.net, self.dtype)
+        self.dynamics = _PackedMLP(self.env.ensemble.net, self.dtype, self.align)
         self.reward_net = (
-            _PackedMLP(self.env.reward.net, self.dtype) if self.reward_is_model else None
+            _PackedMLP(self.env.reward.net, self.dtype, self.align)
+            if self.reward_is_model
+            else None
         )
         self._buffers.clear()
         self._key = self._version_key()
@@ -228,15 +262,13 @@ class PlanningModel:
         inv_std = in_std.reciprocal()
         shift = -in_mean * inv_std  # x_norm = x * inv_std + shift: one addcmul per step
 
-        # First-layer inputs for all steps [H, E, P, D + A (+1)], actions and constant filled in
-        # up front; each step only writes its normalised state into the first D columns.
-        width = net.input_width
-        x = torch.empty(horizon, members, trajectories, width, device=device, dtype=self.dtype)
+        # First-layer inputs for all steps [H, E, P, D + A (+1) + padding], actions, constant and
+        # padding filled in up front; each step only writes its normalised state into the first
+        # D columns.
         k = ensemble.input_feature_dim
+        x = net.input_buffer(horizon, members, trajectories, device=device)
         a_norm = torch.addcmul(shift[k:], actions.transpose(0, 1), inv_std[k:])  # [H, P, A]
         x[..., k : k + adim] = a_norm.unsqueeze(1)
-        if net.folded:
-            x[..., -1] = 1.0
         layers = self._scratch(
             ("dyn", members, trajectories), lambda: net.buffers(trajectories, device)
         )
@@ -252,29 +284,37 @@ class PlanningModel:
             )
             noise.mul_(t_scale)
         max_lv, min_lv = ensemble.max_logvar, ensemble.min_logvar
-        # Predictive Gaussians member-major [E, H, P, D]: the information gain then flattens them
-        # to [E, H * P, D] without a copy (a permuted [H, E, P, D] cost two full copies there).
-        logvar = torch.empty(members, horizon, trajectories, dim, device=device)
+        # Predictive Gaussians stored feature-major [E, D, H, P] and written through [H, E, P, D]
+        # views: the information gain reduces over members and features, and with D outermost
+        # every such reduction adds contiguous rows instead of 10-long strided runs.
+        logvar = torch.empty(members, dim, horizon, trajectories, device=device)
+        logvar_t = logvar.permute(2, 0, 3, 1)  # [H, E, P, D] view
         for t in range(horizon):
             state = states[t]
             torch.addcmul(shift[:k], ensemble.read(state), inv_std[:k], out=x[t, ..., :k])
             raw[t].copy_(net.forward(x[t], layers))
             mean = raw[t, ..., :dim]
             lv = max_lv - F.softplus(max_lv - raw[t, ..., dim:])
-            lv_t = torch.add(min_lv, F.softplus(lv - min_lv), out=logvar[:, t])
+            lv_t = torch.add(min_lv, F.softplus(lv - min_lv), out=logvar_t[t])
             # o_t+1 = o_t + m_delta + s_delta * (mu + sigma * eps)
             nxt = torch.addcmul(state + t_mean, mean, t_scale, out=states[t + 1])
             if noise is not None:
                 nxt.addcmul_(lv_t.mul(0.5).exp_(), noise[t])
-        # Each member's predictive Gaussian of o_t+1 in target-std units, all steps at once.
-        pred_mean = torch.div(states[:-1].transpose(0, 1), t_std)
-        pred_mean.add_(raw[..., :dim].transpose(0, 1)).add_(t_mean / t_std)
-        pred_var = logvar.exp_()
+        # Each member's predictive mean of o_t+1 in target-std units, o_t / s + delta_n, without
+        # the members' common offset m / s: every estimator is translation invariant.
+        pred_mean = torch.empty_like(logvar)
+        pred_mean_t = pred_mean.permute(2, 0, 3, 1)
+        torch.div(states[:-1], t_std, out=pred_mean_t).add_(raw[..., :dim])
         reward = self._reward(states, actions).transpose(0, 1)  # [E, H, P]
         # FEEF.forward's sum over the horizon, here over axis 0 of the [H, P] terms.
         feef = self.env.feef
         extrinsic = feef.extrinsic(reward).sum(0)
-        info_gain = feef.info_gain(pred_mean, pred_var, generator).sum(0)
+        info_gain = feef.info_gain(
+            pred_mean_t.transpose(0, 1),
+            logvar_t.transpose(0, 1).exp(),
+            generator,
+            log_var=logvar_t.transpose(0, 1),
+        ).sum(0)
         return feef.combine(extrinsic, info_gain), extrinsic, info_gain
 
     def _reward(self, states: Tensor, actions: Tensor) -> Tensor:
@@ -292,28 +332,37 @@ class PlanningModel:
         shift = -norm.mean * inv_std
         adim = actions.shape[-1]
         rows = horizon * members * trajectories
-        # [o_t, a_t, o_t+1] normalised in fp32, written once into the dtype input buffer.
-        x = torch.empty(1, rows, net.input_width, device=states.device, dtype=self.dtype)
-        xv = x.view(horizon, members, trajectories, -1)
-        torch.addcmul(shift[:dim], states[:-1], inv_std[:dim], out=xv[..., :dim])
-        torch.addcmul(
-            shift[dim : dim + adim], act, inv_std[dim : dim + adim], out=xv[..., dim : dim + adim]
-        )
+        device = states.device
+        # [o_t, a_t, o_t+1] normalised in fp32 into one reused contiguous block, then cast once
+        # into the padded dtype buffer: an addcmul straight into the strided bf16 columns ran
+        # as a compute plus a converting copy per block, and a fresh block (torch.cat) paid its
+        # page faults on every call.
+        inputs = self._scratch(
+            ("rew-fp32", rows),
+            lambda: [torch.empty(horizon, members, trajectories, net.in_features, device=device)],
+        )[0]
         end = 2 * dim + adim
+        torch.addcmul(shift[:dim], states[:-1], inv_std[:dim], out=inputs[..., :dim])
+        torch.addcmul(
+            shift[dim : dim + adim],
+            act,
+            inv_std[dim : dim + adim],
+            out=inputs[..., dim : dim + adim],
+        )
         torch.addcmul(
             shift[dim + adim : end],
             states[1:],
             inv_std[dim + adim : end],
-            out=xv[..., dim + adim : end],
+            out=inputs[..., dim + adim :],
         )
-        if net.folded:
-            x[..., -1] = 1.0
-        out = torch.empty(rows, device=states.device)
+        x = self._scratch(("rew-in", rows), lambda: [net.input_buffer(1, rows, device=device)])[0]
+        x.view(horizon, members, trajectories, -1)[..., : net.in_features].copy_(inputs)
+        out = torch.empty(rows, device=device)
         chunk = REWARD_CHUNK_ROWS_BF16
-        layers = self._scratch(("rew", chunk), lambda: net.buffers(chunk, states.device))
+        layers = self._scratch(("rew", chunk), lambda: net.buffers(chunk, device))
         for start in range(0, rows, chunk):
             stop = min(start + chunk, rows)
-            bufs = layers if stop - start == chunk else net.buffers(stop - start, states.device)
+            bufs = layers if stop - start == chunk else net.buffers(stop - start, device)
             out[start:stop] = net.forward(x[:, start:stop], bufs)[0, :, 0]
         reward = model.target_normalizer.denormalize(out.unsqueeze(-1))[..., 0]
         return reward.view(horizon, members, trajectories)
