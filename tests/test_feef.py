@@ -128,8 +128,11 @@ def test_information_gain_can_be_restricted_to_task_relevant_features():
     torch.testing.assert_close(on_all, on_object)
 
 
+@pytest.mark.parametrize("feature_major", [False, True])
 @pytest.mark.parametrize("members, dim", [(5, 10), (7, 3), (2, 1)])
-def test_gaussian_information_gain_stays_exact_when_members_disagree_by_1e4_stds(members, dim):
+def test_gaussian_information_gain_stays_exact_when_members_disagree_by_1e4_stds(
+    members, dim, feature_major
+):
     # The planner meets such members after a poor fit: the float64 identity-plus-Gram determinant
     # must neither fail nor lose the identity (a float32 Cholesky of it failed in a run).
     g = torch.Generator().manual_seed(0)
@@ -139,7 +142,10 @@ def test_gaussian_information_gain_stays_exact_when_members_disagree_by_1e4_stds
     centred = mean - mean.mean(0)
     cov = torch.diag_embed(var.mean(0)) + torch.einsum("ebi,ebj->bij", centred, centred) / members
     expected = 0.5 * (torch.logdet(cov) - torch.log(var).sum(-1).mean(0))
-    got = information_gain(mean.float(), var.float())
+    mean32, var32 = mean.float(), var.float()
+    if feature_major:  # PlanningModel's memory layout, the other code path
+        mean32, var32 = (x.transpose(1, 2).contiguous().transpose(1, 2) for x in (mean32, var32))
+    got = information_gain(mean32, var32)
     assert torch.isfinite(got).all()
     torch.testing.assert_close(got.double(), expected, rtol=1e-4, atol=1e-4)
 

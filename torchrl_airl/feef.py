@@ -118,6 +118,8 @@ def _gaussian_information_gain(mean: Tensor, var: Tensor, log_var: Tensor | None
         # nats need more than 3 digits.
         mean, var = mean.float(), var.float()
         log_var = None if log_var is None else log_var.float()
+    if mean.stride(-1) == 1:
+        return _gaussian_information_gain_feature_last(mean, var, log_var).view(lead)
     # Feature-major [E, D, N]: every reduction over members or features then adds contiguous
     # rows of N. A caller that stores its tensors that way (PlanningModel) pays no copy here.
     mean = mean.movedim(-1, 1).reshape(members, dim, -1)
@@ -132,10 +134,33 @@ def _gaussian_information_gain(mean: Tensor, var: Tensor, log_var: Tensor | None
     # deviations give a Gram matrix of 1e8 or more, whose float32 Cholesky fails although
     # I + W^T W is positive definite (seen in a run). Computed from the rounded w in float64,
     # the Gram stays positive semi-definite.
-    w64 = w.double()
-    logdet_small = _logdet_identity_plus_gram(w64)
+    logdet_small = _logdet_identity_plus_gram(w.double())
     logdet_ratio = (torch.log(v_bar) - log_var.mean(0)).sum(0)  # sum log v_bar - mean logdet_e
     return (0.5 * (logdet_ratio + logdet_small.to(v_bar.dtype))).view(lead)
+
+
+def _gaussian_information_gain_feature_last(
+    mean: Tensor, var: Tensor, log_var: Tensor | None
+) -> Tensor:
+    # The same estimate for features-last tensors (EnsembleModelEnv's [E, P, H, D]), as [E, N, D]:
+    # moving D first would cost three copies, and a stepped env's N of a few hundred is too small
+    # for the unrolled factorisation's few dozen ops to beat one batched cholesky_ex.
+    members, dim = mean.shape[0], mean.shape[-1]
+    mean, var = mean.reshape(members, -1, dim), var.reshape(members, -1, dim)
+    log_var = torch.log(var) if log_var is None else log_var.reshape(members, -1, dim)
+    v_bar = var.mean(0)  # [N, D]
+    w = (mean - mean.mean(0)) * (v_bar.rsqrt() / math.sqrt(members))  # [E, N, D]
+    # float64 for the reason given in _gaussian_information_gain.
+    w64 = w.double().transpose(0, 1)  # [N, E, D]
+    gram = torch.einsum("ned,nfd->nef", w64, w64)  # [N, E, E]
+    gram.diagonal(dim1=-2, dim2=-1).add_(1.0)
+    factor, info = torch.linalg.cholesky_ex(gram)
+    logdet_small = 2.0 * factor.diagonal(dim1=-2, dim2=-1).log().sum(-1)
+    failed = info != 0
+    if failed.any():
+        logdet_small[failed] = torch.linalg.slogdet(gram[failed]).logabsdet
+    logdet_mixture = torch.log(v_bar).sum(-1) + logdet_small.to(v_bar.dtype)
+    return 0.5 * (logdet_mixture - log_var.sum(-1).mean(0))
 
 
 def _logdet_identity_plus_gram(w: Tensor) -> Tensor:
