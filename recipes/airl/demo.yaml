@@ -11,4 +11,4 @@ logger:
   run_dir: runs/demo/airl-${env.name}-${env.kwargs.reward_type}
 
 eval:
-  every: 40                   # one evaluation episode at the end, saved as a video
+  every: 60                   # one evaluation episode at the end, saved as a video
