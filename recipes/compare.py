@@ -217,6 +217,10 @@ def main() -> None:
     for t in args.tasks:
         for r in args.reward_types:
             curves = {}
+            if not any(
+                read_run(run_dir(args.runs, m, t, r, s)) for m in args.methods for s in args.seeds
+            ):
+                continue  # nothing run for this task and reward type
             lines += [f"## {t}, {r} reward", ""]
             lines += [
                 "| method | seeds | episodes | episodes to 80% | successes | best 10-ep rate "
