@@ -137,7 +137,9 @@ def make_env(
         in_keys.append("tactile_features")
     transforms += [
         CatTensors(in_keys=in_keys, out_key="observation", del_keys=False),
-        ExcludeTransform("tactile_depth", "tactile_rgb", "tactile_features"),
+        ExcludeTransform(
+            "tactile_depth", "tactile_rgb", *(["tactile_features"] if features else [])
+        ),
     ]
     if cfg.get("relative_position"):
         transforms.append(RelativePosition(cfg.relative_position))

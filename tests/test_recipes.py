@@ -131,3 +131,20 @@ def test_a_run_killed_mid_episode_resumes_without_losing_stored_transitions(tmp_
     assert len(after) == total * per_episode == int(rows[-1]["frames"])
     torch.testing.assert_close(after[: len(before)]["observation"], before["observation"])
     torch.testing.assert_close(after[: len(before)]["action"], before["action"])
+
+
+def test_the_state_only_ablation_builds_an_env_without_tactile_features():
+    # recipes/compare.py's "airl-notactile": the observation is the state plus the relative
+    # position, with no tactile entry left to exclude.
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from common import make_env
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml").env
+    cfg.tactile_features = []
+    env = make_env(cfg, seed=0)
+    try:
+        assert env.observation_spec["observation"].shape[-1] == 10 + 2
+        assert env.rollout(2)["next", "observation"].shape == (2, 12)
+    finally:
+        env.close()
