@@ -349,8 +349,11 @@ def fit_world_model(
 
     best_nll = best_rew = None
     best_members = best_reward_state = None
+    # Snapshots only when they will be restored; the held-out scores drive early stopping anyway.
+    snapshot = n_val > 0 and restore_best
     if n_val > 0:
         best_nll, best_rew = evaluate()
+    if snapshot:
         best_members = {k: v.detach().clone() for k, v in ensemble.named_parameters()}
         if reward_model is not None:
             best_reward_state = copy.deepcopy(reward_model.state_dict())
@@ -378,18 +381,20 @@ def fit_world_model(
         nll, rew = evaluate()
         # A member improves when its held-out NLL drops by min_improvement of its magnitude.
         improved = (best_nll - nll) > min_improvement * best_nll.abs()
-        with torch.no_grad():
-            for name, param in ensemble.named_parameters():
-                best_members[name][improved] = param.detach()[improved]
+        if snapshot:
+            with torch.no_grad():
+                for name, param in ensemble.named_parameters():
+                    best_members[name][improved] = param.detach()[improved]
         best_nll = torch.where(improved, nll, best_nll)
         reward_improved = reward_model is not None and rew < best_rew * (1 - min_improvement)
         if reward_improved:
             best_rew = rew
-            best_reward_state = copy.deepcopy(reward_model.state_dict())
+            if snapshot:
+                best_reward_state = copy.deepcopy(reward_model.state_dict())
         stale = 0 if (improved.any() or reward_improved) else stale + 1
         if stale >= patience:
             break
-    if n_val > 0 and restore_best:
+    if snapshot:
         with torch.no_grad():
             for name, param in ensemble.named_parameters():
                 param.copy_(best_members[name])
