@@ -154,12 +154,7 @@ def _gaussian_information_gain_feature_last(
     w64 = w.double().transpose(0, 1)  # [N, E, D]
     gram = torch.einsum("ned,nfd->nef", w64, w64)  # [N, E, E]
     gram.diagonal(dim1=-2, dim2=-1).add_(1.0)
-    factor, info = torch.linalg.cholesky_ex(gram)
-    logdet_small = 2.0 * factor.diagonal(dim1=-2, dim2=-1).log().sum(-1)
-    failed = info != 0
-    if failed.any():
-        logdet_small[failed] = torch.linalg.slogdet(gram[failed]).logabsdet
-    logdet_mixture = torch.log(v_bar).sum(-1) + logdet_small.to(v_bar.dtype)
+    logdet_mixture = torch.log(v_bar).sum(-1) + _logdet_cholesky(gram).to(v_bar.dtype)
     return 0.5 * (logdet_mixture - log_var.sum(-1).mean(0))
 
 
@@ -207,12 +202,17 @@ def _logdet_identity_plus(gram: dict[tuple[int, int], Tensor], members: int) -> 
             matrix[:, i, j] += g[failed]
             if i != j:
                 matrix[:, j, i] += g[failed]
-        factor, info = torch.linalg.cholesky_ex(matrix)
-        fallback = 2.0 * factor.diagonal(dim1=-2, dim2=-1).log().sum(-1)
-        bad = info != 0
-        if bad.any():
-            fallback[bad] = torch.linalg.slogdet(matrix[bad]).logabsdet
-        logdet[failed] = fallback
+        logdet[failed] = _logdet_cholesky(matrix)
+    return logdet
+
+
+def _logdet_cholesky(matrix: Tensor) -> Tensor:
+    """``log|det|`` of positive-definite ``[N, E, E]``: Cholesky, ``slogdet`` where it fails."""
+    factor, info = torch.linalg.cholesky_ex(matrix)
+    logdet = 2.0 * factor.diagonal(dim1=-2, dim2=-1).log().sum(-1)
+    failed = info != 0
+    if failed.any():
+        logdet[failed] = torch.linalg.slogdet(matrix[failed]).logabsdet
     return logdet
 
 
