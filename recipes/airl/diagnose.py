@@ -27,7 +27,7 @@ from omegaconf import OmegaConf
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from utils import make_env, make_loss_module, make_world_model  # noqa: E402
+from utils import fit_settings, make_env, make_loss_module, make_world_model  # noqa: E402
 
 from torchrl_airl.objectives import fit_world_model  # noqa: E402
 
@@ -70,18 +70,8 @@ def main() -> None:
         ensemble, reward_model = make_world_model(cfg, env)
         generator = torch.Generator().manual_seed(0)
         loss = make_loss_module(cfg, ensemble, reward_model, generator)
-        wm = cfg.world_model
         info = fit_world_model(
-            loss,
-            buffer,
-            lr=wm.lr,
-            batch_size=wm.batch_size,
-            max_epochs=wm.max_epochs,
-            max_steps=wm.max_steps,
-            holdout_fraction=wm.holdout_fraction,
-            patience=wm.patience,
-            restore_best=wm.restore_best,
-            generator=generator,
+            loss, buffer, lr=cfg.world_model.lr, generator=generator, **fit_settings(cfg)
         )
         report["refit"] = {"overrides": args.refit, "steps": info["steps"]}
 

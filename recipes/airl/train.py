@@ -37,6 +37,7 @@ from common import (  # noqa: E402
     set_seed,
 )
 from utils import (  # noqa: E402
+    fit_settings,
     make_collector,
     make_env,
     make_loss_module,
@@ -100,19 +101,13 @@ def main(cfg: DictConfig) -> dict:
         else:
             # Fit between episodes on everything collected so far (the paper's training loop).
             t0 = timer()
-            wm = cfg.world_model
             info = fit_world_model(
                 loss,
                 buffer,
                 optimizer=optimizer,
-                batch_size=wm.batch_size,
-                max_epochs=wm.max_epochs,
-                max_steps=wm.max_steps,
-                holdout_fraction=wm.holdout_fraction,
-                patience=wm.patience,
-                reinit=wm.reset_each_episode,
-                restore_best=wm.restore_best,
+                reinit=cfg.world_model.reset_each_episode,
                 generator=fit_generator,
+                **fit_settings(cfg),
             )
             t1 = timer()
             planner.reset()

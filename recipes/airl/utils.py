@@ -50,6 +50,19 @@ def make_loss_module(
     )
 
 
+def fit_settings(cfg: DictConfig) -> dict:
+    """``fit_world_model`` keywords from ``world_model.*``: the train loop's and diagnose.py's."""
+    wm = cfg.world_model
+    return {
+        "batch_size": wm.batch_size,
+        "max_epochs": wm.max_epochs,
+        "max_steps": wm.max_steps,
+        "holdout_fraction": wm.holdout_fraction,
+        "patience": wm.patience,
+        "restore_best": wm.restore_best,
+    }
+
+
 def make_planner(cfg: DictConfig, env, ensemble, reward_model, seed: int) -> FEEFPlanner:
     p = cfg.planner
     model_env = EnsembleModelEnv(
