@@ -217,9 +217,13 @@ def main() -> None:
     for t in args.tasks:
         for r in args.reward_types:
             curves = {}
-            if not any(
-                read_run(run_dir(args.runs, m, t, r, s)) for m in args.methods for s in args.seeds
-            ):
+            found = {}  # method -> [(seed, run)], the methods with at least one run
+            for m in args.methods:
+                runs = [(s, read_run(run_dir(args.runs, m, t, r, s))) for s in args.seeds]
+                runs = [(s, info) for s, info in runs if info is not None]
+                if runs:
+                    found[m] = runs
+            if not found:
                 continue  # nothing run for this task and reward type
             lines += [f"## {t}, {r} reward", ""]
             lines += [
@@ -227,11 +231,7 @@ def main() -> None:
                 "| final success | final return | wall time (min) |"
             ]
             lines += ["|---|---|---|---|---|---|---|---|---|"]
-            for m in args.methods:
-                runs = [(s, read_run(run_dir(args.runs, m, t, r, s))) for s in args.seeds]
-                runs = [(s, info) for s, info in runs if info is not None]
-                if not runs:
-                    continue
+            for m, runs in found.items():
                 infos = [info for _, info in runs]
                 curves[m] = infos
                 results.setdefault(t, {}).setdefault(r, {})[m] = {
