@@ -130,9 +130,12 @@ def test_precision_choice():
         FEEFPlanner(env, precision="fp8")
 
 
-def test_a_reward_model_on_a_subset_of_features_plans_like_fp32():
+@pytest.mark.parametrize(
+    "inputs", [("obs", "action", "next_obs"), ("next_obs",), ("obs", "next_obs"), ("action",)]
+)
+def test_a_reward_model_on_a_subset_of_features_plans_like_fp32(inputs):
     env, obs, actions = make_env(0, sample=False, hidden=32)
-    reward = RewardModel(OBS_DIM, ACTION_DIM, input_dims=[2, 5], hidden_size=32)
+    reward = RewardModel(OBS_DIM, ACTION_DIM, input_dims=[2, 5], inputs=inputs, hidden_size=32)
     x = torch.randn(500, OBS_DIM)
     reward.update_normalizers(x, torch.rand(500, ACTION_DIM), x + 1, torch.randn(500))
     env.reward = reward

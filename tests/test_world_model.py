@@ -185,6 +185,20 @@ def test_a_reward_model_with_input_dims_ignores_the_other_features():
         RewardModel(4, 1, input_dims=[4])
 
 
+def test_a_reward_model_that_reads_only_the_next_state_ignores_the_step_taken():
+    reward = RewardModel(4, 2, inputs=["next_obs"], hidden_size=8)
+    next_obs = torch.randn(10, 4)
+    torch.testing.assert_close(
+        reward(torch.randn(10, 4), torch.randn(10, 2), next_obs),
+        reward(torch.randn(10, 4), torch.randn(10, 2), next_obs),
+    )
+    # the column order is fixed, whatever order the caller names them in
+    assert RewardModel(4, 2, inputs=["next_obs", "obs"]).inputs == ("obs", "next_obs")
+    for bad in ([], ["obs", "obs"], ["reward"]):
+        with pytest.raises(ValueError, match="inputs must be"):
+            RewardModel(4, 2, inputs=bad)
+
+
 def test_an_ensemble_that_does_not_read_positions_predicts_the_same_change_anywhere():
     # Features 0 and 1 are positions the members do not read: shifting them shifts the
     # predicted next state by the same amount and leaves the predicted change alone.

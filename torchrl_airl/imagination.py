@@ -326,14 +326,12 @@ class PlanningModel:
         model, net = self.env.reward, self.reward_net
         if model.input_dims is not None:
             states = states[..., model.input_dims]
-        dim = model.feature_dim
         norm = model.input_normalizer
         inv_std = norm.std.reciprocal()
         shift = -norm.mean * inv_std
-        adim = actions.shape[-1]
         rows = horizon * members * trajectories
         device = states.device
-        # [o_t, a_t, o_t+1] normalised in fp32 into one reused contiguous block, then cast once
+        # The read inputs, normalised in fp32 into one reused contiguous block, then cast once
         # into the padded dtype buffer: an addcmul straight into the strided bf16 columns ran
         # as a compute plus a converting copy per block, and a fresh block (torch.cat) paid its
         # page faults on every call.
@@ -341,20 +339,12 @@ class PlanningModel:
             ("rew-fp32", rows),
             lambda: [torch.empty(horizon, members, trajectories, net.in_features, device=device)],
         )[0]
-        end = 2 * dim + adim
-        torch.addcmul(shift[:dim], states[:-1], inv_std[:dim], out=inputs[..., :dim])
-        torch.addcmul(
-            shift[dim : dim + adim],
-            act,
-            inv_std[dim : dim + adim],
-            out=inputs[..., dim : dim + adim],
-        )
-        torch.addcmul(
-            shift[dim + adim : end],
-            states[1:],
-            inv_std[dim + adim : end],
-            out=inputs[..., dim + adim :],
-        )
+        parts = {"obs": states[:-1], "action": act, "next_obs": states[1:]}
+        start = 0
+        for name, width in model.input_widths().items():
+            cols = slice(start, start + width)
+            torch.addcmul(shift[cols], parts[name], inv_std[cols], out=inputs[..., cols])
+            start += width
         x = self._scratch(("rew-in", rows), lambda: [net.input_buffer(1, rows, device=device)])[0]
         x.view(horizon, members, trajectories, -1)[..., : net.in_features].copy_(inputs)
         out = torch.empty(rows, device=device)

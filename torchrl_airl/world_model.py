@@ -78,6 +78,19 @@ def _check_input_dims(input_dims: Sequence[int] | None, obs_dim: int) -> list[in
     return dims
 
 
+REWARD_INPUTS = ("obs", "action", "next_obs")
+
+
+def _check_reward_inputs(inputs: Sequence[str]) -> tuple[str, ...]:
+    names = tuple(inputs)
+    if not names or len(set(names)) != len(names) or not set(names) <= set(REWARD_INPUTS):
+        raise ValueError(
+            f"inputs must be distinct names among {list(REWARD_INPUTS)}, got {list(inputs)}"
+        )
+    # One column order, whatever order the caller wrote, so a state_dict means one thing.
+    return tuple(n for n in REWARD_INPUTS if n in names)
+
+
 def _check_last_dim(name: str, x: Tensor, dim: int) -> None:
     if x.dim() == 0 or x.shape[-1] != dim:
         raise ValueError(f"{name} must end with a feature axis of size {dim}, got shape {x.shape}")
@@ -420,6 +433,11 @@ class RewardModel(nn.Module):
             whole state, a model fitted on a few episodes also learns whatever moved together
             with the object (the tool), and a planner then earns imagined reward by moving the
             tool alone.
+        inputs: which of ``"obs"``, ``"action"``, ``"next_obs"`` the network reads (default all
+            three). A bonus for where the object ends up is a function of ``o_t+1`` alone; fed
+            ``o_t`` and ``a_t`` too, a model fitted on ~100 rewarded transitions also keys on
+            the actions that happened to be taken there, and predicts a fraction of the bonus
+            for the same end state reached with other actions.
         hidden_size, num_hidden_layers, activation: the MLP.
 
     Example:
@@ -428,6 +446,8 @@ class RewardModel(nn.Module):
         >>> obs, action, next_obs = torch.randn(5, 7, 3), torch.randn(5, 7, 2), torch.randn(5, 7, 3)
         >>> reward_model(obs, action, next_obs).shape
         torch.Size([5, 7])
+        >>> RewardModel(3, 2, inputs=["next_obs"]).net.in_features
+        3
     """
 
     def __init__(
@@ -436,6 +456,7 @@ class RewardModel(nn.Module):
         action_dim: int,
         *,
         input_dims: Sequence[int] | None = None,
+        inputs: Sequence[str] = REWARD_INPUTS,
         hidden_size: int = 200,
         num_hidden_layers: int = 2,
         activation: str = "relu",
@@ -448,13 +469,19 @@ class RewardModel(nn.Module):
         self.input_dims = input_dims = _check_input_dims(input_dims, obs_dim)
         # Observation features the network reads (``D_r``), for o_t and for o_t+1.
         self.feature_dim = obs_dim if input_dims is None else len(input_dims)
-        width = 2 * self.feature_dim + action_dim
+        self.inputs = _check_reward_inputs(inputs)
+        width = sum(self.input_widths().values())
         self.net = _StackedMLP(1, width, 1, hidden_size, num_hidden_layers, activation, **kw)
         self.input_normalizer = RunningNormalizer(width, **kw)
         self.target_normalizer = RunningNormalizer(1, **kw)
 
     def reset_parameters(self) -> None:
         self.net.reset_parameters()
+
+    def input_widths(self) -> dict[str, int]:
+        """Columns of each read input, in the network's column order."""
+        widths = {"obs": self.feature_dim, "action": self.action_dim, "next_obs": self.feature_dim}
+        return {name: widths[name] for name in self.inputs}
 
     def _features(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:
         _check_last_dim("obs", obs, self.obs_dim)
@@ -467,7 +494,8 @@ class RewardModel(nn.Module):
             )
         if self.input_dims is not None:
             obs, next_obs = obs[..., self.input_dims], next_obs[..., self.input_dims]
-        return torch.cat([obs, action, next_obs], -1)
+        parts = {"obs": obs, "action": action, "next_obs": next_obs}
+        return torch.cat([parts[name] for name in self.inputs], -1)
 
     @torch.no_grad()
     def update_normalizers(self, obs: Tensor, action: Tensor, next_obs: Tensor, reward) -> None:

@@ -35,6 +35,9 @@ world_model:
   # The push tasks reward where the object is (its plane x, y): the reward model reads only those,
   # so that it cannot credit the tool for moving alongside the object in the few episodes it has.
   reward_input_dims: [6, 7]
+  # What the reward network reads of (o_t, a_t, o_t+1). [next_obs] fits a cleaner region bonus
+  # but did not plan better with a fixed dynamics model (docs/tuning.md, session 3).
+  reward_inputs: [obs, action, next_obs]
   # Authors: re-initialised and refitted every episode, each fit ending on its best held-out
   # snapshot. That snapshot is an early, underfitted one here (it predicted about half of the
   # ball's motion on contact, docs/tuning.md): the models keep training across episodes instead,

@@ -12,7 +12,12 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl_airl.feef import FEEF
 from torchrl_airl.objectives import WorldModelLoss
 from torchrl_airl.planners import FEEFPlanner
-from torchrl_airl.world_model import EnsembleModelEnv, ProbabilisticEnsemble, RewardModel
+from torchrl_airl.world_model import (
+    REWARD_INPUTS,
+    EnsembleModelEnv,
+    ProbabilisticEnsemble,
+    RewardModel,
+)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import make_collector, make_env  # noqa: E402,F401  (the env the SAC recipe uses too)
@@ -37,7 +42,11 @@ def make_world_model(cfg: DictConfig, env) -> tuple[ProbabilisticEnsemble, Rewar
         "activation": wm.activation,
     }
     reward_model = RewardModel(
-        obs_dim, act_dim, input_dims=wm.get("reward_input_dims"), **reward_kwargs
+        obs_dim,
+        act_dim,
+        input_dims=wm.get("reward_input_dims"),
+        inputs=wm.get("reward_inputs") or REWARD_INPUTS,  # runs older than the key
+        **reward_kwargs,
     )
     return ensemble, reward_model
 
