@@ -28,13 +28,15 @@ def test_episodes_to_80_is_the_first_full_window_at_80_percent(tmp_path):
     write_run(tmp_path / "run", successes)
     info = compare.read_run(tmp_path / "run")
     assert info["episodes_to_80"] == 13
+    assert info["wall_to_80_s"] == 12  # the wall clock at the end of episode 13 (index 12)
     assert info["successes"] == sum(successes)
     assert info["final_success"] == 0.2 and info["best_success"] == 0.8
 
 
 def test_a_run_that_never_gets_there_reports_null(tmp_path):
     write_run(tmp_path / "run", [1, 0] * 10)
-    assert compare.read_run(tmp_path / "run")["episodes_to_80"] is None
+    info = compare.read_run(tmp_path / "run")
+    assert info["episodes_to_80"] is None and info["wall_to_80_s"] is None
 
 
 def test_report_nests_results_by_task_reward_and_method(tmp_path):
