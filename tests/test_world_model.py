@@ -34,6 +34,24 @@ def linear_gaussian_data(n: int, seed: int = 0) -> TensorDict:
     )
 
 
+def linear_gaussian_episodes(episodes: int, length: int, seed: int = 0) -> TensorDict:
+    """Consecutive transitions of the same system, ``episodes`` runs of ``length`` steps."""
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.rand(episodes, 2, generator=g) * 2 - 1
+    rows = []
+    for _ in range(length):
+        action = torch.rand(episodes, 1, generator=g) * 2 - 1
+        next_obs = obs @ A.T + action @ B.T + NOISE_STD * torch.randn(episodes, 2, generator=g)
+        rows.append((obs, action, next_obs))
+        obs = next_obs
+    obs, action, next_obs = (torch.stack(x, 1).reshape(-1, x[0].shape[-1]) for x in zip(*rows))
+    reward = -(next_obs**2).sum(-1, keepdim=True)
+    return TensorDict(
+        {"observation": obs, "action": action, "next": {"observation": next_obs, "reward": reward}},
+        batch_size=[obs.shape[0]],
+    )
+
+
 @pytest.fixture(scope="module")
 def fitted():
     torch.manual_seed(0)
@@ -59,6 +77,44 @@ def test_ensemble_recovers_linear_gaussian_system(fitted):
     ratio = var.median(1).values / NOISE_STD**2  # [E, D]
     assert ((ratio > 0.75) & (ratio < 1.33)).all(), f"noise variance ratio {ratio}"
     assert info["val_nll"].shape == (3,)
+
+
+def test_rollout_windows_never_cross_an_episode_end():
+    from torchrl_airl.objectives import _window_starts
+
+    data = linear_gaussian_episodes(episodes=2, length=3)  # transitions 0-2 and 3-5
+    keys = WorldModelLoss(ProbabilisticEnsemble(2, 1)).tensor_keys
+    usable = torch.ones(6, dtype=torch.bool)
+    assert _window_starts(data, 3, keys, usable).tolist() == [0, 3]
+    assert _window_starts(data, 2, keys, usable).tolist() == [0, 1, 3, 4]
+    usable[4] = False  # held out: no window may contain it
+    assert _window_starts(data, 2, keys, usable).tolist() == [0, 1]
+
+
+def test_a_model_trained_on_its_own_rollouts_still_recovers_the_linear_map():
+    torch.manual_seed(0)
+    data = linear_gaussian_episodes(episodes=150, length=20)
+    model = ProbabilisticEnsemble(2, 1, ensemble_size=3, hidden_size=64, num_hidden_layers=2)
+    loss = WorldModelLoss(model, rollout_steps=4)
+    fit_world_model(
+        loss, data, max_epochs=60, patience=10, generator=torch.Generator().manual_seed(0)
+    )
+    test = linear_gaussian_data(500, seed=1)
+    inside = (test["observation"].abs() < 0.8).all(-1)
+    obs, action = test["observation"][inside], test["action"][inside]
+    mean, _ = model.predict_next(obs, action)
+    true_mean = obs @ A.T + action @ B.T
+    assert (mean - true_mean).abs().mean() < 0.3 * NOISE_STD.min(), "mean map not recovered"
+
+
+def test_rollout_training_needs_consecutive_transitions():
+    loss = WorldModelLoss(ProbabilisticEnsemble(2, 1, hidden_size=8), rollout_steps=3)
+    with pytest.raises(ValueError, match="no 3 consecutive"):
+        fit_world_model(loss, linear_gaussian_data(50), max_epochs=1)  # i.i.d. transitions
+    with pytest.raises(ValueError, match=r"reads \[B, 3\] windows"):
+        loss(linear_gaussian_episodes(4, 4).reshape(2, 8))
+    with pytest.raises(ValueError, match="rollout_steps"):
+        WorldModelLoss(ProbabilisticEnsemble(2, 1), rollout_steps=0)
 
 
 def test_reward_model_uses_the_same_inputs_when_planning(fitted):

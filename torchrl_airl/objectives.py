@@ -56,6 +56,14 @@ class WorldModelLoss(LossModule):
             variance to the power ``beta`` (detached). 0 is the plain Gaussian NLL; there, a
             member can explain rare, large changes (the object moving on contact) as noise
             rather than learn their mean. 0.5 keeps the variance and fits those means.
+        rollout_steps: ``K`` > 1 trains on the model's own predictions: the input is then
+            ``[B, K]`` windows of consecutive transitions, each member rolls its mean forward
+            from the window's first observation under the real actions, and step ``j``'s NLL
+            is that of the real ``o_j+1`` given the predicted ``o_j``, averaged over the ``K``
+            steps. One-step training leaves the errors of imagined rollouts uncorrected: on the
+            push task a model that predicted every single push right (ratio 1.0) imagined the
+            tool passing through the ball within 4 decisions. :func:`fit_world_model` samples
+            the windows.
         generator: random source of the bootstrap indices.
 
     Returns (``forward``), a TensorDict with ``loss_dynamics``, ``loss_logvar_bounds``,
@@ -109,11 +117,15 @@ class WorldModelLoss(LossModule):
         logvar_bound_coef: float = LOGVAR_BOUND_COEF,
         reward_coef: float = 1.0,
         nll_beta: float = 0.0,
+        rollout_steps: int = 1,
         generator: torch.Generator | None = None,
     ) -> None:
         super().__init__()
         if not 0.0 <= nll_beta <= 1.0:
             raise ValueError(f"nll_beta must be in [0, 1], got {nll_beta}")
+        if int(rollout_steps) != rollout_steps or rollout_steps < 1:
+            raise ValueError(f"rollout_steps must be a positive integer, got {rollout_steps}")
+        self.rollout_steps = int(rollout_steps)
         self.nll_beta = float(nll_beta)
         self.ensemble = ensemble
         self.reward_model = reward_model
@@ -188,7 +200,20 @@ class WorldModelLoss(LossModule):
     def dynamics_nll(
         self, tensordict: TensorDictBase, bootstrap: bool | None = None
     ) -> tuple[Tensor, dict[str, Tensor]]:
-        """Per-member Gaussian NLL ``[E]`` and detached diagnostics."""
+        """Per-member Gaussian NLL ``[E]`` and detached diagnostics.
+
+        One-step on a ``[B]`` (or flattened) input; with ``rollout_steps`` > 1 and a ``[B, K]``
+        input, the ``K``-step rollout NLL of the class docstring.
+        """
+        steps = self.rollout_steps
+        if steps > 1 and tensordict.batch_dims == 2 and tensordict.shape[-1] == steps:
+            return self._rollout_nll(tensordict, bootstrap)
+        if steps > 1 and tensordict.batch_dims >= 2:
+            raise ValueError(
+                f"WorldModelLoss(rollout_steps={steps}) reads [B, {steps}] windows of consecutive "
+                f"transitions (or a flat [B] batch, one-step), got batch shape "
+                f"{tuple(tensordict.shape)}"
+            )
         data = self._read(tensordict)
         obs, action, next_obs = data["observation"], data["action"], data["next_observation"]
         bootstrap = self.bootstrap if bootstrap is None else bootstrap
@@ -197,21 +222,63 @@ class WorldModelLoss(LossModule):
             obs, action, next_obs = obs[idx], action[idx], next_obs[idx]
         target = self.ensemble.target_normalizer.normalize(next_obs - obs)
         mean, logvar = self.ensemble(obs, action)
-        nll = 0.5 * ((target - mean) ** 2 * torch.exp(-logvar) + logvar)
-        if self.nll_beta:
-            nll = nll * torch.exp(self.nll_beta * logvar.detach())
+        nll = self._weighted_nll(target, mean, logvar)
         with torch.no_grad():
             if idx is None:
                 shared_mean = mean
             else:  # bootstrapped members saw different inputs: compare them on shared ones
                 few = slice(0, DIAGNOSTIC_SAMPLES)
                 shared_mean = self.ensemble(data["observation"][few], data["action"][few])[0]
-            meta = {
-                "mse_dynamics": ((target - mean) ** 2).mean(),
-                "disagreement": shared_mean.var(0, unbiased=False).mean(),
-                "logvar_mean": logvar.mean(),
-            }
-        return nll.mean((1, 2)), meta
+        return nll.mean((1, 2)), self._diagnostics(target, mean, logvar, shared_mean)
+
+    def _weighted_nll(self, target: Tensor, mean: Tensor, logvar: Tensor) -> Tensor:
+        nll = 0.5 * ((target - mean) ** 2 * torch.exp(-logvar) + logvar)
+        if self.nll_beta:
+            nll = nll * torch.exp(self.nll_beta * logvar.detach())
+        return nll
+
+    @torch.no_grad()
+    def _diagnostics(self, target, mean, logvar, shared_mean) -> dict[str, Tensor]:
+        return {
+            "mse_dynamics": ((target - mean) ** 2).mean(),
+            "disagreement": shared_mean.var(0, unbiased=False).mean(),
+            "logvar_mean": logvar.mean(),
+        }
+
+    def _rollout_nll(
+        self, tensordict: TensorDictBase, bootstrap: bool | None
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        windows, steps = tensordict.shape
+        data = self._read(tensordict)  # flattened [B * K, *], window-major
+        obs, action, next_obs = (
+            data[k].reshape(windows, steps, -1)
+            for k in ("observation", "action", "next_observation")
+        )
+        bootstrap = self.bootstrap if bootstrap is None else bootstrap
+        idx = self._member_indices(windows, obs.device) if bootstrap else None
+        members = self.ensemble.ensemble_size
+        if idx is not None:  # [E, B, K, *]: each member its own resample of windows
+            obs, action, next_obs = obs[idx], action[idx], next_obs[idx]
+        else:
+            obs, action, next_obs = (x.expand(members, *x.shape) for x in (obs, action, next_obs))
+        norm = self.ensemble.target_normalizer
+        state = obs[:, :, 0]  # [E, B, D]
+        nlls, targets, means, logvars = [], [], [], []
+        for j in range(steps):
+            mean, logvar = self.ensemble(state, action[:, :, j])
+            # The real o_j+1 as a change from the *predicted* o_j: the member learns to correct
+            # its own drift, not only the step from a real state.
+            target = norm.normalize(next_obs[:, :, j] - state)
+            nlls.append(self._weighted_nll(target, mean, logvar).mean((1, 2)))
+            targets.append(target), means.append(mean), logvars.append(logvar)
+            state = state + norm.denormalize(mean)
+        with torch.no_grad():
+            first = obs[0, :DIAGNOSTIC_SAMPLES, 0]
+            shared_mean = self.ensemble(first, action[0, :DIAGNOSTIC_SAMPLES, 0])[0]
+        meta = self._diagnostics(
+            torch.stack(targets), torch.stack(means), torch.stack(logvars), shared_mean
+        )
+        return torch.stack(nlls).mean(0), meta
 
     def logvar_bound_loss(self) -> Tensor:
         """``coef * (sum max_logvar - sum min_logvar)``."""
@@ -239,6 +306,23 @@ class WorldModelLoss(LossModule):
         if self.reward_model is not None:
             out["loss_reward"] = self.reward_loss(tensordict)
         return TensorDict(out, batch_size=[])
+
+
+def _window_starts(data: TensorDictBase, steps: int, keys, usable: Tensor) -> Tensor:
+    """Indices ``i`` where transitions ``i .. i+steps-1`` are consecutive and all ``usable``.
+
+    Consecutive means the stored ``o_t+1`` of one is the ``o_t`` of the next: that holds within
+    an episode whatever the storage (a ring buffer's wrap point and episode ends fail it).
+    """
+    obs, next_obs = data.get(keys.observation), data.get(keys.next_observation)
+    n = obs.shape[0]
+    if n < steps:
+        return torch.empty(0, dtype=torch.long, device=obs.device)
+    continues = (next_obs[:-1] == obs[1:]).all(-1)  # [n - 1]: transition i runs into i + 1
+    ok = usable.unfold(0, steps, 1).all(-1)  # [n - steps + 1]
+    if steps > 1:
+        ok &= continues.unfold(0, steps - 1, 1).all(-1)
+    return ok.nonzero().squeeze(-1)
 
 
 def _transitions(data: TensorDictBase | ReplayBuffer) -> TensorDictBase:
@@ -340,6 +424,28 @@ def fit_world_model(
     perm = torch.randperm(n, generator=generator, device="cpu").to(device)
     n_val = int(math.floor(holdout_fraction * n)) if n >= 2 else 0
     val, train = data[perm[:n_val]], data[perm[n_val:]]
+    rollout = loss.rollout_steps
+    if rollout > 1:
+        # Windows of consecutive training transitions; the held-out score stays one-step.
+        usable = torch.ones(n, dtype=torch.bool, device=device)
+        usable[perm[:n_val]] = False
+        starts = _window_starts(data, rollout, keys, usable)
+        if starts.numel() == 0:
+            raise ValueError(
+                f"rollout_steps={rollout}: no {rollout} consecutive training transitions in the "
+                f"{n} given (episodes shorter than that, or shuffled data)"
+            )
+        offsets = torch.arange(rollout, device=device)
+        n_train = starts.numel()
+
+        def minibatch(rows: Tensor) -> TensorDictBase:
+            return data[starts[rows].unsqueeze(-1) + offsets]  # [b, K]
+
+    else:
+        n_train = train.shape[0]
+
+        def minibatch(rows: Tensor) -> TensorDictBase:
+            return train[rows]
 
     def evaluate() -> tuple[Tensor, Tensor]:
         with torch.no_grad():
@@ -359,14 +465,13 @@ def fit_world_model(
             best_reward_state = copy.deepcopy(reward_model.state_dict())
     history: list[float] = []
     steps, epochs, stale = 0, 0, 0
-    n_train = train.shape[0]
     while epochs < max_epochs and (max_steps is None or steps < max_steps):
         order = torch.randperm(n_train, generator=generator, device="cpu").to(device)
         total, count = 0.0, 0
         for start in range(0, n_train, batch_size):
             if max_steps is not None and steps >= max_steps:
                 break
-            out = loss(train[order[start : start + batch_size]])
+            out = loss(minibatch(order[start : start + batch_size]))
             objective = sum(v for k, v in out.items() if k.startswith("loss_"))
             optimizer.zero_grad(set_to_none=True)
             objective.backward()

@@ -45,6 +45,7 @@ world_model:
   reset_each_episode: false
   restore_best: false
   nll_beta: 0.5               # beta-NLL: fit the rare contact transitions instead of calling them noise
+  rollout_steps: 1            # >1: train on K-step windows of the model's own predictions
   lr: 1.0e-3
   batch_size: 256
   max_epochs: 1000

@@ -55,7 +55,11 @@ def make_loss_module(
     cfg: DictConfig, ensemble, reward_model, generator: torch.Generator
 ) -> WorldModelLoss:
     return WorldModelLoss(
-        ensemble, reward_model, nll_beta=cfg.world_model.nll_beta, generator=generator
+        ensemble,
+        reward_model,
+        nll_beta=cfg.world_model.nll_beta,
+        rollout_steps=cfg.world_model.get("rollout_steps", 1),  # runs older than the key: 1
+        generator=generator,
     )
 
 
