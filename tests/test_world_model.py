@@ -44,7 +44,9 @@ def linear_gaussian_episodes(episodes: int, length: int, seed: int = 0) -> Tenso
         next_obs = obs @ A.T + action @ B.T + NOISE_STD * torch.randn(episodes, 2, generator=g)
         rows.append((obs, action, next_obs))
         obs = next_obs
-    obs, action, next_obs = (torch.stack(x, 1).reshape(-1, x[0].shape[-1]) for x in zip(*rows))
+    obs, action, next_obs = (
+        torch.stack(x, 1).reshape(-1, x[0].shape[-1]) for x in zip(*rows, strict=True)
+    )
     reward = -(next_obs**2).sum(-1, keepdim=True)
     return TensorDict(
         {"observation": obs, "action": action, "next": {"observation": next_obs, "reward": reward}},
