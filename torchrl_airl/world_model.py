@@ -446,8 +446,8 @@ class RewardModel(nn.Module):
         >>> obs, action, next_obs = torch.randn(5, 7, 3), torch.randn(5, 7, 2), torch.randn(5, 7, 3)
         >>> reward_model(obs, action, next_obs).shape
         torch.Size([5, 7])
-        >>> RewardModel(3, 2, inputs=["next_obs"]).net.in_features
-        3
+        >>> RewardModel(3, 2, inputs=["action", "next_obs"]).input_widths()
+        {'action': 2, 'next_obs': 3}
     """
 
     def __init__(
