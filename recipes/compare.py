@@ -34,6 +34,7 @@ from common import git_commit, sliding_mean  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 WINDOW = 10  # paper: sliding window of 10 episodes
 SUCCESS_LEVEL = 0.8
+SPARSE_LEVEL = 0.6  # issue 5's bar for PushBall with sparse reward
 
 # method -> (recipe, hydra overrides, run-folder tag)
 METHODS = {
@@ -98,7 +99,13 @@ def read_run(path: Path) -> dict | None:
     success = np.array([float(r["success"]) for r in rows])
     returns = np.array([float(r["return"]) for r in rows])
     rate = sliding_mean(success, WINDOW)
-    reached = [i + 1 for i in range(WINDOW - 1, len(rate)) if rate[i] >= SUCCESS_LEVEL]
+
+    def first_at(level: float) -> int | None:
+        """Episodes until the first full window at ``level`` (None where never)."""
+        hits = [i + 1 for i in range(WINDOW - 1, len(rate)) if rate[i] >= level]
+        return hits[0] if hits else None
+
+    reached = first_at(SUCCESS_LEVEL)
     summary = (
         json.loads((path / "summary.json").read_text()) if (path / "summary.json").exists() else {}
     )
@@ -110,9 +117,10 @@ def read_run(path: Path) -> dict | None:
     return {
         "returns": returns,
         "success": success,
-        "episodes_to_80": reached[0] if reached else None,
+        "episodes_to_80": reached,
+        "episodes_to_60": first_at(SPARSE_LEVEL),
         # Wall time (resumes included) at the end of that episode: the "80 % in 10 minutes" aim.
-        "wall_to_80_s": float(rows[reached[0] - 1]["wall_s"]) if reached else None,
+        "wall_to_80_s": float(rows[reached - 1]["wall_s"]) if reached else None,
         "final_success": float(success[-WINDOW:].mean()),
         "best_success": float(rate[WINDOW - 1 :].max()) if len(rate) >= WINDOW else None,
         "successes": int(success.sum()),
@@ -210,7 +218,8 @@ def main() -> None:
         f"{platform.machine()} ({os.cpu_count()} cores), one torch thread per run.",
         "Success: the object in the goal region at the episode's end. `episodes to 80%`: episodes",
         f"until the {WINDOW}-episode success rate first reaches 80% (- where it never does);",
-        "`min to 80%`: the run's wall time until then (two runs shared the 2 cores).",
+        "`min to 80%`: the run's wall time until then (two runs shared the 2 cores);",
+        "`episodes to 60%`: as `episodes to 80%` at 60% (the bar for sparse reward).",
         "The one-seed runs that set the AIRL defaults: [tuning.md](tuning.md).",
         "",
     ]
@@ -230,10 +239,10 @@ def main() -> None:
                 continue  # nothing run for this task and reward type
             lines += [f"## {t}, {r} reward", ""]
             lines += [
-                "| method | seeds | episodes | episodes to 80% | min to 80% | successes "
-                "| best 10-ep rate | final success | final return | wall time (min) |"
+                "| method | seeds | episodes | episodes to 80% | min to 80% | episodes to 60% "
+                "| successes | best 10-ep rate | final success | final return | wall time (min) |"
             ]
-            lines += ["|---|---|---|---|---|---|---|---|---|---|"]
+            lines += ["|---|---|---|---|---|---|---|---|---|---|---|"]
             for m, runs in found.items():
                 infos = [info for _, info in runs]
                 curves[m] = infos
@@ -241,6 +250,7 @@ def main() -> None:
                     "seeds": [s for s, _ in runs],
                     "episodes_to_80": [i["episodes_to_80"] for i in infos],
                     "wall_to_80_s": [i["wall_to_80_s"] for i in infos],
+                    "episodes_to_60": [i["episodes_to_60"] for i in infos],
                     "final_success": [i["final_success"] for i in infos],
                     "best_success": [i["best_success"] for i in infos],
                     "successes": [i["successes"] for i in infos],
@@ -269,7 +279,7 @@ def main() -> None:
                         for i in infos
                     )
                 ]
-                cells += [per_seed(infos, "successes")]
+                cells += [per_seed(infos, "episodes_to_60"), per_seed(infos, "successes")]
                 cells += [per_seed(infos, "best_success", "{:.1f}"), f"{final:.2f}"]
                 cells += [f"{final_ret:.1f}", f"{wall:.1f}"]
                 lines.append("| " + " | ".join(cells) + " |")

@@ -29,6 +29,7 @@ def test_episodes_to_80_is_the_first_full_window_at_80_percent(tmp_path):
     info = compare.read_run(tmp_path / "run")
     assert info["episodes_to_80"] == 13
     assert info["wall_to_80_s"] == 12  # the wall clock at the end of episode 13 (index 12)
+    assert info["episodes_to_60"] == 10  # episodes 0-9 already hold 6
     assert info["successes"] == sum(successes)
     assert info["final_success"] == 0.2 and info["best_success"] == 0.8
 
