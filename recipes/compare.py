@@ -133,8 +133,11 @@ def read_run(path: Path) -> dict | None:
     }
 
 
-def per_seed(infos: list[dict], key: str, fmt: str = "{}") -> str:
-    return ", ".join("-" if i[key] is None else fmt.format(i[key]) for i in infos)
+def per_seed(infos: list[dict], key: str, fmt: str = "{}", scale: float | None = None) -> str:
+    def cell(value):
+        return fmt.format(value if scale is None else value * scale)
+
+    return ", ".join("-" if i[key] is None else cell(i[key]) for i in infos)
 
 
 def plot(task: str, reward_type: str, curves: dict, out: Path) -> None:
@@ -273,12 +276,7 @@ def main() -> None:
                 wall = np.mean([i["wall_s"] for i in infos]) / 60
                 cells = [m, str(len(infos)), per_seed(infos, "episodes")]
                 cells += [per_seed(infos, "episodes_to_80")]
-                cells += [
-                    ", ".join(
-                        "-" if i["wall_to_80_s"] is None else f"{i['wall_to_80_s'] / 60:.1f}"
-                        for i in infos
-                    )
-                ]
+                cells += [per_seed(infos, "wall_to_80_s", "{:.1f}", scale=1 / 60)]
                 cells += [per_seed(infos, "episodes_to_60"), per_seed(infos, "successes")]
                 cells += [per_seed(infos, "best_success", "{:.1f}"), f"{final:.2f}"]
                 cells += [f"{final_ret:.1f}", f"{wall:.1f}"]

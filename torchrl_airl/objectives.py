@@ -250,19 +250,28 @@ class WorldModelLoss(LossModule):
     ) -> tuple[Tensor, dict[str, Tensor]]:
         windows, steps = tensordict.shape
         data = self._read(tensordict)  # flattened [B * K, *], window-major
-        obs, action, next_obs = (
-            data[k].reshape(windows, steps, -1)
+        windowed = {
+            k: data[k].reshape(windows, steps, -1)
             for k in ("observation", "action", "next_observation")
+        }
+        # Only a window's first observation starts its rollout: the later ones are never read.
+        first, actions, targets_obs = (
+            windowed["observation"][:, 0],
+            windowed["action"],
+            windowed["next_observation"],
         )
         bootstrap = self.bootstrap if bootstrap is None else bootstrap
-        idx = self._member_indices(windows, obs.device) if bootstrap else None
-        members = self.ensemble.ensemble_size
-        if idx is not None:  # [E, B, K, *]: each member its own resample of windows
-            obs, action, next_obs = obs[idx], action[idx], next_obs[idx]
+        idx = self._member_indices(windows, first.device) if bootstrap else None
+        if idx is not None:  # each member its own resample of windows
+            state, action, next_obs = first[idx], actions[idx], targets_obs[idx]
         else:
-            obs, action, next_obs = (x.expand(members, *x.shape) for x in (obs, action, next_obs))
+            members = self.ensemble.ensemble_size
+            state, action, next_obs = (
+                x.expand(members, *x.shape) for x in (first, actions, targets_obs)
+            )
+        # state [E, B, D], action [E, B, K, A], next_obs [E, B, K, D]
+        start = state
         norm = self.ensemble.target_normalizer
-        state = obs[:, :, 0]  # [E, B, D]
         nlls, targets, means, logvars = [], [], [], []
         for j in range(steps):
             mean, logvar = self.ensemble(state, action[:, :, j])
@@ -273,8 +282,9 @@ class WorldModelLoss(LossModule):
             targets.append(target), means.append(mean), logvars.append(logvar)
             state = state + norm.denormalize(mean)
         with torch.no_grad():
-            first = obs[0, :DIAGNOSTIC_SAMPLES, 0]
-            shared_mean = self.ensemble(first, action[0, :DIAGNOSTIC_SAMPLES, 0])[0]
+            few = slice(0, DIAGNOSTIC_SAMPLES)
+            # The members compared on the first member's windows (the same inputs for all).
+            shared_mean = self.ensemble(start[0, few], action[0, few, 0])[0]
         meta = self._diagnostics(
             torch.stack(targets), torch.stack(means), torch.stack(logvars), shared_mean
         )
@@ -423,7 +433,7 @@ def fit_world_model(
     device = data.device if data.device is not None else ensemble.net.weights[0].device
     perm = torch.randperm(n, generator=generator, device="cpu").to(device)
     n_val = int(math.floor(holdout_fraction * n)) if n >= 2 else 0
-    val, train = data[perm[:n_val]], data[perm[n_val:]]
+    val = data[perm[:n_val]]
     rollout = loss.rollout_steps
     if rollout > 1:
         # Windows of consecutive training transitions; the held-out score stays one-step.
@@ -442,6 +452,7 @@ def fit_world_model(
             return data[starts[rows].unsqueeze(-1) + offsets]  # [b, K]
 
     else:
+        train = data[perm[n_val:]]  # the windows read ``data`` directly: no copy for them
         n_train = train.shape[0]
 
         def minibatch(rows: Tensor) -> TensorDictBase:
