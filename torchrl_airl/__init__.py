@@ -6,7 +6,9 @@ Modules, one concept each:
 - :mod:`torchrl_airl.transforms`: :class:`TactileFeatures`, a TorchRL transform.
 - :mod:`torchrl_airl.wrappers`: the same features as a Gymnasium observation wrapper.
 - :mod:`torchrl_airl.world_model`: the probabilistic ensemble and its model-based env.
-- :mod:`torchrl_airl.objectives`: :class:`WorldModelLoss`, a TorchRL ``LossModule``.
+- :mod:`torchrl_airl.value`: :class:`TerminalValue`, the extrinsic value beyond the horizon.
+- :mod:`torchrl_airl.objectives`: :class:`WorldModelLoss` and :class:`TerminalValueLoss`,
+  TorchRL ``LossModule`` s.
 - :mod:`torchrl_airl.feef`: information gain, extrinsic value and the FEEF.
 - :mod:`torchrl_airl.planners`: :class:`FEEFPlanner`, a CEM planner policy.
 """

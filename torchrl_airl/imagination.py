@@ -309,6 +309,8 @@ class PlanningModel:
         # FEEF.forward's sum over the horizon, here over axis 0 of the [H, P] terms.
         feef = self.env.feef
         extrinsic = feef.extrinsic(reward).sum(0)
+        if self.env.terminal_value is not None:  # fp32: E * P rows, a few percent of the cost
+            extrinsic = extrinsic + self.env.value_at_horizon(states[-1])
         info_gain = feef.info_gain(
             pred_mean_t.transpose(0, 1),
             logvar_t.transpose(0, 1).exp(),

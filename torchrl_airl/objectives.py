@@ -1,4 +1,7 @@
-"""WorldModelLoss, a TorchRL LossModule for the ensemble and reward model, and a fit helper.
+"""TorchRL LossModules of the learned parts, with their fit helpers.
+
+:class:`WorldModelLoss` trains the ensemble and the reward model, :class:`TerminalValueLoss` the
+optional :class:`~torchrl_airl.value.TerminalValue`.
 
 Per member ``e`` the dynamics loss is the Gaussian negative log-likelihood of the normalised state
 change ``y = (o_t+1 - o_t - m) / s`` (PETS, Chua et al. 2018):
@@ -21,9 +24,10 @@ from torch import Tensor
 from torchrl.data import ReplayBuffer
 from torchrl.objectives import LossModule
 
-from torchrl_airl.world_model import ProbabilisticEnsemble, RewardModel
+from torchrl_airl.value import TerminalValue
+from torchrl_airl.world_model import NORMALIZER_MIN_STD, ProbabilisticEnsemble, RewardModel
 
-__all__ = ["WorldModelLoss", "fit_world_model"]
+__all__ = ["TerminalValueLoss", "WorldModelLoss", "fit_terminal_value", "fit_world_model"]
 
 # mbrl-lib (GaussianMLP._nll_loss): weight of the log-variance-bound regulariser.
 LOGVAR_BOUND_COEF = 0.01
@@ -73,7 +77,7 @@ class WorldModelLoss(LossModule):
     Example:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> from torchrl_airl.world_model import ProbabilisticEnsemble, RewardModel
+        >>> from torchrl_airl.world_model import NORMALIZER_MIN_STD, ProbabilisticEnsemble, RewardModel
         >>> model = ProbabilisticEnsemble(3, 2, ensemble_size=4, hidden_size=16)
         >>> loss = WorldModelLoss(model, RewardModel(3, 2, hidden_size=16))
         >>> batch = TensorDict({
@@ -391,7 +395,7 @@ def fit_world_model(
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl.data import LazyTensorStorage, ReplayBuffer
-        >>> from torchrl_airl.world_model import ProbabilisticEnsemble, RewardModel
+        >>> from torchrl_airl.world_model import NORMALIZER_MIN_STD, ProbabilisticEnsemble, RewardModel
         >>> obs, action = torch.randn(200, 2), torch.rand(200, 1) * 2 - 1
         >>> rb = ReplayBuffer(storage=LazyTensorStorage(1000))
         >>> _ = rb.extend(TensorDict({"observation": obs, "action": action, "next": {
@@ -523,4 +527,183 @@ def fit_world_model(
         "train_loss": history,
         "val_nll": best_nll if best_nll is not None else torch.empty(0),
         "val_reward_mse": best_rew,
+    }
+
+
+# IQL's expectile for its value loss on locomotion (Kostrikov et al. 2022: 0.7; 0.9 on AntMaze).
+VALUE_EXPECTILE = 0.8
+# Polyak rate of the value's target network per gradient step (TD-MPC2's 0.01).
+VALUE_TARGET_TAU = 0.01
+
+
+class TerminalValueLoss(LossModule):
+    """Expectile TD loss of a :class:`~torchrl_airl.value.TerminalValue` on real transitions.
+
+    ``y = r + gamma * (1 - terminated) * V_target(o_t+1)`` with a Polyak-averaged target copy of
+    the weights (:meth:`update_target`), and ``|tau - 1(y < V)| * (y - V)^2`` averaged over the
+    batch. Time-limit truncations bootstrap, as they are not the task's end.
+
+    Args:
+        value: the :class:`~torchrl_airl.value.TerminalValue`.
+        expectile: ``tau`` in ``[0.5, 1)``; 0.5 is plain TD(0) of the behaviour policy.
+
+    Returns (``forward``), a TensorDict with ``loss_value`` and the detached diagnostics
+    ``value_mean`` and ``td_error`` (mean absolute).
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_airl.value import TerminalValue
+        >>> loss = TerminalValueLoss(TerminalValue(3, hidden_size=16))
+        >>> batch = TensorDict({"observation": torch.randn(32, 3), "next": {
+        ...     "observation": torch.randn(32, 3), "reward": torch.randn(32, 1),
+        ...     "terminated": torch.zeros(32, 1, dtype=torch.bool)}}, batch_size=[32])
+        >>> out = loss(batch)
+        >>> out["loss_value"].backward()
+        >>> loss.update_target(tau=1.0)  # hard copy
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Tensordict keys the loss reads; change them with ``set_keys``.
+
+        Attributes:
+            observation (NestedKey): ``o_t``. Defaults to ``"observation"``.
+            next_observation (NestedKey): ``o_t+1``. Defaults to ``("next", "observation")``.
+            reward (NestedKey): ``r_t+1``. Defaults to ``("next", "reward")``.
+            terminated (NestedKey): the task ended at ``t+1`` (no bootstrap); read when
+                present. Defaults to ``("next", "terminated")``.
+        """
+
+        observation: NestedKey = "observation"
+        next_observation: NestedKey = ("next", "observation")
+        reward: NestedKey = ("next", "reward")
+        terminated: NestedKey = ("next", "terminated")
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+
+    def __init__(self, value: TerminalValue, *, expectile: float = VALUE_EXPECTILE) -> None:
+        super().__init__()
+        if not 0.5 <= expectile < 1.0:
+            raise ValueError(f"expectile must be in [0.5, 1), got {expectile}")
+        self.value = value
+        self.expectile = float(expectile)
+        self.target_net = copy.deepcopy(value.net).requires_grad_(False)
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        keys = self.tensor_keys
+        return [keys.observation, keys.next_observation, keys.reward, keys.terminated]
+
+    @property
+    def out_keys(self) -> list[str]:
+        return ["loss_value", "value_mean", "td_error"]
+
+    @torch.no_grad()
+    def update_target(self, tau: float = VALUE_TARGET_TAU) -> None:
+        """``target <- (1 - tau) * target + tau * online``."""
+        for target, online in zip(
+            self.target_net.parameters(), self.value.net.parameters(), strict=True
+        ):
+            target.lerp_(online, tau)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        keys = self.tensor_keys
+        parts = {}
+        for name in ("observation", "next_observation", "reward"):
+            key = getattr(keys, name)
+            value = tensordict.get(key, None)
+            if value is None:
+                raise ValueError(f"TerminalValueLoss: key {key!r} ({name}) missing from the input")
+            if torch.isnan(value).any():
+                raise ValueError(f"TerminalValueLoss: {name} ({key!r}) contains NaN")
+            parts[name] = value
+        obs, next_obs = parts["observation"], parts["next_observation"]
+        reward = parts["reward"].reshape(obs.shape[:-1])
+        terminated = tensordict.get(keys.terminated, None)
+        alive = (
+            torch.ones_like(reward)
+            if terminated is None
+            else (~terminated.reshape(reward.shape).bool()).to(reward)
+        )
+        value = self.value(obs)
+        with torch.no_grad():
+            target = reward + self.value.discount * alive * self.value(next_obs, self.target_net)
+        error = target - value
+        weight = torch.where(error < 0, 1.0 - self.expectile, self.expectile)
+        # In the network's own units (V's scale, floored): the optimiser sees O(1) errors
+        # whatever the reward's magnitude.
+        scale = self.value.scale()[1].clamp_min(NORMALIZER_MIN_STD)
+        return TensorDict(
+            {
+                "loss_value": (weight * (error / scale) ** 2).mean(),
+                "value_mean": value.detach().mean(),
+                "td_error": error.detach().abs().mean(),
+            },
+            batch_size=[],
+        )
+
+
+def fit_terminal_value(
+    loss: TerminalValueLoss,
+    data: TensorDictBase | ReplayBuffer,
+    *,
+    optimizer: torch.optim.Optimizer,
+    steps: int,
+    batch_size: int = FIT_BATCH_SIZE,
+    tau: float = VALUE_TARGET_TAU,
+    update_normalizers: bool = True,
+    generator: torch.Generator | None = None,
+) -> dict:
+    """``steps`` gradient steps of :class:`TerminalValueLoss` on minibatches of ``data``.
+
+    The normalisers (inputs and the reward's mean and std that set ``V``'s scale) are
+    recomputed from all of ``data`` first, as :func:`fit_world_model` does, and the target
+    network follows after every step.
+
+    Returns:
+        a dict with ``steps``, ``loss_value`` and ``value_mean`` (means over the steps).
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_airl.value import TerminalValue
+        >>> obs = torch.randn(100, 2)
+        >>> data = TensorDict({"observation": obs, "next": {"observation": obs,
+        ...     "reward": torch.ones(100, 1)}}, batch_size=[100])
+        >>> loss = TerminalValueLoss(TerminalValue(2, hidden_size=16, discount=0.5))
+        >>> opt = torch.optim.Adam(loss.value.parameters(), lr=1e-2)
+        >>> info = fit_terminal_value(loss, data, optimizer=opt, steps=20, tau=0.5)
+        >>> info["steps"]
+        20
+    """
+    data = _transitions(data)
+    n = data.shape[0]
+    if steps < 0:
+        raise ValueError(f"steps must be >= 0, got {steps}")
+    if update_normalizers:
+        value = loss.value
+        value.input_normalizer.reset()
+        value.reward_normalizer.reset()
+        keys = loss.tensor_keys
+        value.update_normalizers(data.get(keys.observation), data.get(keys.reward))
+    device = data.device if data.device is not None else loss.value.net.weights[0].device
+    total = mean_value = 0.0
+    for _ in range(steps):
+        rows = torch.randint(n, (min(batch_size, n),), generator=generator).to(device)
+        out = loss(data[rows])
+        optimizer.zero_grad(set_to_none=True)
+        out["loss_value"].backward()
+        optimizer.step()
+        loss.update_target(tau)
+        total += out["loss_value"].item()
+        mean_value += out["value_mean"].item()
+    return {
+        "steps": steps,
+        "loss_value": total / max(steps, 1),
+        "value_mean": mean_value / max(steps, 1),
     }

@@ -538,6 +538,10 @@ class EnsembleModelEnv(ModelBasedEnvBase):
             for tasks whose reward is known.
         action_spec: a bounded spec ``[A]``.
         feef: the value, default ``FEEF()``.
+        terminal_value: optional ``V(o) -> [...]`` (a :class:`~torchrl_airl.value.TerminalValue`)
+            added to the extrinsic value at each member's last imagined state by
+            :meth:`imagine`: ``extrinsic = sum_tau E[r_tau] + E[V(o_H)]``. The step-by-step
+            ``step`` has no horizon end and does not use it.
         sample: propagate with the members' aleatoric noise.
         observation_key: key of the observation.
         ensemble_key: key of the per-member state.
@@ -565,6 +569,7 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         *,
         action_spec: Bounded,
         feef: FEEF | None = None,
+        terminal_value: Callable[[Tensor], Tensor] | None = None,
         sample: bool = True,
         observation_key: str = "observation",
         ensemble_key: str = "ensemble_observation",
@@ -582,6 +587,7 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         self.ensemble = ensemble
         self.reward = reward
         self.feef = feef if feef is not None else FEEF()
+        self.terminal_value = terminal_value
         self.sample = sample
         self.observation_key, self.ensemble_key = observation_key, ensemble_key
         members, dim = ensemble.ensemble_size, ensemble.obs_dim
@@ -666,7 +672,18 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         )
         act = actions.unsqueeze(0).expand(states.shape[0], -1, -1, -1)  # [E, P, H, A]
         reward = self.reward_of(states[:, :, :-1], act, states[:, :, 1:])  # [E, P, H]
-        return self.feef(reward, pred_mean, pred_var, generator=generator)
+        value, extrinsic, info_gain = self.feef(reward, pred_mean, pred_var, generator=generator)
+        if self.terminal_value is None:
+            return value, extrinsic, info_gain
+        extrinsic = extrinsic + self.value_at_horizon(states[:, :, -1])
+        return self.feef.combine(extrinsic, info_gain), extrinsic, info_gain
+
+    def value_at_horizon(self, last: Tensor) -> Tensor:
+        """``E_q[V(o_H)]``: the terminal value of members' last states ``[E, P, D]`` -> ``[P]``."""
+        value = self.terminal_value(last)
+        if value.shape != last.shape[:-1]:
+            raise ValueError(f"terminal value returned {value.shape}, expected {last.shape[:-1]}")
+        return value.mean(0)
 
     def imagine_flops(self, num_trajectories: int, horizon: int) -> int:
         """Matmul FLOPs of one :meth:`imagine` call (dynamics plus a learned reward model)."""

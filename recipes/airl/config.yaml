@@ -70,6 +70,20 @@ planner:
   # over the whole state it sent the tool to the workspace's corners, away from the ball.
   info_gain_dims: [6, 7, 8, 9, 10, 11, 12, 13, 14]
 
+# Terminal value V(o) at the horizon's end (torchrl_airl.value), fitted by expectile TD on the
+# buffer after each world-model fit: extrinsic = imagined rewards + E[V(o_H)]. Off by default.
+value:
+  enabled: false
+  input_dims: [6, 7, 13, 14]  # object x, y and object minus tool (the push tasks)
+  hidden_size: 200
+  num_hidden_layers: 2
+  discount: 0.9               # per decision: ~10 decisions, one horizon, beyond it
+  expectile: 0.8
+  lr: 1.0e-3
+  steps: 200                  # gradient steps per episode
+  batch_size: 256
+  tau: 0.01                   # target network's Polyak rate per step
+
 replay_buffer:
   size: 100000                # transitions; 100 episodes are 4k
 

@@ -43,10 +43,11 @@ from utils import (  # noqa: E402
     make_loss_module,
     make_planner,
     make_replay_buffer,
+    make_value_loss,
     make_world_model,
 )
 
-from torchrl_airl.objectives import fit_world_model  # noqa: E402
+from torchrl_airl.objectives import fit_terminal_value, fit_world_model  # noqa: E402
 
 
 @hydra.main(config_path=".", config_name="config", version_base="1.3")
@@ -70,18 +71,27 @@ def main(cfg: DictConfig) -> dict:
     fit_generator = torch.Generator().manual_seed(cfg.seed)
     loss = make_loss_module(cfg, ensemble, reward_model, fit_generator)
     optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.world_model.lr)
-    planner = make_planner(cfg, env, ensemble, reward_model, seed=cfg.seed)
+    # Optional terminal value V(o_H): the extrinsic value beyond the horizon.
+    value_loss = make_value_loss(cfg, env)
+    terminal_value = value_loss.value if value_loss is not None else None
+    value_optimizer = (
+        torch.optim.Adam(terminal_value.parameters(), lr=cfg.value.lr) if value_loss else None
+    )
+    planner = make_planner(cfg, env, ensemble, reward_model, cfg.seed, terminal_value)
     start_episode, frames, wall = 0, 0, 0.0
     if resume:
         loss.load_state_dict(state["loss"])
         optimizer.load_state_dict(state["optimizer"])
+        if value_loss is not None:
+            value_loss.load_state_dict(state["value_loss"])
+            value_optimizer.load_state_dict(state["value_optimizer"])
         fit_generator.set_state(state["fit_generator"])
         planner.generator.set_state(state["planner_generator"])
         set_rng_state(state["rng"])
         start_episode, frames, wall = state["episode"], state["frames"], state["wall_s"]
     fields = ["frames", "return", "success", "wall_s", "eval/return", "eval/success"]
     fields += ["charts/extrinsic", "charts/info_gain", "losses/val_nll", "losses/val_reward_mse"]
-    fields += ["time/fit_s", "time/act_s"]
+    fields += ["losses/value", "charts/value", "time/fit_s", "time/act_s"]
     log = EpisodeLog(run_dir, cfg, fields, resume_episode=start_episode if resume else None)
     OmegaConf.save(cfg, run_dir / "config.yaml")
 
@@ -109,6 +119,18 @@ def main(cfg: DictConfig) -> dict:
                 generator=fit_generator,
                 **fit_settings(cfg),
             )
+            if value_loss is not None:
+                value_info = fit_terminal_value(
+                    value_loss,
+                    buffer,
+                    optimizer=value_optimizer,
+                    steps=cfg.value.steps,
+                    batch_size=cfg.value.batch_size,
+                    tau=cfg.value.tau,
+                    generator=fit_generator,
+                )
+                row["losses/value"] = round(value_info["loss_value"], 5)
+                row["charts/value"] = round(value_info["value_mean"], 4)
             t1 = timer()
             planner.reset()
             with torch.no_grad():
@@ -154,6 +176,14 @@ def main(cfg: DictConfig) -> dict:
                     "wall_s": timer(),
                     "loss": loss.state_dict(),
                     "optimizer": optimizer.state_dict(),
+                    **(
+                        {
+                            "value_loss": value_loss.state_dict(),
+                            "value_optimizer": value_optimizer.state_dict(),
+                        }
+                        if value_loss is not None
+                        else {}
+                    ),
                     "fit_generator": fit_generator.get_state(),
                     "planner_generator": planner.generator.get_state(),
                     "obs_loc": obs_norm.loc.clone(),

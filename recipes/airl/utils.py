@@ -10,8 +10,9 @@ from omegaconf import DictConfig
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from torchrl_airl.feef import FEEF
-from torchrl_airl.objectives import WorldModelLoss
+from torchrl_airl.objectives import TerminalValueLoss, WorldModelLoss
 from torchrl_airl.planners import FEEFPlanner
+from torchrl_airl.value import TerminalValue
 from torchrl_airl.world_model import (
     REWARD_INPUTS,
     EnsembleModelEnv,
@@ -76,7 +77,25 @@ def fit_settings(cfg: DictConfig) -> dict:
     }
 
 
-def make_planner(cfg: DictConfig, env, ensemble, reward_model, seed: int) -> FEEFPlanner:
+def make_value_loss(cfg: DictConfig, env) -> TerminalValueLoss | None:
+    """The terminal value's loss (its ``.value`` is the planner's), ``None`` when disabled."""
+    v = cfg.get("value")
+    if v is None or not v.enabled:  # runs older than the key: no terminal value
+        return None
+    value = TerminalValue(
+        env.observation_spec["observation"].shape[-1],
+        input_dims=v.get("input_dims"),
+        discount=v.discount,
+        hidden_size=v.hidden_size,
+        num_hidden_layers=v.num_hidden_layers,
+        activation=cfg.world_model.activation,
+    )
+    return TerminalValueLoss(value, expectile=v.expectile)
+
+
+def make_planner(
+    cfg: DictConfig, env, ensemble, reward_model, seed: int, terminal_value=None
+) -> FEEFPlanner:
     p = cfg.planner
     model_env = EnsembleModelEnv(
         ensemble,
@@ -88,6 +107,7 @@ def make_planner(cfg: DictConfig, env, ensemble, reward_model, seed: int) -> FEE
             estimator=p.estimator,
             info_gain_dims=p.get("info_gain_dims"),
         ),
+        terminal_value=terminal_value,
     )
     return FEEFPlanner(
         model_env,

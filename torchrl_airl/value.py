@@ -1,0 +1,119 @@
+"""Terminal value: the extrinsic value beyond the planning horizon, learned from the buffer.
+
+The paper's planner scores ``-F_pi`` over ``H`` imagined steps only. Where the reward lies further
+away than the model can imagine reliably (a sparse goal region at the horizon's edge), the
+extrinsic term of every candidate is ~0 and the plan is chosen by the information gain alone. A
+state value ``V(o)`` added at the last imagined state (POLO, Lowrey et al. 2019; TD-MPC, Hansen
+et al. 2022) lets the extrinsic value see past ``H``:
+
+    extrinsic(pi) = sum_{tau=1..H} E_q[r_tau] + E_q(o_H)[ V(o_H) ]
+
+``V`` is fitted off-policy on the replay buffer's real transitions by expectile TD regression
+(IQL's value loss, Kostrikov et al. 2022, on ``V`` alone): with ``y = r + gamma * V'(o_t+1)``,
+
+    L(V) = E[ |tau - 1(y < V(o_t))| * (y - V(o_t))^2 ],
+
+``tau > 0.5`` weights the better outcomes seen from a state more, so ``V`` approaches the best
+discounted return the data shows from there rather than the mixed behaviour's average (random
+seed episodes, exploration). :class:`~torchrl_airl.objectives.TerminalValueLoss` is the loss.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from torchrl_airl.world_model import (
+    RunningNormalizer,
+    _check_finite,
+    _check_input_dims,
+    _check_last_dim,
+    _StackedMLP,
+)
+
+__all__ = ["TerminalValue"]
+
+
+class TerminalValue(nn.Module):
+    """State value ``V(o) -> [...]`` of an observation ``[..., D]``, inputs normalised.
+
+    Args:
+        obs_dim: ``D``.
+        input_dims: the observation features ``V`` reads (default all). On the push tasks the
+            object's position and the object-minus-tool offset say how far the reward is;
+            velocities and the touch, imagined at the horizon's end, are where the model is
+            least reliable.
+        discount: ``gamma`` per transition of the buffer (one decision with action repeat).
+        hidden_size, num_hidden_layers, activation: the MLP.
+
+    Example:
+        >>> import torch
+        >>> value = TerminalValue(4, input_dims=[0, 1], hidden_size=16)
+        >>> value.update_normalizers(torch.randn(100, 4), reward=torch.randn(100))
+        >>> value(torch.randn(5, 7, 4)).shape
+        torch.Size([5, 7])
+        >>> flat = TerminalValue(4, hidden_size=16)  # a reward that never varied: V is constant
+        >>> flat.update_normalizers(torch.randn(9, 4), reward=torch.zeros(9))
+        >>> flat(torch.randn(3, 4)).tolist()
+        [0.0, 0.0, 0.0]
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        *,
+        input_dims: Sequence[int] | None = None,
+        discount: float = 0.9,
+        hidden_size: int = 200,
+        num_hidden_layers: int = 2,
+        activation: str = "relu",
+        device=None,
+        dtype=None,
+    ) -> None:
+        super().__init__()
+        if not 0.0 <= discount < 1.0:
+            raise ValueError(f"discount must be in [0, 1), got {discount}")
+        self.obs_dim = obs_dim
+        self.discount = float(discount)
+        self.input_dims = _check_input_dims(input_dims, obs_dim)
+        width = obs_dim if self.input_dims is None else len(self.input_dims)
+        kw = {"device": device, "dtype": dtype}
+        self.net = _StackedMLP(1, width, 1, hidden_size, num_hidden_layers, activation, **kw)
+        self.input_normalizer = RunningNormalizer(width, **kw)
+        self.reward_normalizer = RunningNormalizer(1, **kw)
+
+    def reset_parameters(self) -> None:
+        self.net.reset_parameters()
+
+    def features(self, obs: Tensor) -> Tensor:
+        _check_last_dim("obs", obs, self.obs_dim)
+        return obs if self.input_dims is None else obs[..., self.input_dims]
+
+    @torch.no_grad()
+    def update_normalizers(self, obs: Tensor, reward: Tensor | None = None) -> None:
+        _check_finite("obs", obs)
+        self.input_normalizer.update(self.features(obs))
+        if reward is not None:
+            self.reward_normalizer.update(reward.reshape(-1, 1))
+
+    def scale(self) -> tuple[Tensor, Tensor]:
+        """``V = offset + scale * net``: the value of a constant reward, and the reward std's.
+
+        With the reward's mean ``m`` and std ``s``, ``V = (m + s * net(o)) / (1 - gamma)``: the
+        network works in units of ``O(1)``, and a reward that never varied (a sparse reward
+        before its first success) gives exactly the constant ``m / (1 - gamma)``, so the
+        planner does not follow an untrained network's slopes.
+        """
+        norm = self.reward_normalizer
+        horizon = 1.0 / (1.0 - self.discount)
+        return norm.mean[0] * horizon, norm.var[0].sqrt() * horizon
+
+    def forward(self, obs: Tensor, net: _StackedMLP | None = None) -> Tensor:
+        """``V(o)``; ``net`` evaluates another copy of the weights (the loss's target network)."""
+        x = self.input_normalizer.normalize(self.features(obs))
+        lead = x.shape[:-1]
+        net = self.net if net is None else net
+        offset, scale = self.scale()
+        return offset + scale * net(x.reshape(1, -1, x.shape[-1])).reshape(lead)
