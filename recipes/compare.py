@@ -7,10 +7,12 @@
     python recipes/compare.py --tasks PushBall --reward-types dense sparse --methods airl sac
 
 Methods: ``airl`` (the recipe's defaults), ``airl-noig`` (expl_scale 0: no information gain),
-``airl-notactile`` (state only), ``sac`` (TorchRL's SAC). Success is the object in the goal
-region at the episode's end; curves are smoothed over a sliding window of 10 episodes as in the
-paper; ``episodes_to_80`` is the number of episodes until the 10-episode success rate first
-reaches 80 % (null where it never does).
+``airl-notactile`` (state only), ``airl-value`` (with a terminal value), ``sac`` (TorchRL's
+SAC). Success is the object in the goal region at the episode's end; curves are smoothed over a
+sliding window of 10 episodes as in the paper; ``episodes_to_80`` is the number of episodes
+until the 10-episode success rate first reaches 80 % (null where it never does). Entries of an
+existing ``results.json`` whose runs are not under ``--runs`` (another machine's) are kept, with
+their curves where it holds them; ``--no-keep`` drops them.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import csv
 import json
 import os
 import platform
+import re
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -46,8 +49,27 @@ METHODS = {
         ["env.tactile_features=[]", "planner.info_gain_dims=[6,7,8,9,10,11]"],
         "-notactile",
     ),
+    # The terminal value V(o_H) in the planner's extrinsic term (torchrl_airl.value).
+    "airl-value": ("airl", ["value.enabled=true"], "-value"),
     "sac": ("sac", [], ""),
 }
+_SCALAR = r"(?:-?[\d.e+-]+|null|true|false)"
+# json.dumps(indent=2) opens every non-empty list with a newline, which no string holds.
+NUMBER_LIST = re.compile(rf"\[\n\s*({_SCALAR}(?:,\n\s*{_SCALAR})*)\n\s*\]")
+# Per-seed lists of results.json that a table row is made from (a kept entry's row too).
+ROW_KEYS = (
+    "episodes_to_80",
+    "wall_to_80_s",
+    "episodes_to_60",
+    "final_success",
+    "best_success",
+    "successes",
+    "final_return",
+    "episodes",
+    "wall_s",
+    "finished",
+    "commit",
+)
 # Task-specific overrides of the recipes' PushBall defaults. PushBox's state has the box's yaw
 # at index 10, so its tactile features and relative position come one index later. The screwing
 # task reads shear, so it adds the flow entropies, and its state (descent, rotation) has no
@@ -182,6 +204,12 @@ def main() -> None:
     parser.add_argument("--runs", type=Path, default=ROOT / "runs")
     parser.add_argument("--docs", type=Path, default=ROOT / "docs")
     parser.add_argument("--extra", nargs="*", default=[], help="hydra overrides for every run")
+    parser.add_argument(
+        "--keep",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="keep results.json entries whose runs are not under --runs",
+    )
     args = parser.parse_args()
 
     grid = [
@@ -213,6 +241,9 @@ def main() -> None:
             list(pool.map(launch, grid))
 
     results: dict = {}
+    previous = {}
+    if args.keep and (args.docs / "results.json").exists():
+        previous = json.loads((args.docs / "results.json").read_text())["results"]
     (args.docs / "img").mkdir(parents=True, exist_ok=True)
     lines = [
         "# Results",
@@ -233,11 +264,25 @@ def main() -> None:
         for r in args.reward_types:
             curves = {}
             found = {}  # method -> [(seed, run)], the methods with at least one run
+            kept = {}  # method -> its previous results.json entry, runs not here
             for m in args.methods:
                 runs = [(s, read_run(run_dir(args.runs, m, t, r, s))) for s in args.seeds]
                 runs = [(s, info) for s, info in runs if info is not None]
                 if runs:
                     found[m] = runs
+                elif m in previous.get(t, {}).get(r, {}):
+                    kept[m] = previous[t][r][m]
+            for m, entry in kept.items():
+                infos = [{k: entry[k][i] for k in ROW_KEYS} for i in range(len(entry["seeds"]))]
+                for info, curve in zip(
+                    infos, entry.get("curves", [None] * len(infos)), strict=True
+                ):
+                    if curve is not None:
+                        info["returns"] = np.array(curve["return"], dtype=float)
+                        info["success"] = np.array(curve["success"], dtype=float)
+                    info["config"] = entry["config"]
+                found[m] = list(zip(entry["seeds"], infos, strict=True))
+            found = {m: found[m] for m in args.methods if m in found}
             if not found:
                 continue  # nothing run for this task and reward type
             lines += [f"## {t}, {r} reward", ""]
@@ -248,29 +293,30 @@ def main() -> None:
             lines += ["|---|---|---|---|---|---|---|---|---|---|---|"]
             for m, runs in found.items():
                 infos = [info for _, info in runs]
-                curves[m] = infos
-                results.setdefault(t, {}).setdefault(r, {})[m] = {
-                    "seeds": [s for s, _ in runs],
-                    "episodes_to_80": [i["episodes_to_80"] for i in infos],
-                    "wall_to_80_s": [i["wall_to_80_s"] for i in infos],
-                    "episodes_to_60": [i["episodes_to_60"] for i in infos],
-                    "final_success": [i["final_success"] for i in infos],
-                    "best_success": [i["best_success"] for i in infos],
-                    "successes": [i["successes"] for i in infos],
-                    "final_return": [i["final_return"] for i in infos],
-                    "episodes": [i["episodes"] for i in infos],
-                    "wall_s": [i["wall_s"] for i in infos],
-                    "finished": [i["finished"] for i in infos],
-                    "commit": [i["commit"] for i in infos],
-                    "config": infos[0]["config"],
+                if all("returns" in i for i in infos):
+                    curves[m] = infos
+                entry = {"seeds": [s for s, _ in runs]}
+                entry.update({k: [i[k] for i in infos] for k in ROW_KEYS})
+                entry["config"] = infos[0]["config"]
+                if m in kept:
+                    entry["command"] = kept[m]["command"]
+                else:
                     # The episodes the runs have, which can differ from this call's budget.
-                    "command": " ".join(
+                    entry["command"] = " ".join(
                         "python" if c == sys.executable else str(c).replace(f"{ROOT}/", "")
                         for c in command(
                             m, t, r, runs[0][0], infos[0]["episodes"], args.runs, args.extra
                         )
-                    ),
-                }
+                    )
+                if m in curves:  # per episode, so a later report can plot runs it lacks
+                    entry["curves"] = [
+                        {
+                            "return": [round(float(x), 4) for x in i["returns"]],
+                            "success": [int(x) for x in i["success"]],
+                        }
+                        for i in infos
+                    ]
+                results.setdefault(t, {}).setdefault(r, {})[m] = entry
                 final = np.mean([i["final_success"] for i in infos])
                 final_ret = np.mean([i["final_return"] for i in infos])
                 wall = np.mean([i["wall_s"] for i in infos]) / 60
@@ -281,15 +327,24 @@ def main() -> None:
                 cells += [per_seed(infos, "best_success", "{:.1f}"), f"{final:.2f}"]
                 cells += [f"{final_ret:.1f}", f"{wall:.1f}"]
                 lines.append("| " + " | ".join(cells) + " |")
+            name = f"results_{t}_{r}.png"
+            if len(curves) < len(found) and (args.docs / "img" / name).exists():
+                # Kept entries without curves: their earlier plot stays, beside a new one.
+                lines += ["", f"![{t} {r}](img/{name})"]
+                name = f"results_{t}_{r}_{'_'.join(curves)}.png"
             if curves:
-                name = f"results_{t}_{r}.png"
                 plot(t, r, curves, args.docs / "img" / name)
-                lines += ["", f"![{t} {r}](img/{name})", ""]
-                for m in curves:
-                    lines += [f"- `{m}` (seed 0; the others change `seed=`): "]
-                    lines += [f"  `{results[t][r][m]['command']}`"]
-                lines.append("")
-    (args.docs / "results.json").write_text(json.dumps({"results": results}, indent=2))
+                lines += ["", f"![{t} {r}](img/{name})"]
+            lines.append("")
+            for m in found:
+                lines += [f"- `{m}` (seed 0; the others change `seed=`): "]
+                lines += [f"  `{results[t][r][m]['command']}`"]
+            lines.append("")
+    text = json.dumps({"results": results}, indent=2)
+    # Lists of numbers on one line each: the per-episode curves would otherwise take a line
+    # per episode.
+    text = NUMBER_LIST.sub(lambda m: "[" + re.sub(r",\s*", ", ", m.group(1)) + "]", text)
+    (args.docs / "results.json").write_text(text)
     (args.docs / "results.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {args.docs / 'results.md'} and {args.docs / 'results.json'}")
 

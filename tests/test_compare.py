@@ -54,3 +54,24 @@ def test_report_nests_results_by_task_reward_and_method(tmp_path):
     assert "sac" not in results["PushBall"]["dense"]  # no run, no entry
     assert (docs / "img" / "results_PushBall_dense.png").exists()
     assert "| airl | 2 |" in (docs / "results.md").read_text()
+
+
+def test_entries_whose_runs_are_elsewhere_are_kept_with_their_curves(tmp_path):
+    runs, docs = tmp_path / "runs", tmp_path / "docs"
+    cmd = [sys.executable, str(ROOT / "recipes" / "compare.py"), "--runs", str(runs)]
+    cmd += ["--docs", str(docs), "--reward-types", "dense", "--methods", "airl", "sac"]
+    cmd += ["--seeds", "0"]
+    write_run(compare.run_dir(runs, "sac", "PushBall", "dense", 0), [0] * 5 + [1] * 10)
+    subprocess.run(cmd, check=True, capture_output=True, timeout=120)
+    # Another machine: only the AIRL run is here; the SAC entry and its curve come from the
+    # results.json written before.
+    (runs / "sac").rename(tmp_path / "elsewhere")
+    write_run(compare.run_dir(runs, "airl", "PushBall", "dense", 0), [1] * 12)
+    subprocess.run(cmd, check=True, capture_output=True, timeout=120)
+    results = json.loads((docs / "results.json").read_text())["results"]["PushBall"]["dense"]
+    assert results["sac"]["episodes_to_80"] == [13] and results["airl"]["episodes_to_80"] == [10]
+    assert results["sac"]["curves"][0]["success"] == [0] * 5 + [1] * 10
+    assert "| sac | 1 |" in (docs / "results.md").read_text()
+    subprocess.run([*cmd, "--no-keep"], check=True, capture_output=True, timeout=120)
+    results = json.loads((docs / "results.json").read_text())["results"]["PushBall"]["dense"]
+    assert "sac" not in results

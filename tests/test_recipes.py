@@ -106,7 +106,9 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
 def test_a_run_killed_mid_episode_resumes_without_losing_stored_transitions(tmp_path):
     run_dir = tmp_path / "airl"
     total = 5
-    proc = run("airl", run_dir, f"collector.episodes={total}", *TINY_AIRL, wait=False)
+    # With the optional terminal value, whose weights and optimiser are checkpointed too.
+    tiny = [*TINY_AIRL, "value.enabled=true", "value.hidden_size=16", "value.steps=5"]
+    proc = run("airl", run_dir, f"collector.episodes={total}", *tiny, wait=False)
     deadline = time.monotonic() + 240
     # Kill once episode 3 has been checkpointed, while a later episode is being collected.
     while time.monotonic() < deadline:
@@ -122,9 +124,11 @@ def test_a_run_killed_mid_episode_resumes_without_losing_stored_transitions(tmp_
     assert 3 <= killed_at < total
     before = stored_transitions(run_dir)
 
-    run("airl", run_dir, f"collector.episodes={total}", "resume=true", *TINY_AIRL)
+    run("airl", run_dir, f"collector.episodes={total}", "resume=true", *tiny)
     rows = episodes(run_dir)
     assert [int(r["episode"]) for r in rows] == list(range(total))
+    assert all(r["losses/value"] != "" for r in rows[2:])
+    assert "value_optimizer" in torch.load(run_dir / "checkpoint.pt", weights_only=False)
     # Every checkpointed transition is still there, and the resumed episodes added theirs.
     after = stored_transitions(run_dir)
     per_episode = len(before) // killed_at

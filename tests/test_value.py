@@ -24,7 +24,11 @@ def transitions(obs, next_obs, reward, terminated=None) -> TensorDict:
     return TensorDict(
         {
             "observation": obs,
-            "next": {"observation": next_obs, "reward": reward.reshape(n, 1), "terminated": terminated},
+            "next": {
+                "observation": next_obs,
+                "reward": reward.reshape(n, 1),
+                "terminated": terminated,
+            },
         },
         batch_size=[n],
     )
@@ -91,8 +95,16 @@ def test_planner_heads_for_value_beyond_the_horizon():
             terminal_value=terminal_value,
             sample=False,
         )
-        return FEEFPlanner(env, planning_horizon=3, optim_steps=6, num_candidates=200, top_k=20,
-                           min_std=0.005, seed=0, precision="fp32")
+        return FEEFPlanner(
+            env,
+            planning_horizon=3,
+            optim_steps=6,
+            num_candidates=200,
+            top_k=20,
+            min_std=0.005,
+            seed=0,
+            precision="fp32",
+        )
 
     obs = TensorDict({"observation": torch.zeros(2)}, [])
     out = planner(lambda o: o[..., 0])(obs.clone())

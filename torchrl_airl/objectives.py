@@ -77,7 +77,7 @@ class WorldModelLoss(LossModule):
     Example:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> from torchrl_airl.world_model import NORMALIZER_MIN_STD, ProbabilisticEnsemble, RewardModel
+        >>> from torchrl_airl.world_model import ProbabilisticEnsemble, RewardModel
         >>> model = ProbabilisticEnsemble(3, 2, ensemble_size=4, hidden_size=16)
         >>> loss = WorldModelLoss(model, RewardModel(3, 2, hidden_size=16))
         >>> batch = TensorDict({
@@ -395,7 +395,7 @@ def fit_world_model(
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl.data import LazyTensorStorage, ReplayBuffer
-        >>> from torchrl_airl.world_model import NORMALIZER_MIN_STD, ProbabilisticEnsemble, RewardModel
+        >>> from torchrl_airl.world_model import ProbabilisticEnsemble, RewardModel
         >>> obs, action = torch.randn(200, 2), torch.rand(200, 1) * 2 - 1
         >>> rb = ReplayBuffer(storage=LazyTensorStorage(1000))
         >>> _ = rb.extend(TensorDict({"observation": obs, "action": action, "next": {
