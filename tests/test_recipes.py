@@ -103,11 +103,16 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     assert report["forward_push"]["real_end_x"][0] > report["forward_push"]["start_x"]
 
 
-def test_a_run_killed_mid_episode_resumes_without_losing_stored_transitions(tmp_path):
+@pytest.mark.parametrize("fit_while_acting", [False, True])
+def test_a_run_killed_mid_episode_resumes_without_losing_stored_transitions(
+    tmp_path, fit_while_acting
+):
     run_dir = tmp_path / "airl"
     total = 5
-    # With the optional terminal value, whose weights and optimiser are checkpointed too.
+    # With the optional terminal value, whose weights and optimiser are checkpointed too, and
+    # with and without a fit running in the background when the run is killed.
     tiny = [*TINY_AIRL, "value.enabled=true", "value.hidden_size=16", "value.steps=5"]
+    tiny.append(f"world_model.fit_while_acting={str(fit_while_acting).lower()}")
     proc = run("airl", run_dir, f"collector.episodes={total}", *tiny, wait=False)
     deadline = time.monotonic() + 240
     # Kill once episode 3 has been checkpointed, while a later episode is being collected.
@@ -127,7 +132,10 @@ def test_a_run_killed_mid_episode_resumes_without_losing_stored_transitions(tmp_
     run("airl", run_dir, f"collector.episodes={total}", "resume=true", *tiny)
     rows = episodes(run_dir)
     assert [int(r["episode"]) for r in rows] == list(range(total))
-    assert all(r["losses/value"] != "" for r in rows[2:])
+    # A background fit's losses are logged with the episode that waited for it: none for the
+    # episode after the first planned one (it had no fit to wait for) or after a resume.
+    logged = [r["losses/value"] != "" for r in rows[2:]]
+    assert all(logged) if not fit_while_acting else any(logged)
     assert "value_optimizer" in torch.load(run_dir / "checkpoint.pt", weights_only=False)
     # Every checkpointed transition is still there, and the resumed episodes added theirs.
     after = stored_transitions(run_dir)

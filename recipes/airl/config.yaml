@@ -52,6 +52,9 @@ world_model:
   max_steps: 300              # gradient steps per episode (CPU budget: ~4 s on one thread)
   holdout_fraction: 0.1       # held out for the logged validation NLL
   patience: 1000              # no early stop: max_steps ends each fit
+  # Fit in a thread while the planner acts on a copy of the previous fit (one fit behind): the
+  # fit and the planning then use a core each.
+  fit_while_acting: false
 
 planner:
   # Authors: horizon 20, 500 candidates, 10 iterations, top 20: about 2 s per decision here (80 s

@@ -11,6 +11,7 @@ iteration: (fit the world model, plan) or act at random, store, log, evaluate, c
 
 from __future__ import annotations
 
+import copy
 import sys
 from pathlib import Path
 
@@ -37,6 +38,7 @@ from common import (  # noqa: E402
     set_seed,
 )
 from utils import (  # noqa: E402
+    BackgroundFit,
     fit_settings,
     make_collector,
     make_env,
@@ -77,7 +79,11 @@ def main(cfg: DictConfig) -> dict:
     value_optimizer = (
         torch.optim.Adam(terminal_value.parameters(), lr=cfg.value.lr) if value_loss else None
     )
-    planner = make_planner(cfg, env, ensemble, reward_model, cfg.seed, terminal_value)
+    # With world_model.fit_while_acting the planner acts on copies while the next fit runs.
+    overlap = cfg.world_model.get("fit_while_acting", False)
+    live = [m for m in (ensemble, reward_model, terminal_value) if m is not None]
+    planned = [copy.deepcopy(m) for m in live] if overlap else live
+    planner = make_planner(cfg, env, *planned[:2], cfg.seed, planned[2] if value_loss else None)
     start_episode, frames, wall = 0, 0, 0.0
     if resume:
         loss.load_state_dict(state["loss"])
@@ -89,6 +95,31 @@ def main(cfg: DictConfig) -> dict:
         planner.generator.set_state(state["planner_generator"])
         set_rng_state(state["rng"])
         start_episode, frames, wall = state["episode"], state["frames"], state["wall_s"]
+
+    def fit(data) -> dict:
+        """The world model, then the terminal value, on ``data``: the between-episode fit."""
+        info = fit_world_model(
+            loss,
+            data,
+            optimizer=optimizer,
+            reinit=cfg.world_model.reset_each_episode,
+            generator=fit_generator,
+            **fit_settings(cfg),
+        )
+        if value_loss is not None:
+            info["value"] = fit_terminal_value(
+                value_loss,
+                data,
+                optimizer=value_optimizer,
+                steps=cfg.value.steps,
+                batch_size=cfg.value.batch_size,
+                tau=cfg.value.tau,
+                generator=fit_generator,
+            )
+        return info
+
+    background = BackgroundFit(fit, list(zip(live, planned, strict=True)))
+    background.copy_weights()  # a resumed run's planner acts on the checkpointed fit
     fields = ["frames", "return", "success", "wall_s", "eval/return", "eval/success"]
     fields += ["charts/extrinsic", "charts/info_gain", "losses/val_nll", "losses/val_reward_mse"]
     fields += ["losses/value", "charts/value", "time/fit_s", "time/act_s"]
@@ -111,26 +142,21 @@ def main(cfg: DictConfig) -> dict:
         else:
             # Fit between episodes on everything collected so far (the paper's training loop).
             t0 = timer()
-            info = fit_world_model(
-                loss,
-                buffer,
-                optimizer=optimizer,
-                reinit=cfg.world_model.reset_each_episode,
-                generator=fit_generator,
-                **fit_settings(cfg),
-            )
-            if value_loss is not None:
-                value_info = fit_terminal_value(
-                    value_loss,
-                    buffer,
-                    optimizer=value_optimizer,
-                    steps=cfg.value.steps,
-                    batch_size=cfg.value.batch_size,
-                    tau=cfg.value.tau,
-                    generator=fit_generator,
-                )
-                row["losses/value"] = round(value_info["loss_value"], 5)
-                row["charts/value"] = round(value_info["value_mean"], 4)
+            if not overlap:
+                info = fit(buffer)
+            else:
+                # Wait for the fit started an episode ago (its weights go to the planner),
+                # start the next one on a snapshot, and act while it runs. The first planned
+                # episode has no earlier fit to act on: it fits first.
+                info = background.wait()
+                if episode == cfg.collector.seed_episodes:
+                    info = fit(buffer)
+                    background.copy_weights()
+                else:
+                    background.start(buffer[:].clone())
+            if info is not None and "value" in info:
+                row["losses/value"] = round(info["value"]["loss_value"], 5)
+                row["charts/value"] = round(info["value"]["value_mean"], 4)
             t1 = timer()
             planner.reset()
             with torch.no_grad():
@@ -139,9 +165,9 @@ def main(cfg: DictConfig) -> dict:
             row["time/act_s"] = round(timer() - t1, 2)
             row["charts/extrinsic"] = round(data["feef_extrinsic"].mean().item(), 4)
             row["charts/info_gain"] = round(data["feef_info_gain"].mean().item(), 4)
-            if len(info["val_nll"]):
+            if info is not None and len(info["val_nll"]):
                 row["losses/val_nll"] = round(info["val_nll"].mean().item(), 4)
-            if info.get("val_reward_mse") is not None:
+            if info is not None and info.get("val_reward_mse") is not None:
                 row["losses/val_reward_mse"] = round(float(info["val_reward_mse"]), 5)
         buffer.extend(data.reshape(-1))
         frames += data.numel()
@@ -168,6 +194,9 @@ def main(cfg: DictConfig) -> dict:
         bar.set_postfix(ret=f"{ep_return:.1f}", success=int(success))
 
         if (episode + 1) % cfg.checkpoint.every == 0 or episode + 1 == cfg.collector.episodes:
+            # A running fit finishes first: the checkpoint holds its result, which a resumed
+            # run's planner then starts from, as this one's next episode does.
+            background.join()
             save_checkpoint(
                 run_dir,
                 {

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import sys
+import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
+from tensordict import TensorDictBase
 from omegaconf import DictConfig
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
@@ -123,3 +126,59 @@ def make_planner(
 
 def make_replay_buffer(cfg: DictConfig) -> TensorDictReplayBuffer:
     return TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.replay_buffer.size))
+
+
+class BackgroundFit:
+    """Fits the live models in a thread while the planner acts with a copy of the last fit.
+
+    ``start(data)`` runs ``fit(data)`` on the live modules (the loss's); ``join()`` waits for it
+    and copies each live module's state into its planning copy; ``wait()`` joins and returns the
+    fit's info (``None`` when nothing was pending). Planning and fitting then overlap, each on
+    its own core, and the planner is one fit behind: episode ``k`` acts with the model fitted on
+    the episodes before ``k - 1``. Values do not depend on timing: the fit reads a snapshot of
+    the data and the planner's weights change only in ``join``.
+    """
+
+    def __init__(
+        self,
+        fit: Callable[[TensorDictBase], dict],
+        pairs: list[tuple[torch.nn.Module, torch.nn.Module]],
+    ) -> None:
+        self.fit = fit
+        self.pairs = pairs  # (live module, planning copy)
+        self._thread: threading.Thread | None = None
+        self._info: dict | None = None
+        self._error: BaseException | None = None
+
+    def _run(self, data: TensorDictBase) -> None:
+        try:
+            self._info = self.fit(data)
+        except BaseException as error:  # re-raised in the main thread by join()
+            self._error = error
+
+    def start(self, data: TensorDictBase) -> None:
+        if self._thread is not None:
+            raise RuntimeError("a fit is already running: join() it first")
+        self._thread = threading.Thread(target=self._run, args=(data,), daemon=True)
+        self._thread.start()
+
+    def join(self) -> None:
+        if self._thread is None:
+            return
+        self._thread.join()
+        self._thread = None
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise RuntimeError("the background world-model fit failed") from error
+        self.copy_weights()
+
+    def copy_weights(self) -> None:
+        with torch.no_grad():
+            for live, copy in self.pairs:
+                if copy is not live:
+                    copy.load_state_dict(live.state_dict())
+
+    def wait(self) -> dict | None:
+        self.join()
+        info, self._info = self._info, None
+        return info
