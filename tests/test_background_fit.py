@@ -1,4 +1,4 @@
-"""The AIRL recipe's BackgroundFit: the planner's copy changes only when a finished fit is joined."""
+"""The AIRL recipe's BackgroundFit: the planner's copy changes only when a fit is joined."""
 
 import sys
 import threading

@@ -80,7 +80,8 @@ def test_sac_recipe_runs_and_logs_every_episode(tmp_path):
 
 def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     run_dir = tmp_path / "airl"
-    run("airl", run_dir, "collector.episodes=3", "eval.every=3", *TINY_AIRL)
+    value = ["value.enabled=true", "value.hidden_size=16", "value.steps=5"]
+    run("airl", run_dir, "collector.episodes=3", "eval.every=3", *TINY_AIRL, *value)
     rows = episodes(run_dir)
     assert [int(r["episode"]) for r in rows] == [0, 1, 2]
     assert rows[-1]["eval/return"] != ""
@@ -101,6 +102,9 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     assert report["episodes"] == 3 and report["transitions"] == int(rows[-1]["frames"])
     assert len(report["forward_push"]["real_end_x"]) == 3
     assert report["forward_push"]["real_end_x"][0] > report["forward_push"]["start_x"]
+    # The terminal value against the returns that followed, dense reward: both negative.
+    assert report["terminal_value"]["episodes"] == [0, 2]
+    assert report["terminal_value"]["return_mean"] < 0
 
 
 @pytest.mark.parametrize("fit_while_acting", [False, True])

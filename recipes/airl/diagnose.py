@@ -13,6 +13,12 @@ Two measures, both in metres of the object's plane x (push tasks):
   action, imagined (member mean, no noise) against the real env: the object's x at the end.
   A model that predicts the object stops while the tool moves on gives the planner no reason
   to push.
+
+With ``value.enabled`` the run's terminal value is checked as well (``terminal_value``): its
+``V`` at each episode's first decision against the discounted return that followed in the
+buffer (cut at the episode's end, so slightly below a calibrated ``V``), over the last
+``--episodes`` episodes: their means and correlation. A ``V`` far above the returns is one the
+planner will chase.
 """
 
 from __future__ import annotations
@@ -27,7 +33,15 @@ from omegaconf import OmegaConf
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from utils import fit_settings, make_env, make_loss_module, make_world_model  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from common import episode_frames  # noqa: E402
+from utils import (  # noqa: E402
+    fit_settings,
+    make_env,
+    make_loss_module,
+    make_value_loss,
+    make_world_model,
+)
 
 from torchrl_airl.objectives import fit_world_model  # noqa: E402
 
@@ -42,6 +56,7 @@ def main() -> None:
     parser.add_argument("--starts", type=int, default=3)
     parser.add_argument("--horizon", type=int, default=10)
     parser.add_argument("--seed", type=int, default=123)
+    parser.add_argument("--episodes", type=int, default=30, help="for the terminal value")
     args = parser.parse_args()
     torch.set_num_threads(1)
 
@@ -107,8 +122,36 @@ def main() -> None:
         "imagined_end_x": [round(x, 3) for x in imagined_x],
         "real_end_x": [round(x, 3) for x in real_x],
     }
+    if "value_loss" in state:
+        report["terminal_value"] = value_calibration(cfg, env, state, data, args.episodes)
     env.close()
     print(json.dumps(report))
+
+
+def value_calibration(cfg, env, state, data, episodes: int) -> dict:
+    value_loss = make_value_loss(cfg, env)
+    value_loss.load_state_dict(state["value_loss"])
+    value = value_loss.value
+    steps = episode_frames(env, cfg.env.action_repeat)
+    n = data.shape[0] // steps
+    first = max(0, n - episodes)
+    rows = data[first * steps : n * steps].reshape(n - first, steps)
+    reward = rows["next", "reward"][..., 0]
+    returns = torch.zeros_like(reward)
+    acc = torch.zeros(n - first)
+    for t in reversed(range(steps)):
+        acc = reward[:, t] + value.discount * acc
+        returns[:, t] = acc
+    with torch.no_grad():
+        v = value(rows["observation"][:, 0])
+    pair = torch.stack([v, returns[:, 0]])
+    corr = torch.corrcoef(pair)[0, 1].item() if pair.std(1).min() > 0 else None
+    return {
+        "episodes": [first, n - 1],
+        "value_mean": round(v.mean().item(), 3),
+        "return_mean": round(returns[:, 0].mean().item(), 3),
+        "correlation": None if corr is None else round(corr, 3),
+    }
 
 
 if __name__ == "__main__":
