@@ -72,6 +72,11 @@ def test_entries_whose_runs_are_elsewhere_are_kept_with_their_curves(tmp_path):
     assert results["sac"]["episodes_to_80"] == [13] and results["airl"]["episodes_to_80"] == [10]
     assert results["sac"]["curves"][0]["success"] == [0] * 5 + [1] * 10
     assert "| sac | 1 |" in (docs / "results.md").read_text()
+    # A call about another task keeps this one's entries too.
+    other = [c if c != "PushBall" else "PushBox" for c in cmd] + ["--tasks", "PushBox"]
+    subprocess.run(other, check=True, capture_output=True, timeout=120)
+    kept = json.loads((docs / "results.json").read_text())["results"]["PushBall"]["dense"]
+    assert kept["airl"]["episodes_to_80"] == [10] and kept["sac"]["episodes_to_80"] == [13]
     subprocess.run([*cmd, "--no-keep"], check=True, capture_output=True, timeout=120)
     results = json.loads((docs / "results.json").read_text())["results"]["PushBall"]["dense"]
     assert "sac" not in results

@@ -78,6 +78,14 @@ def test_sac_recipe_runs_and_logs_every_episode(tmp_path):
     assert (run_dir / "summary.json").exists()
 
 
+def test_a_resumed_sac_run_continues_as_an_uninterrupted_one(tmp_path):
+    run("sac", tmp_path / "resumed", "collector.episodes=2", *TINY_SAC)
+    run("sac", tmp_path / "resumed", "collector.episodes=3", "resume=true", *TINY_SAC)
+    run("sac", tmp_path / "uninterrupted", "collector.episodes=3", *TINY_SAC)
+    returns = [[r["return"] for r in episodes(tmp_path / d)] for d in ("resumed", "uninterrupted")]
+    assert returns[0] == returns[1]
+
+
 def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     run_dir = tmp_path / "airl"
     value = ["value.enabled=true", "value.hidden_size=16", "value.steps=5"]
@@ -136,10 +144,14 @@ def test_a_run_killed_mid_episode_resumes_without_losing_stored_transitions(
     run("airl", run_dir, f"collector.episodes={total}", "resume=true", *tiny)
     rows = episodes(run_dir)
     assert [int(r["episode"]) for r in rows] == list(range(total))
+    # The resumed run acted as an uninterrupted one does, episode for episode.
+    uninterrupted = tmp_path / "uninterrupted"
+    run("airl", uninterrupted, f"collector.episodes={total}", *tiny)
+    assert [r["return"] for r in rows] == [r["return"] for r in episodes(uninterrupted)]
     # A background fit's losses are logged with the episode that waited for it: none for the
-    # episode after the first planned one (it had no fit to wait for) or after a resume.
-    logged = [r["losses/value"] != "" for r in rows[2:]]
-    assert all(logged) if not fit_while_acting else any(logged)
+    # episode after the first planned one, which had no fit to wait for.
+    logged = [r["losses/value"] != "" for r in episodes(uninterrupted)[2:]]
+    assert logged == ([True] * 3 if not fit_while_acting else [True, False, True])
     assert "value_optimizer" in torch.load(run_dir / "checkpoint.pt", weights_only=False)
     # Every checkpointed transition is still there, and the resumed episodes added theirs.
     after = stored_transitions(run_dir)

@@ -83,9 +83,16 @@ class TerminalValue(nn.Module):
         self.net = _StackedMLP(1, width, 1, hidden_size, num_hidden_layers, activation, **kw)
         self.input_normalizer = RunningNormalizer(width, **kw)
         self.reward_normalizer = RunningNormalizer(1, **kw)
+        self.reset_parameters()
 
     def reset_parameters(self) -> None:
+        # The output layer starts at zero, so V starts at the constant ``m / (1 - gamma)``: the
+        # network gets no gradient while the reward has not varied (sparse reward before the
+        # first success), and at the first reward its random slopes would reach the planner.
         self.net.reset_parameters()
+        with torch.no_grad():
+            self.net.weights[-1].zero_()
+            self.net.biases[-1].zero_()
 
     def features(self, obs: Tensor) -> Tensor:
         _check_last_dim("obs", obs, self.obs_dim)

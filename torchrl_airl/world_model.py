@@ -541,7 +541,9 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         terminal_value: optional ``V(o) -> [...]`` (a :class:`~torchrl_airl.value.TerminalValue`)
             added to the extrinsic value at each member's last imagined state by
             :meth:`imagine`: ``extrinsic = sum_tau E[r_tau] + E[V(o_H)]``. The step-by-step
-            ``step`` has no horizon end and does not use it.
+            ``step`` has no horizon end and does not use it. ``V`` is in reward units: with a
+            reward prior (``FEEF(prior_mean=...)``) the extrinsic term is a KL, and adding
+            ``V`` to it is not meaningful.
         sample: propagate with the members' aleatoric noise.
         observation_key: key of the observation.
         ensemble_key: key of the per-member state.

@@ -16,9 +16,10 @@ Two measures, both in metres of the object's plane x (push tasks):
 
 With ``value.enabled`` the run's terminal value is checked as well (``terminal_value``): its
 ``V`` at each episode's first decision against the discounted return that followed in the
-buffer (cut at the episode's end, so slightly below a calibrated ``V``), over the last
-``--episodes`` episodes: their means and correlation. A ``V`` far above the returns is one the
-planner will chase.
+buffer, over the last ``--episodes`` episodes: their means and correlation. The return is cut
+at the episode's end, which ``V`` does not see: a calibrated ``V`` differs from it by the
+discounted tail (``gamma ** T`` of a value, about 12 % with gamma 0.9 over 20 decisions). A
+``V`` far above the returns is one the planner will chase.
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ def main() -> None:
 
     # The recipe's defaults under the run's own config: runs older than a key still load.
     defaults = OmegaConf.load(Path(__file__).resolve().parent / "config.yaml")
-    cfg = OmegaConf.merge(defaults, OmegaConf.load(args.run_dir / "config.yaml"))
+    cfg = run_cfg = OmegaConf.merge(defaults, OmegaConf.load(args.run_dir / "config.yaml"))
     state = torch.load(args.run_dir / "checkpoint.pt", weights_only=False)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.replay_buffer.size))
     buffer.loads(args.run_dir / state["buffer_dir"])
@@ -122,8 +123,8 @@ def main() -> None:
         "imagined_end_x": [round(x, 3) for x in imagined_x],
         "real_end_x": [round(x, 3) for x in real_x],
     }
-    if "value_loss" in state:
-        report["terminal_value"] = value_calibration(cfg, env, state, data, args.episodes)
+    if "value_loss" in state:  # the run's own value settings, whatever --refit changes
+        report["terminal_value"] = value_calibration(run_cfg, env, state, data, args.episodes)
     env.close()
     print(json.dumps(report))
 

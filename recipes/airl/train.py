@@ -81,19 +81,19 @@ def main(cfg: DictConfig) -> dict:
     )
     # With world_model.fit_while_acting the planner acts on copies while the next fit runs.
     overlap = cfg.world_model.get("fit_while_acting", False)
-    live = [m for m in (ensemble, reward_model, terminal_value) if m is not None]
-    planned = [copy.deepcopy(m) for m in live] if overlap else live
-    planner = make_planner(cfg, env, *planned[:2], cfg.seed, planned[2] if value_loss else None)
+    plan_ensemble, plan_reward, plan_value = (
+        (copy.deepcopy(m) for m in (ensemble, reward_model, terminal_value))
+        if overlap
+        else (ensemble, reward_model, terminal_value)
+    )
+    planner = make_planner(cfg, env, plan_ensemble, plan_reward, cfg.seed, plan_value)
     start_episode, frames, wall = 0, 0, 0.0
     if resume:
         loss.load_state_dict(state["loss"])
         optimizer.load_state_dict(state["optimizer"])
-        if value_loss is not None:
+        if value_loss is not None and "value_loss" in state:  # else: a run older than it
             value_loss.load_state_dict(state["value_loss"])
             value_optimizer.load_state_dict(state["value_optimizer"])
-        fit_generator.set_state(state["fit_generator"])
-        planner.generator.set_state(state["planner_generator"])
-        set_rng_state(state["rng"])
         start_episode, frames, wall = state["episode"], state["frames"], state["wall_s"]
 
     def fit(data) -> dict:
@@ -118,7 +118,10 @@ def main(cfg: DictConfig) -> dict:
             )
         return info
 
-    background = BackgroundFit(fit, list(zip(live, planned, strict=True)))
+    pairs = [(ensemble, plan_ensemble), (reward_model, plan_reward)]
+    if value_loss is not None:
+        pairs.append((terminal_value, plan_value))
+    background = BackgroundFit(fit, pairs)
     background.copy_weights()  # a resumed run's planner acts on the checkpointed fit
     fields = ["frames", "return", "success", "wall_s", "eval/return", "eval/success"]
     fields += ["charts/extrinsic", "charts/info_gain", "losses/val_nll", "losses/val_reward_mse"]
@@ -128,6 +131,12 @@ def main(cfg: DictConfig) -> dict:
 
     random_collector = make_collector(env, RandomPolicy(env.action_spec), frames_per_episode)
     planner_collector = make_collector(env, planner, frames_per_episode)
+    if resume:
+        # Restored after the collectors exist: building one runs its policy once on a fake
+        # tensordict, which draws from the planner's generator and torch's global one.
+        fit_generator.set_state(state["fit_generator"])
+        planner.generator.set_state(state["planner_generator"])
+        set_rng_state(state["rng"])
     eval_env = None
     timer = Timer(offset=wall)
     bar = tqdm.tqdm(

@@ -136,7 +136,8 @@ class BackgroundFit:
     fit's info (``None`` when nothing was pending). Planning and fitting then overlap, each on
     its own core, and the planner is one fit behind: episode ``k`` acts with the model fitted on
     the episodes before ``k - 1``. Values do not depend on timing: the fit reads a snapshot of
-    the data and the planner's weights change only in ``join``.
+    the data and its own generator, and the planner's weights change only in ``join``, on the
+    main thread. (A ``reinit`` fit draws its initial weights from torch's global generator.)
     """
 
     def __init__(
@@ -179,6 +180,7 @@ class BackgroundFit:
                     copy.load_state_dict(live.state_dict())
 
     def wait(self) -> dict | None:
+        """Join, and return the last finished fit's info not returned yet (``None`` if none)."""
         self.join()
         info, self._info = self._info, None
         return info

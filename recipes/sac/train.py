@@ -74,7 +74,6 @@ def main(cfg: DictConfig) -> dict:
             (alpha_opt, "alpha_opt"),
         ):
             opt.load_state_dict(state[key])
-        set_rng_state(state["rng"])
         start_episode, frames, wall = state["episode"], state["frames"], state["wall_s"]
     fields = ["frames", "return", "success", "wall_s", "eval/return", "eval/success"]
     fields += ["losses/actor", "losses/qvalue", "losses/alpha", "charts/alpha"]
@@ -83,6 +82,10 @@ def main(cfg: DictConfig) -> dict:
 
     random_collector = make_collector(env, RandomPolicy(env.action_spec), frames_per_episode)
     policy_collector = make_collector(env, model[0], frames_per_episode)
+    if resume:
+        # Restored after the collectors exist: building one runs its policy once on a fake
+        # tensordict, which draws from torch's global generator.
+        set_rng_state(state["rng"])
     eval_env = None
     timer = Timer(offset=wall)
     bar = tqdm.tqdm(range(start_episode, cfg.collector.episodes), desc="SAC", unit="ep")
