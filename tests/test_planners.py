@@ -40,13 +40,13 @@ class QuadraticReward:
         return -((next_obs - self.goal) ** 2).sum(-1)
 
 
-def make_planner(reward_fn, **kwargs) -> FEEFPlanner:
+def make_planner(reward_fn, env_kwargs: dict | None = None, **kwargs) -> FEEFPlanner:
+    """A planner on the exact ``known_model``; ``env_kwargs`` override the model env's."""
     env = EnsembleModelEnv(
         known_model(),
         reward_fn,
         action_spec=Bounded(-1.0, 1.0, shape=(2,)),
-        feef=FEEF(reward_scale=1.0, expl_scale=1.0),
-        sample=False,
+        **{"feef": FEEF(reward_scale=1.0, expl_scale=1.0), "sample": False, **(env_kwargs or {})},
     )
     defaults = dict(
         planning_horizon=5, optim_steps=8, num_candidates=200, top_k=20, min_std=0.005, seed=0

@@ -6,15 +6,13 @@ import pytest
 import torch
 from tensordict import TensorDict
 from test_imagination import make_env
-from test_planners import known_model
-from torchrl.data import Bounded, LazyTensorStorage, ReplayBuffer
+from test_planners import make_planner
+from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 from torchrl_airl.feef import FEEF
 from torchrl_airl.imagination import PlanningModel
 from torchrl_airl.objectives import TerminalValueLoss, fit_terminal_value
-from torchrl_airl.planners import FEEFPlanner
 from torchrl_airl.value import TerminalValue
-from torchrl_airl.world_model import EnsembleModelEnv
 
 
 def transitions(obs, next_obs, reward, terminated=None) -> TensorDict:
@@ -87,22 +85,11 @@ def test_planner_heads_for_value_beyond_the_horizon():
     # Reward 0 everywhere the horizon reaches; only V(o) = o_x says that +x is better. Without
     # it the plan is arbitrary, with it the first action pushes +x to the bound.
     def planner(terminal_value):
-        env = EnsembleModelEnv(
-            known_model(),
+        return make_planner(
             lambda obs, action, next_obs: torch.zeros(obs.shape[:-1]),
-            action_spec=Bounded(-1.0, 1.0, shape=(2,)),
-            feef=FEEF(reward_scale=1.0, expl_scale=0.0),
-            terminal_value=terminal_value,
-            sample=False,
-        )
-        return FEEFPlanner(
-            env,
+            env_kwargs={"feef": FEEF(expl_scale=0.0), "terminal_value": terminal_value},
             planning_horizon=3,
             optim_steps=6,
-            num_candidates=200,
-            top_k=20,
-            min_std=0.005,
-            seed=0,
             precision="fp32",
         )
 

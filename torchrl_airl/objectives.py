@@ -42,6 +42,21 @@ FIT_MIN_IMPROVEMENT = 0.01
 DIAGNOSTIC_SAMPLES = 64
 
 
+def _read_checked(
+    owner: str, tensordict: TensorDictBase, names: dict[str, NestedKey]
+) -> dict[str, Tensor]:
+    """``{name: tensordict[key]}``; a missing key or a NaN raises, naming the loss and the key."""
+    out = {}
+    for name, key in names.items():
+        value = tensordict.get(key, None)
+        if value is None:
+            raise ValueError(f"{owner}: key {key!r} ({name}) missing from the input")
+        if torch.isnan(value).any():
+            raise ValueError(f"{owner}: {name} ({key!r}) contains NaN")
+        out[name] = value
+    return out
+
+
 class WorldModelLoss(LossModule):
     """Gaussian NLL per ensemble member plus reward MSE, read straight from transitions.
 
@@ -168,12 +183,7 @@ class WorldModelLoss(LossModule):
         }
         if self.reward_model is not None:
             names["reward"] = keys.reward
-        for name, key in names.items():
-            value = tensordict.get(key, None)
-            if value is None:
-                raise ValueError(f"WorldModelLoss: key {key!r} ({name}) missing from the input")
-            if torch.isnan(value).any():
-                raise ValueError(f"WorldModelLoss: {name} ({key!r}) contains NaN")
+        for name, value in _read_checked("WorldModelLoss", tensordict, names).items():
             out[name] = value.reshape(-1, value.shape[-1]) if value.dim() > 0 else value
         dims = {
             "observation": self.ensemble.obs_dim,
@@ -613,15 +623,10 @@ class TerminalValueLoss(LossModule):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         keys = self.tensor_keys
-        parts = {}
-        for name in ("observation", "next_observation", "reward"):
-            key = getattr(keys, name)
-            value = tensordict.get(key, None)
-            if value is None:
-                raise ValueError(f"TerminalValueLoss: key {key!r} ({name}) missing from the input")
-            if torch.isnan(value).any():
-                raise ValueError(f"TerminalValueLoss: {name} ({key!r}) contains NaN")
-            parts[name] = value
+        names = ("observation", "next_observation", "reward")
+        parts = _read_checked(
+            "TerminalValueLoss", tensordict, {name: getattr(keys, name) for name in names}
+        )
         obs, next_obs = parts["observation"], parts["next_observation"]
         reward = parts["reward"].reshape(obs.shape[:-1])
         terminated = tensordict.get(keys.terminated, None)

@@ -32,6 +32,7 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.objectives.value.functional import reward2go
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -137,20 +138,16 @@ def value_calibration(cfg, env, state, data, episodes: int) -> dict:
     n = data.shape[0] // steps
     first = max(0, n - episodes)
     rows = data[first * steps : n * steps].reshape(n - first, steps)
-    reward = rows["next", "reward"][..., 0]
-    returns = torch.zeros_like(reward)
-    acc = torch.zeros(n - first)
-    for t in reversed(range(steps)):
-        acc = reward[:, t] + value.discount * acc
-        returns[:, t] = acc
+    # From each episode's first decision: [episodes, T, 1] -> [episodes].
+    returns = reward2go(rows["next", "reward"], rows["next", "done"], value.discount)[:, 0, 0]
     with torch.no_grad():
         v = value(rows["observation"][:, 0])
-    pair = torch.stack([v, returns[:, 0]])
+    pair = torch.stack([v, returns])
     corr = torch.corrcoef(pair)[0, 1].item() if pair.std(1).min() > 0 else None
     return {
         "episodes": [first, n - 1],
         "value_mean": round(v.mean().item(), 3),
-        "return_mean": round(returns[:, 0].mean().item(), 3),
+        "return_mean": round(returns.mean().item(), 3),
         "correlation": None if corr is None else round(corr, 3),
     }
 

@@ -163,9 +163,6 @@ def main(cfg: DictConfig) -> dict:
                     background.copy_weights()
                 else:
                     background.start(buffer[:].clone())
-            if info is not None and "value" in info:
-                row["losses/value"] = round(info["value"]["loss_value"], 5)
-                row["charts/value"] = round(info["value"]["value_mean"], 4)
             t1 = timer()
             planner.reset()
             with torch.no_grad():
@@ -174,10 +171,14 @@ def main(cfg: DictConfig) -> dict:
             row["time/act_s"] = round(timer() - t1, 2)
             row["charts/extrinsic"] = round(data["feef_extrinsic"].mean().item(), 4)
             row["charts/info_gain"] = round(data["feef_info_gain"].mean().item(), 4)
-            if info is not None and len(info["val_nll"]):
-                row["losses/val_nll"] = round(info["val_nll"].mean().item(), 4)
-            if info is not None and info.get("val_reward_mse") is not None:
-                row["losses/val_reward_mse"] = round(float(info["val_reward_mse"]), 5)
+            if info is not None:  # None: a background fit that is still running
+                if len(info["val_nll"]):
+                    row["losses/val_nll"] = round(info["val_nll"].mean().item(), 4)
+                if info.get("val_reward_mse") is not None:
+                    row["losses/val_reward_mse"] = round(float(info["val_reward_mse"]), 5)
+                if "value" in info:
+                    row["losses/value"] = round(info["value"]["loss_value"], 5)
+                    row["charts/value"] = round(info["value"]["value_mean"], 4)
         buffer.extend(data.reshape(-1))
         frames += data.numel()
         ep_return = data["next", "reward"].sum().item()
