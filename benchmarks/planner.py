@@ -23,6 +23,12 @@ shared machine hits all of them) and each number is the median over rounds:
 - ``fraction_of_peak``: ``model_gflop / latency_ms`` over the peak of the dtype the planner's
   matmuls ran in (the bf16 peak for ``"bf16"``); ``fraction_of_peak_fp32``: the fp32 planner
   over the fp32 peak.
+- ``matmul_only_ms`` (bf16 only): the packed layers that one decision runs (the dynamics layers
+  for every step and iteration, the reward model's row chunks: their bmm and in-place ReLU),
+  timed alone in the same rounds, with no normalisation, noise, log-variance bound, information
+  gain or CEM update in between;
+  ``fraction_of_peak_matmul_only`` is ``model_gflop`` over that time and the bf16 peak: the
+  ceiling of ``fraction_of_peak`` for this planner's matmul shapes.
 
 Usage: ``python benchmarks/planner.py [--device cuda] [--repeats 5]``.
 """
@@ -75,6 +81,29 @@ def matmul_peak(device: torch.device, repeats: int, dtype=torch.float32) -> tupl
         if flops > best:
             best, best_n = flops, n
     return best, best_n
+
+
+def _matmul_only(model, candidates: int, horizon: int, iterations: int, device: torch.device):
+    """One decision's packed matmuls of ``model`` (a ``PlanningModel``) and nothing else."""
+    from torchrl_airl.imagination import REWARD_CHUNK_ROWS_BF16
+
+    model.sync()
+    dyn, rew = model.dynamics, model.reward_net
+    x = dyn.input_buffer(model.env.ensemble.ensemble_size, candidates, device=device)
+    dyn_out = dyn.buffers(candidates, device)
+    rows = horizon * x.shape[0] * candidates
+    chunks = [min(REWARD_CHUNK_ROWS_BF16, rows - s) for s in range(0, rows, REWARD_CHUNK_ROWS_BF16)]
+    rew_in = {n: rew.input_buffer(1, n, device=device) for n in set(chunks)}
+    rew_out = {n: rew.buffers(n, device) for n in set(chunks)}
+
+    def run() -> None:
+        for _ in range(iterations):
+            for _ in range(horizon):
+                dyn.forward(x, dyn_out)
+            for n in chunks:
+                rew.forward(rew_in[n], rew_out[n])
+
+    return run
 
 
 def main() -> None:
@@ -136,6 +165,10 @@ def main() -> None:
     contenders = {"ours": lambda: planner(td.clone()), "fp32": lambda: planner_fp32(td.clone())}
     if not args.skip_stock:
         contenders["stock"] = lambda: stock(start_td.clone())
+    if planner.planning_model is not None:
+        contenders["matmul_only"] = _matmul_only(
+            planner.planning_model, args.candidates, args.horizon, args.iterations, device
+        )
     # Interleaved rounds: the 2-core machine is shared, so a slow spell hits every contender
     # instead of one; each number is the median over rounds.
     times: dict[str, list[float]] = {name: [] for name in contenders}
@@ -168,6 +201,10 @@ def main() -> None:
         "fraction_of_peak": flops / latency / peak,
         "fraction_of_peak_fp32": flops / latency_fp32 / peaks["fp32"][0],
     }
+    if "matmul_only" in times:
+        matmul_only = statistics.median(times["matmul_only"])
+        result["matmul_only_ms"] = 1e3 * matmul_only
+        result["fraction_of_peak_matmul_only"] = flops / matmul_only / peak
     if not args.skip_stock:
         stock_latency = statistics.median(times["stock"])
         result["stock_cem_latency_ms"] = 1e3 * stock_latency

@@ -156,3 +156,23 @@ def test_an_ensemble_on_a_subset_of_features_plans_like_fp32():
         ref, got = both(env, obs, actions, dtype)
         err = (got[0] - ref[0]).abs().max() / ref[0].abs().max()
         assert err < VALUE_RTOL, f"{dtype}: value error {err:.4f}"
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_copies_of_one_member_have_no_information_gain_with_sampled_noise(precision):
+    # The aleatoric draw is shared by the members: with one draw each, five copies of one network
+    # drifted apart on noise alone and their "disagreement" scored ~28 nats over 10 steps.
+    env, obs, actions = make_env(0, sample=True, hidden=32)
+    with torch.no_grad():
+        for p in env.ensemble.parameters():
+            p.copy_(p[:1].expand_as(p))
+    generator = torch.Generator().manual_seed(0)
+    if precision == "fp32":
+        _, _, info_gain = env.imagine(obs, actions, generator)
+    else:
+        _, _, info_gain = PlanningModel(env, torch.bfloat16).imagine(obs, actions, generator)
+    assert info_gain.abs().max() < 1e-3
+    env.sample = False  # without noise too, and a different network gives a positive gain
+    with torch.no_grad():
+        env.ensemble.net.weights[-1][1:].mul_(1.5)
+        assert env.imagine(obs, actions)[2].min() > 0.1

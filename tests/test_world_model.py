@@ -296,6 +296,39 @@ def test_beta_nll_gradient_of_the_mean_does_not_depend_on_the_variance():
         WorldModelLoss(model, nll_beta=2.0)
 
 
+@pytest.mark.parametrize("nll_beta", [0.0, 0.5])
+def test_learned_variance_still_tells_quiet_from_noisy_inputs_after_a_long_fit(nll_beta):
+    # Mostly near-deterministic changes with a rare noisy region, as on the push task (the object
+    # moves only on contact). Unweighted against beta-NLL's push, the bound term once pulled the
+    # bounds across each other (lr 1e-2 x 3000 steps here: the bound travel of ~20 episodes of
+    # the recipe), after which every input got the same log-variance.
+    torch.manual_seed(0)
+    n, dim = 2000, 15
+    obs, action = torch.randn(n, dim), torch.rand(n, 2) * 2 - 1
+    noisy = obs[:, 0] > 1.8
+    std = 0.01 + 0.3 * noisy.float().unsqueeze(-1)
+    next_obs = obs + 0.1 * action.sum(-1, keepdim=True) + std * torch.randn(n, dim)
+    data = TensorDict(
+        {"observation": obs, "action": action, "next": {"observation": next_obs}}, [n]
+    )
+    model = ProbabilisticEnsemble(dim, 2, ensemble_size=3, hidden_size=32)
+    loss = WorldModelLoss(model, nll_beta=nll_beta)
+    fit_world_model(
+        loss,
+        data,
+        optimizer=torch.optim.Adam(loss.parameters(), lr=1e-2),
+        max_steps=3000,
+        max_epochs=10**6,
+        patience=10**6,
+        restore_best=False,
+        generator=torch.Generator().manual_seed(0),
+    )
+    assert (model.max_logvar > model.min_logvar + 1.0).all()
+    with torch.no_grad():
+        logvar = model(obs, action)[1]  # [E, P, D]
+    assert logvar[:, noisy].mean() > logvar[:, ~noisy].mean() + 2.0
+
+
 def test_fit_can_end_on_the_last_weights_instead_of_the_best_held_out_snapshot():
     data = linear_gaussian_data(400)
     last = {}

@@ -279,9 +279,7 @@ class PlanningModel:
         if self.env.sample:
             # Drawn as EnsembleModelEnv.imagine draws it, so a shared generator state gives the
             # same noise in both paths; pre-scaled by the target scale once for all steps.
-            noise = torch.randn(
-                (horizon, members, trajectories, dim), generator=generator, device=device
-            )
+            noise = torch.randn((horizon, 1, trajectories, dim), generator=generator, device=device)
             noise.mul_(t_scale)
         max_lv, min_lv = ensemble.max_logvar, ensemble.min_logvar
         # Predictive Gaussians stored feature-major [E, D, H, P] and written through [H, E, P, D]

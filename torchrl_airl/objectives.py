@@ -69,7 +69,12 @@ class WorldModelLoss(LossModule):
         reward_model: optional :class:`~torchrl_airl.world_model.RewardModel`; without it
             ``loss_reward`` is absent (a known reward function needs no training).
         bootstrap: per-member bootstrap of each batch.
-        logvar_bound_coef: weight of the log-variance-bound term.
+        logvar_bound_coef: weight of the log-variance-bound term (PETS: it pulls the learnable
+            bounds towards each other, the NLL pushes them out where the data need it). With
+            ``nll_beta`` > 0 each bound's term is weighted as beta-NLL weights a point whose
+            log-variance sits at that bound, ``exp(beta * bound)`` (detached): unweighted, the
+            NLL's push shrinks by that factor and the pull wins, the bounds cross and every
+            prediction gets the same variance (measured: within ~20 episodes of the push recipe).
         reward_coef: weight of the reward loss.
         nll_beta: beta-NLL (Seitzer et al., 2022): each point's NLL is weighted by its predicted
             variance to the power ``beta`` (detached). 0 is the plain Gaussian NLL; there, a
@@ -305,9 +310,17 @@ class WorldModelLoss(LossModule):
         return torch.stack(nlls).mean(0), meta
 
     def logvar_bound_loss(self) -> Tensor:
-        """``coef * (sum max_logvar - sum min_logvar)``."""
+        """``coef * (sum w_max * max_logvar - sum w_min * min_logvar)``, ``w = exp(beta * bound)``.
+
+        The weights are 1 for the plain NLL (``nll_beta=0``) and detached otherwise, so the pull
+        on a bound keeps its PETS balance against the beta-weighted NLL's push on it.
+        """
         e = self.ensemble
-        return self.logvar_bound_coef * (e.max_logvar.sum() - e.min_logvar.sum())
+        max_lv, min_lv = e.max_logvar, e.min_logvar
+        if self.nll_beta:
+            max_lv = max_lv * torch.exp(self.nll_beta * max_lv.detach())
+            min_lv = min_lv * torch.exp(self.nll_beta * min_lv.detach())
+        return self.logvar_bound_coef * (max_lv.sum() - min_lv.sum())
 
     def reward_loss(self, tensordict: TensorDictBase) -> Tensor:
         """MSE of the reward model in normalised reward units."""

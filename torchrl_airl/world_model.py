@@ -365,7 +365,9 @@ class ProbabilisticEnsemble(nn.Module):
         Args:
             obs: ``[P, D]`` start states (shared by the members) or ``[E, P, D]``.
             actions: ``[P, H, A]`` action sequences.
-            sample: add the members' aleatoric noise to each step (PETS); otherwise follow means.
+            sample: add aleatoric noise to each step (PETS), each member scaling one standard
+                normal draw per trajectory and step by its own predicted std; otherwise follow
+                the means.
             generator: random source for the noise.
 
         Returns:
@@ -397,8 +399,11 @@ class ProbabilisticEnsemble(nn.Module):
         states[:, :, 0] = state
         noise = None
         if sample:
+            # One draw per trajectory, shared by the members: with a draw per member, identical
+            # members drift apart on noise alone and the information gain (their disagreement)
+            # measured that noise: 28 nats over 10 steps for five copies of one network.
             noise = torch.randn(
-                (horizon, members, trajectories, dim),
+                (horizon, 1, trajectories, dim),
                 generator=generator,
                 device=state.device,
                 dtype=state.dtype,
