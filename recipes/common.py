@@ -40,6 +40,7 @@ from torchrl.envs.gym_like import BaseInfoDictReader
 
 import tactile_airl_envs  # noqa: F401  (registers the TactileAIRL/* ids)
 from torchrl_airl.transforms import TactileFeatures
+from torchrl_airl.world_model import DerivedFeatures
 
 # Nominal location and scale of each tactile feature, used in place of statistics of random
 # rollouts: random actions rarely touch the object, so the measured spread of the features would be
@@ -86,6 +87,26 @@ class RelativePosition(Transform):
             device=spec.device,
         )
         return observation_spec
+
+
+def relative_position_features(env: TransformedEnv, pairs) -> DerivedFeatures | None:
+    """:class:`RelativePosition`'s features as an affine map of the normalised ``observation``.
+
+    ``make_env`` appends them last and normalises after: with ``o = (x - loc) / scale``, the
+    feature ``x_i = x_a - x_b`` is ``o_i = (scale_a o_a - scale_b o_b + loc_a - loc_b - loc_i)
+    / scale_i``.
+    """
+    if not pairs:
+        return None
+    norm = next(t for t in env.transform if isinstance(t, ObservationNorm))
+    loc, scale = norm.loc.detach().cpu(), norm.scale.detach().cpu()
+    dim, k = loc.shape[-1], len(pairs)
+    index = list(range(dim - k, dim))
+    weight, bias = torch.zeros(k, dim), torch.zeros(k)
+    for row, (i, (a, b)) in enumerate(zip(index, pairs, strict=True)):
+        weight[row, a], weight[row, b] = scale[a] / scale[i], -scale[b] / scale[i]
+        bias[row] = (loc[a] - loc[b] - loc[i]) / scale[i]
+    return DerivedFeatures(index, weight, bias)
 
 
 class SuccessReader(BaseInfoDictReader):

@@ -11,7 +11,12 @@ from torchrl_airl.feef import FEEF
 from torchrl_airl.imagination import PlanningModel, resolve_precision
 from torchrl_airl.objectives import WorldModelLoss, fit_world_model
 from torchrl_airl.planners import FEEFPlanner
-from torchrl_airl.world_model import EnsembleModelEnv, ProbabilisticEnsemble, RewardModel
+from torchrl_airl.world_model import (
+    DerivedFeatures,
+    EnsembleModelEnv,
+    ProbabilisticEnsemble,
+    RewardModel,
+)
 
 OBS_DIM, ACTION_DIM = 10, 2
 # Measured on this CPU over 3 seeds, with and without aleatoric noise (E=5, 3x200, H=15, P=400):
@@ -176,3 +181,31 @@ def test_copies_of_one_member_have_no_information_gain_with_sampled_noise(precis
     with torch.no_grad():
         env.ensemble.net.weights[-1][1:].mul_(1.5)
         assert env.imagine(obs, actions)[2].min() > 0.1
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_derived_features_follow_the_imagined_state_they_are_a_map_of(precision):
+    # Feature 9 stands for 2 * o_3 - o_4 + 0.5 (an object-minus-tool coordinate after an
+    # ObservationNorm): every imagined state, noise included, keeps it so.
+    weight = torch.zeros(1, OBS_DIM)
+    weight[0, 3], weight[0, 4] = 2.0, -1.0
+    derived = DerivedFeatures([9], weight, torch.tensor([0.5]))
+    trained, obs, actions = make_env(0, sample=True, hidden=32)
+    ensemble = ProbabilisticEnsemble(OBS_DIM, ACTION_DIM, hidden_size=32, derived=derived)
+    ensemble.load_state_dict(trained.ensemble.state_dict())
+    seen = []  # the imagined next states, read back through a known reward function
+
+    def reward_fn(obs, action, next_obs):
+        seen.append(next_obs)
+        return next_obs[..., 0]
+
+    spec = Bounded(-1.0, 1.0, shape=(ACTION_DIM,))
+    env = EnsembleModelEnv(ensemble, reward_fn, action_spec=spec, feef=FEEF(1.0, 0.01))
+    generator = torch.Generator().manual_seed(0)
+    if precision == "bf16":
+        PlanningModel(env, torch.bfloat16).imagine(obs, actions, generator)
+    else:
+        env.imagine(obs, actions, generator)
+    nxt = seen[-1]
+    assert nxt.shape[-1] == OBS_DIM and nxt.numel() > 1000
+    torch.testing.assert_close(nxt[..., 9], 2 * nxt[..., 3] - nxt[..., 4] + 0.5)

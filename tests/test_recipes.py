@@ -176,3 +176,26 @@ def test_the_state_only_ablation_builds_an_env_without_tactile_features():
         assert env.rollout(2)["next", "observation"].shape == (2, 12)
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("tactile_features", [None, []])
+def test_the_relative_position_is_an_exact_map_of_the_normalised_observation(tactile_features):
+    # What the AIRL recipe's imagined rollouts set the object-minus-tool features from.
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from common import make_env, relative_position_features
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml").env
+    if tactile_features is not None:
+        cfg.tactile_features = tactile_features
+    env = make_env(cfg, seed=0)
+    try:
+        derived = relative_position_features(env, cfg.relative_position)
+        obs = env.rollout(10)["next", "observation"]
+    finally:
+        env.close()
+    assert list(derived.index) == [obs.shape[-1] - 2, obs.shape[-1] - 1]
+    torch.testing.assert_close(
+        obs[:, derived.index], obs @ derived.weight.T + derived.bias, atol=1e-5, rtol=1e-5
+    )
+    assert relative_position_features(env, None) is None

@@ -10,7 +10,12 @@ from torchrl.modules import CEMPlanner
 
 from torchrl_airl.feef import FEEF
 from torchrl_airl.objectives import WorldModelLoss, fit_world_model
-from torchrl_airl.world_model import EnsembleModelEnv, ProbabilisticEnsemble, RewardModel
+from torchrl_airl.world_model import (
+    DerivedFeatures,
+    EnsembleModelEnv,
+    ProbabilisticEnsemble,
+    RewardModel,
+)
 
 # A known linear-Gaussian system o' = A o + B a + eps, eps ~ N(0, diag(NOISE_STD^2)).
 A = torch.tensor([[0.9, 0.1], [-0.1, 0.95]])
@@ -273,6 +278,37 @@ def test_an_ensemble_that_does_not_read_positions_predicts_the_same_change_anywh
     for bad in ([], [4], [1, 1]):
         with pytest.raises(ValueError, match="input_dims"):
             ProbabilisticEnsemble(4, 1, input_dims=bad)
+
+
+def test_derived_features_are_checked_and_kept_in_rollout_training():
+    weight = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    with pytest.raises(ValueError, match="own columns"):
+        ProbabilisticEnsemble(3, 1, derived=DerivedFeatures([0], weight[:1], torch.zeros(1)))
+    with pytest.raises(ValueError, match="weight must be"):
+        ProbabilisticEnsemble(3, 1, derived=DerivedFeatures([2], weight, torch.zeros(1)))
+    with pytest.raises(ValueError, match="index"):
+        ProbabilisticEnsemble(3, 1, derived=DerivedFeatures([3], weight[:1], torch.zeros(1)))
+    # o_2 = o_0: the K-step loss rolls the members forward with it, and its gradient flows.
+    derived = DerivedFeatures([2], weight[:1], torch.zeros(1))
+    model = ProbabilisticEnsemble(3, 1, ensemble_size=2, hidden_size=8, derived=derived)
+    state = torch.randn(4, 3)
+    derived_state = model.derive(state)
+    torch.testing.assert_close(derived_state[:, 2], state[:, 0])
+    torch.testing.assert_close(derived_state[:, :2], state[:, :2])
+    episodes = linear_gaussian_episodes(4, 10)
+    obs, next_obs = episodes["observation"], episodes["next", "observation"]
+    pad = lambda x: torch.cat([x, x[..., :1]], -1)  # noqa: E731
+    windows = TensorDict(
+        {
+            "observation": pad(obs),
+            "action": episodes["action"],
+            "next": {"observation": pad(next_obs)},
+        },
+        episodes.shape,
+    ).reshape(4, 10)[:, :3]  # [B, K] windows of consecutive transitions
+    loss = WorldModelLoss(model, rollout_steps=3)
+    loss(windows)["loss_dynamics"].backward()
+    assert all(w.grad is not None for w in model.net.weights)
 
 
 def test_beta_nll_gradient_of_the_mean_does_not_depend_on_the_variance():

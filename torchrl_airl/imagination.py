@@ -298,6 +298,7 @@ class PlanningModel:
             nxt = torch.addcmul(state + t_mean, mean, t_scale, out=states[t + 1])
             if noise is not None:
                 nxt.addcmul_(lv_t.mul(0.5).exp_(), noise[t])
+            ensemble.derive_(nxt)
         # Each member's predictive mean of o_t+1 in target-std units, o_t / s + delta_n, without
         # the members' common offset m / s: every estimator is translation invariant.
         pred_mean = torch.empty_like(logvar)

@@ -299,7 +299,7 @@ class WorldModelLoss(LossModule):
             target = norm.normalize(next_obs[:, :, j] - state)
             nlls.append(self._weighted_nll(target, mean, logvar).mean((1, 2)))
             targets.append(target), means.append(mean), logvars.append(logvar)
-            state = state + norm.denormalize(mean)
+            state = self.ensemble.derive(state + norm.denormalize(mean))
         with torch.no_grad():
             few = slice(0, DIAGNOSTIC_SAMPLES)
             # The members compared on the first member's windows (the same inputs for all).

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -30,6 +31,7 @@ from torchrl.envs.model_based import ModelBasedEnvBase
 from torchrl_airl.feef import FEEF
 
 __all__ = [
+    "DerivedFeatures",
     "EnsembleModelEnv",
     "ProbabilisticEnsemble",
     "RewardModel",
@@ -56,6 +58,35 @@ _ACTIVATIONS: dict[str, Callable[[Tensor], Tensor]] = {
 }
 
 
+class DerivedFeatures(NamedTuple):
+    """Observation features that are an affine map of the others: ``o[index] = W o + b``.
+
+    Such as the object-minus-tool position a transform appends (after an ``ObservationNorm``, an
+    affine map of the two positions). Imagined rollouts set them from the predicted state after
+    every step instead of propagating their own predicted change and noise, which drifted from
+    the positions they stand for by ~1 cm per step on the push task (about a third of the ball's
+    radius after one step): contact, read from them, was then imagined where it was not.
+
+    Attributes:
+        index: ``K`` feature indices.
+        weight: ``[K, D]``; zero in the ``index`` columns (a derived feature does not read itself
+            or another derived one).
+        bias: ``[K]``.
+
+    Example:
+        >>> import torch
+        >>> diff = DerivedFeatures([2], torch.tensor([[1.0, -1.0, 0.0]]), torch.zeros(1))
+        >>> model = ProbabilisticEnsemble(3, 1, ensemble_size=2, hidden_size=8, derived=diff)
+        >>> states = model.imagine(torch.randn(4, 3), torch.randn(4, 5, 1))[0]  # [E, P, H+1, D]
+        >>> torch.allclose(states[..., 1:, 2], states[..., 1:, 0] - states[..., 1:, 1])
+        True
+    """
+
+    index: Sequence[int]
+    weight: Tensor
+    bias: Tensor
+
+
 def _activation(name: str) -> Callable[[Tensor], Tensor]:
     if name not in _ACTIVATIONS:
         raise ValueError(f"unknown activation {name!r}; expected one of {sorted(_ACTIVATIONS)}")
@@ -65,6 +96,22 @@ def _activation(name: str) -> Callable[[Tensor], Tensor]:
 def _check_finite(name: str, x: Tensor) -> None:
     if torch.isnan(x).any():
         raise ValueError(f"{name} contains NaN")
+
+
+def _check_derived(derived: DerivedFeatures, obs_dim: int) -> tuple[Tensor, Tensor, Tensor]:
+    index = torch.as_tensor(list(derived.index), dtype=torch.long)
+    weight, bias = torch.as_tensor(derived.weight), torch.as_tensor(derived.bias)
+    k = len(index)
+    if k == 0 or index.unique().numel() != k or index.min() < 0 or index.max() >= obs_dim:
+        raise ValueError(f"derived.index must be distinct features in [0, {obs_dim}), got {index}")
+    if weight.shape != (k, obs_dim) or bias.shape != (k,):
+        raise ValueError(
+            f"derived.weight must be [{k}, {obs_dim}] and bias [{k}], got "
+            f"{tuple(weight.shape)} and {tuple(bias.shape)}"
+        )
+    if weight[:, index].any():
+        raise ValueError("derived.weight must be zero in the derived features' own columns")
+    return index, weight, bias
 
 
 def _check_input_dims(input_dims: Sequence[int] | None, obs_dim: int) -> list[int] | None:
@@ -240,6 +287,9 @@ class ProbabilisticEnsemble(nn.Module):
             translation invariant: on the push tasks the object moves with the tool wherever the
             two touch, and a model that reads the absolute positions learns that only where it
             has seen pushes (near the start), and predicts the object stops beyond.
+        derived: :class:`DerivedFeatures`, set from the rest of each predicted state in
+            :meth:`imagine` and in rollout training (:meth:`derive`); the members still predict
+            (and are trained on) their change, which the information gain reads.
 
     Example:
         >>> import torch
@@ -263,6 +313,7 @@ class ProbabilisticEnsemble(nn.Module):
         num_hidden_layers: int = 3,
         activation: str = "relu",
         input_dims: Sequence[int] | None = None,
+        derived: DerivedFeatures | None = None,
         device=None,
         dtype=None,
     ) -> None:
@@ -291,6 +342,32 @@ class ProbabilisticEnsemble(nn.Module):
         )
         self.input_normalizer = RunningNormalizer(self.input_feature_dim + action_dim, **kw)
         self.target_normalizer = RunningNormalizer(obs_dim, **kw)
+        self.derived = derived is not None
+        if derived is not None:
+            index, weight, bias = _check_derived(derived, obs_dim)
+            # Not in the state_dict: they describe the observation, which the builder knows.
+            self.register_buffer("derived_index", index.to(device), persistent=False)
+            self.register_buffer("derived_weight", weight.to(**kw), persistent=False)
+            self.register_buffer("derived_bias", bias.to(**kw), persistent=False)
+
+    def derive(self, state: Tensor) -> Tensor:
+        """``state [..., D]`` with its derived features set from the others (a new tensor)."""
+        if not self.derived:
+            return state
+        out = state.clone()
+        out[..., self.derived_index] = self._derived_values(state)
+        return out
+
+    def derive_(self, state: Tensor) -> Tensor:
+        """In place: ``state[..., index] = state @ weight.T + bias``."""
+        if self.derived:
+            state[..., self.derived_index] = self._derived_values(state)
+        return state
+
+    def _derived_values(self, state: Tensor) -> Tensor:
+        flat = state.reshape(-1, self.obs_dim)
+        value = torch.addmm(self.derived_bias, flat, self.derived_weight.T)
+        return value.view(*state.shape[:-1], -1)
 
     def read(self, obs: Tensor) -> Tensor:
         """The features the members read, ``[..., D] -> [..., D_in]``."""
@@ -418,7 +495,7 @@ class ProbabilisticEnsemble(nn.Module):
             pred_mean[:, :, t] = state / t_std + mean + t_mean / t_std
             pred_var[:, :, t] = var
             delta = mean if noise is None else mean + var.sqrt() * noise[t]
-            state = state + delta * t_scale + t_mean
+            state = self.derive_(state + delta * t_scale + t_mean)
             states[:, :, t + 1] = state
         return states, pred_mean, pred_var
 

@@ -30,6 +30,10 @@ world_model:
   num_hidden_layers: 3
   activation: relu
   input_dims: null            # observation features the dynamics members read (null: all)
+  # Imagined rollouts set the object-minus-tool features (env.relative_position) from the
+  # predicted positions after each step instead of propagating their own change and noise,
+  # which drifted ~1 cm per step from the positions they stand for (torchrl_airl DerivedFeatures).
+  derive_relative_position: true
   reward_hidden_size: 200
   reward_hidden_layers: 2
   # The push tasks reward where the object is (its plane x, y): the reward model reads only those,

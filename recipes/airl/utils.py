@@ -24,7 +24,11 @@ from torchrl_airl.world_model import (
 )
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import make_collector, make_env  # noqa: E402,F401  (the env the SAC recipe uses too)
+from common import (  # noqa: E402,F401  (the env the SAC recipe uses too)
+    make_collector,
+    make_env,
+    relative_position_features,
+)
 
 
 def make_world_model(cfg: DictConfig, env) -> tuple[ProbabilisticEnsemble, RewardModel]:
@@ -39,6 +43,11 @@ def make_world_model(cfg: DictConfig, env) -> tuple[ProbabilisticEnsemble, Rewar
         num_hidden_layers=wm.num_hidden_layers,
         activation=wm.activation,
         input_dims=wm.get("input_dims"),
+        derived=(
+            relative_position_features(env, cfg.env.get("relative_position"))
+            if wm.get("derive_relative_position", False)
+            else None
+        ),
     )
     reward_kwargs = {
         "hidden_size": wm.reward_hidden_size,
