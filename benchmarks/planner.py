@@ -46,7 +46,7 @@ from torchrl.data import Bounded
 from torchrl.modules import CEMPlanner
 
 from torchrl_airl.feef import FEEF
-from torchrl_airl.imagination import PRECISIONS
+from torchrl_airl.imagination import PRECISIONS, REWARD_CHUNK_ROWS_BF16
 from torchrl_airl.planners import FEEFPlanner
 from torchrl_airl.world_model import EnsembleModelEnv, ProbabilisticEnsemble, RewardModel
 
@@ -85,8 +85,6 @@ def matmul_peak(device: torch.device, repeats: int, dtype=torch.float32) -> tupl
 
 def _matmul_only(model, candidates: int, horizon: int, iterations: int, device: torch.device):
     """One decision's packed matmuls of ``model`` (a ``PlanningModel``) and nothing else."""
-    from torchrl_airl.imagination import REWARD_CHUNK_ROWS_BF16
-
     model.sync()
     dyn, rew = model.dynamics, model.reward_net
     x = dyn.input_buffer(model.env.ensemble.ensemble_size, candidates, device=device)

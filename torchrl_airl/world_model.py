@@ -352,22 +352,15 @@ class ProbabilisticEnsemble(nn.Module):
 
     def derive(self, state: Tensor) -> Tensor:
         """``state [..., D]`` with its derived features set from the others (a new tensor)."""
-        if not self.derived:
-            return state
-        out = state.clone()
-        out[..., self.derived_index] = self._derived_values(state)
-        return out
+        return self.derive_(state.clone()) if self.derived else state
 
     def derive_(self, state: Tensor) -> Tensor:
         """In place: ``state[..., index] = state @ weight.T + bias``."""
         if self.derived:
-            state[..., self.derived_index] = self._derived_values(state)
+            flat = state.reshape(-1, self.obs_dim)
+            value = torch.addmm(self.derived_bias, flat, self.derived_weight.T)
+            state[..., self.derived_index] = value.view(*state.shape[:-1], -1)
         return state
-
-    def _derived_values(self, state: Tensor) -> Tensor:
-        flat = state.reshape(-1, self.obs_dim)
-        value = torch.addmm(self.derived_bias, flat, self.derived_weight.T)
-        return value.view(*state.shape[:-1], -1)
 
     def read(self, obs: Tensor) -> Tensor:
         """The features the members read, ``[..., D] -> [..., D_in]``."""
