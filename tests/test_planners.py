@@ -83,6 +83,23 @@ def test_planner_finds_quadratic_optimum_within_bounds(goal, optimum, horizon):
     torch.testing.assert_close(out["feef_value"], out["feef_extrinsic"] + out["feef_info_gain"])
 
 
+@pytest.mark.parametrize("noise_beta", [0.0, 1.0, 2.0])
+def test_coloured_candidates_find_a_held_action_within_bounds(noise_beta):
+    # The best plan holds one action for the whole horizon: the kind of plan (a push) that
+    # coloured candidates make likely. (A plan that jumps and then stops is harder for them.)
+    target, seen = torch.tensor((0.3, -0.5)), []
+
+    def reward(obs, action, next_obs):
+        seen.append(action.abs().max().item())
+        return -((action - target) ** 2).sum(-1)
+
+    planner = make_planner(reward, planning_horizon=8, noise_beta=noise_beta)
+    out = planner(TensorDict({"observation": torch.zeros(2)}, []))
+    torch.testing.assert_close(out["action"], target, atol=0.05, rtol=0)
+    torch.testing.assert_close(planner._mean[0, :-1], target.expand(7, 2), atol=0.05, rtol=0)
+    assert max(seen) <= 1.0, "a candidate left the action bounds"
+
+
 def test_planner_is_seeded_and_batched():
     obs = TensorDict({"observation": torch.randn(3, 2)}, [3])
     a = make_planner(QuadraticReward((0.1, 0.1)), seed=3)(obs.clone())["action"]

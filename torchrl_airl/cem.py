@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from torchrl_airl.noise import colored_noise
+
 __all__ = ["CEMOptimizer", "CEMResult"]
 
 # mbrl-lib's CEMOptimizer default: keep 10% of the previous mean/std at each update.
@@ -46,8 +48,11 @@ class CEMOptimizer:
     Each iteration samples ``mean + std * eps`` clipped to ``[low, high]`` (so no candidate
     leaves the bounds), scores them with ``objective``, and moves ``mean, std`` towards the
     ``num_elites`` best: ``mean <- momentum * mean + (1 - momentum) * elite_mean``, and likewise
-    ``std``, floored at ``min_std``. With ``keep_mean`` the current mean is candidate 0, so a warm
-    start is never discarded unevaluated. The best candidate seen is returned.
+    ``std``, floored at ``min_std``. With ``noise_beta > 0`` the sampling noise is coloured along
+    the horizon (iCEM, Pinneri et al. 2020; :func:`torchrl_airl.noise.colored_noise`): each
+    candidate's deviation from the mean keeps its sign for several steps. With ``keep_mean`` the
+    current mean is candidate 0, so a warm start is never discarded unevaluated. The best
+    candidate seen is returned.
 
     Args:
         num_iterations: CEM iterations.
@@ -56,6 +61,8 @@ class CEMOptimizer:
         momentum: weight of the previous distribution in each update.
         min_std: floor on the search std (in action units; a float or an ``[A]`` tensor).
         keep_mean: evaluate the current mean as candidate 0.
+        noise_beta: exponent of the sampling noise's power spectrum along the horizon (0: i.i.d.
+            steps, Botev et al.'s CEM; 2: red noise).
 
     Example:
         >>> import torch
@@ -80,6 +87,7 @@ class CEMOptimizer:
         min_std: float | Tensor = 0.05,
         keep_mean: bool = True,
         return_mean_elites: bool = False,
+        noise_beta: float = 0.0,
     ) -> None:
         if num_iterations < 1:
             raise ValueError("num_iterations must be >= 1")
@@ -96,6 +104,8 @@ class CEMOptimizer:
         self.min_std = min_std
         self.keep_mean = keep_mean
         self.return_mean_elites = return_mean_elites
+        colored_noise((1, 2), noise_beta)  # validates it
+        self.noise_beta = noise_beta
 
     @torch.no_grad()
     def optimize(
@@ -121,9 +131,12 @@ class CEMOptimizer:
         best_index = torch.zeros(batch, dtype=torch.long, device=mean.device)
         rows = torch.arange(batch, device=mean.device)
         for it in range(self.num_iterations):
-            eps = torch.randn(
-                (batch, n, horizon, adim), generator=generator, device=mean.device, dtype=mean.dtype
-            )
+            kw = {"generator": generator, "device": mean.device, "dtype": mean.dtype}
+            if self.noise_beta == 0:
+                eps = torch.randn((batch, n, horizon, adim), **kw)
+            else:  # coloured along the horizon: drawn [B, N, A, H], used [B, N, H, A]
+                eps = colored_noise((batch, n, adim, horizon), self.noise_beta, **kw)
+                eps = eps.transpose(-1, -2)
             actions = torch.addcmul(mean.unsqueeze(1), std.unsqueeze(1), eps)
             if self.keep_mean:
                 actions[:, 0] = mean

@@ -48,6 +48,8 @@ class FEEFPlanner(MPCPlannerBase):
         min_std: floor of the search std, as a fraction of the action range.
         init_std: initial std as a fraction of the action range.
         return_mean_elites: execute the final elite mean instead of the best sequence seen.
+        noise_beta: colour of the CEM sampling noise along the horizon (0: i.i.d. steps; 2:
+            red noise, whose candidates hold a direction, as in iCEM).
         seed: seeds the planner's own ``torch.Generator`` (sampling and model noise); ``None``
             uses torch's global generator.
         precision: matmul precision of the candidates' evaluation, one of ``PRECISIONS``:
@@ -90,6 +92,7 @@ class FEEFPlanner(MPCPlannerBase):
         min_std: float = 0.05,
         init_std: float = INIT_STD_FRACTION_OF_RANGE,
         return_mean_elites: bool = False,
+        noise_beta: float = 0.0,
         seed: int | None = None,
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
@@ -119,6 +122,7 @@ class FEEFPlanner(MPCPlannerBase):
             momentum=momentum,
             min_std=min_std * (self._high - self._low),
             return_mean_elites=return_mean_elites,
+            noise_beta=noise_beta,
         )
         self.generator: torch.Generator | None = None
         if seed is not None:

@@ -21,7 +21,7 @@ env:
 
 collector:
   episodes: 100
-  seed_episodes: 5            # uniform random episodes before planning starts
+  seed_episodes: 5            # random episodes before planning starts
   device: cpu
 
 world_model:
@@ -47,6 +47,11 @@ world_model:
   # ball's motion on contact, docs/tuning.md): the models keep training across episodes instead,
   # a fixed number of steps per episode, and keep their last weights.
   reset_each_episode: false
+  # >0: every that many fits, re-initialise and train refit_steps from scratch (the fits between
+  # continue). Off: on a run's own data it changed the next episode's open-loop error of the
+  # ball by 4 % (recipes/airl/prequential.py, docs/tuning.md).
+  refit_every: 0
+  refit_steps: 3000
   restore_best: false
   nll_beta: 0.5               # beta-NLL: fit the rare contact transitions instead of calling them noise
   rollout_steps: 1            # >1: train on K-step windows of the model's own predictions
@@ -70,6 +75,9 @@ planner:
   top_k: 30
   momentum: 0.1
   min_std: 0.05
+  # Candidates' deviations coloured along the horizon (iCEM's red noise): they hold a push for
+  # several decisions, which i.i.d. steps of std 0.5 almost never do (0: plain CEM).
+  noise_beta: 2.0
   reward_scale: 1.0
   expl_scale: 0.01            # authors; 0 is the "no information gain" ablation
   estimator: gaussian

@@ -39,7 +39,7 @@ from common import (  # noqa: E402
 )
 from utils import (  # noqa: E402
     BackgroundFit,
-    fit_settings,
+    episode_fit_settings,
     make_collector,
     make_env,
     make_loss_module,
@@ -96,15 +96,14 @@ def main(cfg: DictConfig) -> dict:
             value_optimizer.load_state_dict(state["value_optimizer"])
         start_episode, frames, wall = state["episode"], state["frames"], state["wall_s"]
 
-    def fit(data) -> dict:
+    def fit(data, episode: int) -> dict:
         """The world model, then the terminal value, on ``data``: the between-episode fit."""
         info = fit_world_model(
             loss,
             data,
             optimizer=optimizer,
-            reinit=cfg.world_model.reset_each_episode,
             generator=fit_generator,
-            **fit_settings(cfg),
+            **episode_fit_settings(cfg, episode - cfg.collector.seed_episodes),
         )
         if value_loss is not None:
             info["value"] = fit_terminal_value(
@@ -152,17 +151,17 @@ def main(cfg: DictConfig) -> dict:
             # Fit between episodes on everything collected so far (the paper's training loop).
             t0 = timer()
             if not overlap:
-                info = fit(buffer)
+                info = fit(buffer, episode)
             else:
                 # Wait for the fit started an episode ago (its weights go to the planner),
                 # start the next one on a snapshot, and act while it runs. The first planned
                 # episode has no earlier fit to act on: it fits first.
                 info = background.wait()
                 if episode == cfg.collector.seed_episodes:
-                    info = fit(buffer)
+                    info = fit(buffer, episode)
                     background.copy_weights()
                 else:
-                    background.start(buffer[:].clone())
+                    background.start(buffer[:].clone(), episode)
             t1 = timer()
             planner.reset()
             with torch.no_grad():

@@ -89,6 +89,23 @@ def fit_settings(cfg: DictConfig) -> dict:
     }
 
 
+def episode_fit_settings(cfg: DictConfig, fits: int) -> dict:
+    """``fit_world_model`` keywords for the ``fits``-th between-episode fit (0 is the first).
+
+    ``world_model.refit_every`` > 0 re-initialises the models every that many fits and trains
+    them ``refit_steps`` steps from scratch; the fits between continue from the last weights for
+    ``max_steps``. ``reset_each_episode`` re-initialises at every fit, as the authors did.
+    """
+    wm = cfg.world_model
+    settings = fit_settings(cfg)
+    every = wm.get("refit_every", 0)
+    refit = wm.reset_each_episode or (every > 0 and fits % every == 0 and fits > 0)
+    if refit and every > 0:
+        settings["max_steps"] = wm.refit_steps
+    settings["reinit"] = bool(refit)
+    return settings
+
+
 def make_value_loss(cfg: DictConfig, env) -> TerminalValueLoss | None:
     """The terminal value's loss (its ``.value`` is the planner's), ``None`` when disabled."""
     v = cfg.get("value")
@@ -129,6 +146,7 @@ def make_planner(
         top_k=p.top_k,
         momentum=p.momentum,
         min_std=p.min_std,
+        noise_beta=p.get("noise_beta", 0.0),  # runs older than the key: i.i.d. CEM noise
         seed=seed,
     )
 
@@ -151,7 +169,7 @@ class BackgroundFit:
 
     def __init__(
         self,
-        fit: Callable[[TensorDictBase], dict],
+        fit: Callable[..., dict],
         pairs: list[tuple[torch.nn.Module, torch.nn.Module]],
     ) -> None:
         self.fit = fit
@@ -160,16 +178,17 @@ class BackgroundFit:
         self._info: dict | None = None
         self._error: BaseException | None = None
 
-    def _run(self, data: TensorDictBase) -> None:
+    def _run(self, data: TensorDictBase, *args) -> None:
         try:
-            self._info = self.fit(data)
+            self._info = self.fit(data, *args)
         except BaseException as error:  # re-raised in the main thread by join()
             self._error = error
 
-    def start(self, data: TensorDictBase) -> None:
+    def start(self, data: TensorDictBase, *args) -> None:
+        """Run ``fit(data, *args)`` in a thread."""
         if self._thread is not None:
             raise RuntimeError("a fit is already running: join() it first")
-        self._thread = threading.Thread(target=self._run, args=(data,), daemon=True)
+        self._thread = threading.Thread(target=self._run, args=(data, *args), daemon=True)
         self._thread.start()
 
     def join(self) -> None:

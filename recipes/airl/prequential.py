@@ -1,0 +1,129 @@
+"""Does each episode's world model predict the next episode? Replays a run's buffer in order.
+
+    python recipes/airl/prequential.py runs/airl/PushBall-dense/seed1
+    python recipes/airl/prequential.py RUN --set world_model.reset_each_episode=true
+
+The models are fitted as the AIRL recipe fits them between episodes (its ``world_model.*``
+under the run's config, with ``--set`` overrides), on the run's own transitions, episode by
+episode: before episode ``k`` they see episodes ``0 .. k-1``, then they are scored on episode
+``k``, which they have not seen (prequential evaluation). The data is the run's, so every
+variant is scored on the same transitions; what it cannot show is how a variant would have
+steered the run. Scores, in metres of the object's plane position (push tasks):
+
+- ``open_loop_m``: the episode's own actions imagined from its first state (member means, no
+  noise): the distance between the imagined and the real object position, mean over steps.
+  This is what the planner's extrinsic value rests on.
+- ``push_ratio``: median of predicted / real object displacement over the episode's
+  transitions in which the object moved more than 2 cm.
+
+Prints one JSON object per scored episode and a summary over windows of episodes at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from common import episode_frames  # noqa: E402
+from utils import episode_fit_settings, make_env, make_loss_module, make_world_model  # noqa: E402
+
+from torchrl_airl.objectives import fit_world_model  # noqa: E402
+
+OBJECT_XY = [6, 7]  # state indices of the object's plane position in the push tasks
+PUSHED_M = 0.02
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--set", nargs="*", default=[], help="config overrides (dotlist)")
+    parser.add_argument("--episodes", type=int, default=None, help="score up to this episode")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--window", type=int, default=10)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+
+    defaults = OmegaConf.load(Path(__file__).resolve().parent / "config.yaml")
+    cfg = OmegaConf.merge(defaults, OmegaConf.load(args.run_dir / "config.yaml"))
+    cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(args.set))
+    state = torch.load(args.run_dir / "checkpoint.pt", weights_only=False)
+    stored = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.replay_buffer.size))
+    stored.loads(args.run_dir / state["buffer_dir"])
+    loc, scale = state["obs_loc"], state["obs_scale"]
+    env = make_env(cfg.env, 0, loc, scale)
+    steps = episode_frames(env, cfg.env.action_repeat)
+    data = stored[: len(stored)]
+    n_episodes = data.shape[0] // steps
+    last = min(n_episodes, args.episodes or n_episodes)
+
+    torch.manual_seed(args.seed)
+    ensemble, reward_model = make_world_model(cfg, env)
+    generator = torch.Generator().manual_seed(args.seed)
+    env.close()
+    loss = make_loss_module(cfg, ensemble, reward_model, generator)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.world_model.lr)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.replay_buffer.size))
+    buffer.extend(data[: cfg.collector.seed_episodes * steps])
+    xy_scale = scale[OBJECT_XY]
+    rows = []
+    for k in range(cfg.collector.seed_episodes, last):
+        t0 = time.perf_counter()
+        fit_world_model(
+            loss,
+            buffer,
+            optimizer=optimizer,
+            generator=generator,
+            **episode_fit_settings(cfg, k - cfg.collector.seed_episodes),
+        )
+        fit_s = time.perf_counter() - t0
+        episode = data[k * steps : (k + 1) * steps]
+        rows.append({"episode": k, "fit_s": round(fit_s, 2), **score(ensemble, episode, xy_scale)})
+        print(json.dumps(rows[-1]), flush=True)
+        buffer.extend(episode)
+
+    summary = {"run_dir": str(args.run_dir), "set": args.set, "windows": []}
+    for start in range(cfg.collector.seed_episodes, last, args.window):
+        chunk = [r for r in rows if start <= r["episode"] < start + args.window]
+        ratios = [r["push_ratio"] for r in chunk if r["push_ratio"] is not None]
+        summary["windows"].append(
+            {
+                "episodes": [start, chunk[-1]["episode"]],
+                "open_loop_m": round(sum(r["open_loop_m"] for r in chunk) / len(chunk), 4),
+                "push_ratio": round(sorted(ratios)[len(ratios) // 2], 3) if ratios else None,
+            }
+        )
+    summary["open_loop_m"] = round(sum(r["open_loop_m"] for r in rows) / len(rows), 4)
+    summary["fit_s"] = round(sum(r["fit_s"] for r in rows), 1)
+    print(json.dumps(summary))
+
+
+@torch.no_grad()
+def score(ensemble, episode: TensorDict, xy_scale: torch.Tensor) -> dict:
+    obs, nxt = episode["observation"], episode["next", "observation"]
+    # [E, 1, H+1, D]: the episode's actions from its first state, member means.
+    states = ensemble.imagine(obs[:1], episode["action"].unsqueeze(0), sample=False)[0]
+    imagined = states[:, 0, 1:, OBJECT_XY].mean(0) * xy_scale  # [H, 2]
+    real = nxt[:, OBJECT_XY] * xy_scale
+    open_loop = (imagined - real).norm(dim=-1).mean().item()
+    moved = (nxt - obs)[:, OBJECT_XY[0]] * xy_scale[0]
+    pushed = moved > PUSHED_M
+    ratio = None
+    if pushed.any():
+        mean, _ = ensemble.predict_next(obs[pushed], episode["action"][pushed])
+        predicted = (mean.mean(0) - obs[pushed])[:, OBJECT_XY[0]] * xy_scale[0]
+        ratio = round((predicted / moved[pushed]).median().item(), 3)
+    return {"open_loop_m": round(open_loop, 4), "push_ratio": ratio, "pushed": int(pushed.sum())}
+
+
+if __name__ == "__main__":
+    main()
