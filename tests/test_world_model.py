@@ -114,6 +114,43 @@ def test_a_model_trained_on_its_own_rollouts_still_recovers_the_linear_map():
     assert (mean - true_mean).abs().mean() < 0.3 * NOISE_STD.min(), "mean map not recovered"
 
 
+def test_sample_weights_choose_what_the_minibatches_see():
+    # Two systems in one buffer: the zero-weighted half (o' = -o) is never trained on.
+    torch.manual_seed(0)
+    data = linear_gaussian_data(1000)
+    flipped = data[500:].clone()
+    flipped["next", "observation"] = -flipped["observation"]
+    data = torch.cat([data[:500], flipped])
+    weights = torch.cat([torch.ones(500), torch.zeros(500)])
+    model = ProbabilisticEnsemble(2, 1, ensemble_size=2, hidden_size=64, num_hidden_layers=2)
+    fit_world_model(
+        WorldModelLoss(model),
+        data,
+        max_epochs=60,
+        holdout_fraction=0.0,
+        sample_weights=weights,
+        generator=torch.Generator().manual_seed(0),
+    )
+    test = linear_gaussian_data(300, seed=1)
+    inside = (test["observation"].abs() < 0.8).all(-1)
+    obs, action = test["observation"][inside], test["action"][inside]
+    mean, _ = model.predict_next(obs, action)
+    assert (mean - (obs @ A.T + action @ B.T)).abs().mean() < 0.5 * NOISE_STD.min()
+
+
+def test_bad_sample_weights_raise():
+    loss = WorldModelLoss(ProbabilisticEnsemble(2, 1, hidden_size=8))
+    data = linear_gaussian_data(20)
+    for weights, match in [
+        (torch.ones(19), "19 entries for 20"),
+        (torch.full((20,), -1.0), ">= 0"),
+        (torch.full((20,), float("nan")), "finite"),
+        (torch.zeros(20), "all zero"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            fit_world_model(loss, data, max_epochs=1, sample_weights=weights)
+
+
 def test_rollout_training_needs_consecutive_transitions():
     loss = WorldModelLoss(ProbabilisticEnsemble(2, 1, hidden_size=8), rollout_steps=3)
     with pytest.raises(ValueError, match="no 3 consecutive"):

@@ -387,6 +387,7 @@ def fit_world_model(
     reinit: bool = False,
     restore_best: bool = True,
     update_normalizers: bool = True,
+    sample_weights: Tensor | None = None,
     generator: torch.Generator | None = None,
 ) -> dict:
     """Fit ensemble and reward model on all transitions, with a held-out split and early stopping.
@@ -408,6 +409,12 @@ def fit_world_model(
             of the object's motion on contact where the last weights predicted 0.9 of it.
             Continued training (``reinit=False`` across episodes) with the last weights is the
             alternative.
+        sample_weights: ``[n]`` non-negative weights over the transitions (in the order of
+            ``data``): training minibatches are then drawn with replacement in proportion to
+            them, an epoch being as many draws as there are training transitions (windows are
+            weighted by their first transition). The held-out score stays unweighted. For rare
+            transitions that the dynamics hinge on, such as contacts, that would otherwise be a
+            few per minibatch.
         generator: random source for the split, the minibatches and the bootstrap.
 
     Returns:
@@ -433,6 +440,14 @@ def fit_world_model(
     """
     data = _transitions(data)
     n = data.shape[0]
+    if sample_weights is not None:
+        sample_weights = torch.as_tensor(sample_weights, dtype=torch.float32).reshape(-1)
+        if sample_weights.shape[0] != n:
+            raise ValueError(
+                f"sample_weights has {sample_weights.shape[0]} entries for {n} transitions"
+            )
+        if not torch.isfinite(sample_weights).all() or (sample_weights < 0).any():
+            raise ValueError("sample_weights must be finite and >= 0")
     ensemble, reward_model = loss.ensemble, loss.reward_model
     previous_generator = loss.generator
     if generator is not None:
@@ -478,12 +493,18 @@ def fit_world_model(
         def minibatch(rows: Tensor) -> TensorDictBase:
             return data[starts[rows].unsqueeze(-1) + offsets]  # [b, K]
 
+        train_weights = None if sample_weights is None else sample_weights[starts.cpu()]
+
     else:
         train = data[perm[n_val:]]  # the windows read ``data`` directly: no copy for them
         n_train = train.shape[0]
 
         def minibatch(rows: Tensor) -> TensorDictBase:
             return train[rows]
+
+        train_weights = None if sample_weights is None else sample_weights[perm[n_val:].cpu()]
+    if train_weights is not None and not train_weights.sum() > 0:
+        raise ValueError("sample_weights are all zero on the training transitions")
 
     def evaluate() -> tuple[Tensor, Tensor]:
         with torch.no_grad():
@@ -504,7 +525,10 @@ def fit_world_model(
     history: list[float] = []
     steps, epochs, stale = 0, 0, 0
     while epochs < max_epochs and (max_steps is None or steps < max_steps):
-        order = torch.randperm(n_train, generator=generator, device="cpu").to(device)
+        if train_weights is None:
+            order = torch.randperm(n_train, generator=generator, device="cpu").to(device)
+        else:
+            order = torch.multinomial(train_weights, n_train, True, generator=generator).to(device)
         total, count = 0.0, 0
         for start in range(0, n_train, batch_size):
             if max_steps is not None and steps >= max_steps:

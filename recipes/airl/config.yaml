@@ -53,6 +53,12 @@ world_model:
   refit_every: 0
   refit_steps: 3000
   restore_best: false
+  # Transitions that moved the object (plane x, y, more than threshold metres in a decision)
+  # drawn as this fraction of each minibatch while they are rarer (0: uniform minibatches).
+  oversample_moved:
+    dims: [6, 7]
+    threshold: 0.01
+    fraction: 0.0
   nll_beta: 0.5               # beta-NLL: fit the rare contact transitions instead of calling them noise
   rollout_steps: 1            # >1: train on K-step windows of the model's own predictions
   lr: 1.0e-3

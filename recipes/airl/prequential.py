@@ -15,6 +15,8 @@ steered the run. Scores, in metres of the object's plane position (push tasks):
   This is what the planner's extrinsic value rests on.
 - ``push_ratio``: median of predicted / real object displacement over the episode's
   transitions in which the object moved more than 2 cm.
+- ``forward_push_x``: the object's plane x after 10 imagined decisions of full forward action
+  from the episode's first state (the real env: 0.73-0.74 from 0.32).
 
 Prints one JSON object per scored episode and a summary over windows of episodes at the end.
 """
@@ -35,12 +37,21 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import episode_frames  # noqa: E402
-from utils import episode_fit_settings, make_env, make_loss_module, make_world_model  # noqa: E402
+from utils import (  # noqa: E402
+    episode_fit_settings,
+    make_env,
+    make_loss_module,
+    make_world_model,
+    moved_sample_weights,
+)
 
 from torchrl_airl.objectives import fit_world_model  # noqa: E402
 
 OBJECT_XY = [6, 7]  # state indices of the object's plane position in the push tasks
 PUSHED_M = 0.02
+# Ten decisions of full forward push from a reset state end with the ball at x 0.73-0.74 in
+# the real env whatever the start y (diagnose.py's forward_push, docs/tuning.md).
+FORWARD_DECISIONS = 10
 
 
 def main() -> None:
@@ -69,6 +80,7 @@ def main() -> None:
     torch.manual_seed(args.seed)
     ensemble, reward_model = make_world_model(cfg, env)
     generator = torch.Generator().manual_seed(args.seed)
+    act_dim = env.action_spec.shape[-1]
     env.close()
     loss = make_loss_module(cfg, ensemble, reward_model, generator)
     optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.world_model.lr)
@@ -83,11 +95,14 @@ def main() -> None:
             buffer,
             optimizer=optimizer,
             generator=generator,
+            sample_weights=moved_sample_weights(cfg, buffer, scale),
             **episode_fit_settings(cfg, k - cfg.collector.seed_episodes),
         )
         fit_s = time.perf_counter() - t0
         episode = data[k * steps : (k + 1) * steps]
-        rows.append({"episode": k, "fit_s": round(fit_s, 2), **score(ensemble, episode, xy_scale)})
+        row = {"episode": k, "fit_s": round(fit_s, 2), **score(ensemble, episode, xy_scale)}
+        row["forward_push_x"] = forward_push(ensemble, episode, scale, loc, act_dim)
+        rows.append(row)
         print(json.dumps(rows[-1]), flush=True)
         buffer.extend(episode)
 
@@ -100,11 +115,22 @@ def main() -> None:
                 "episodes": [start, chunk[-1]["episode"]],
                 "open_loop_m": round(sum(r["open_loop_m"] for r in chunk) / len(chunk), 4),
                 "push_ratio": round(sorted(ratios)[len(ratios) // 2], 3) if ratios else None,
+                "forward_push_x": round(sum(r["forward_push_x"] for r in chunk) / len(chunk), 3),
             }
         )
     summary["open_loop_m"] = round(sum(r["open_loop_m"] for r in rows) / len(rows), 4)
     summary["fit_s"] = round(sum(r["fit_s"] for r in rows), 1)
     print(json.dumps(summary))
+
+
+@torch.no_grad()
+def forward_push(ensemble, episode: TensorDict, scale, loc, act_dim: int) -> float:
+    """The object's x after FORWARD_DECISIONS of full forward action from the episode's start."""
+    action = torch.zeros(1, FORWARD_DECISIONS, act_dim)
+    action[..., 0] = 1.0
+    states = ensemble.imagine(episode["observation"][:1], action, sample=False)[0]
+    end = states[:, 0, -1].mean(0) * scale + loc
+    return round(end[OBJECT_XY[0]].item(), 3)
 
 
 @torch.no_grad()

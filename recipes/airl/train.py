@@ -47,6 +47,7 @@ from utils import (  # noqa: E402
     make_replay_buffer,
     make_value_loss,
     make_world_model,
+    moved_sample_weights,
 )
 
 from torchrl_airl.objectives import fit_terminal_value, fit_world_model  # noqa: E402
@@ -103,6 +104,7 @@ def main(cfg: DictConfig) -> dict:
             data,
             optimizer=optimizer,
             generator=fit_generator,
+            sample_weights=moved_sample_weights(cfg, data, obs_norm.scale),
             **episode_fit_settings(cfg, episode - cfg.collector.seed_episodes),
         )
         if value_loss is not None:

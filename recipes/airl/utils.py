@@ -106,6 +106,28 @@ def episode_fit_settings(cfg: DictConfig, fits: int) -> dict:
     return settings
 
 
+def moved_sample_weights(cfg: DictConfig, data, obs_scale: torch.Tensor) -> torch.Tensor | None:
+    """``fit_world_model``'s ``sample_weights``: transitions that moved the object oversampled.
+
+    With ``world_model.oversample_moved.fraction`` > 0, the transitions in which the object
+    (observation ``dims``, unnormalised with the env's ``obs_scale``) moved more than
+    ``threshold`` make up that fraction of each minibatch, where they are rarer than that.
+    ``None`` (uniform minibatches) when off, or when none or all of them moved.
+    """
+    o = cfg.world_model.get("oversample_moved")
+    if not o or not o.fraction:
+        return None
+    data = data[:] if not isinstance(data, TensorDictBase) else data
+    data = data.reshape(-1)
+    dims = list(o.dims)
+    delta = (data["next", "observation"] - data["observation"])[:, dims] * obs_scale[dims]
+    moved = delta.norm(dim=-1) > o.threshold
+    n, k = moved.numel(), int(moved.sum())
+    if k == 0 or k >= o.fraction * n:
+        return None
+    return torch.where(moved, o.fraction / k, (1 - o.fraction) / (n - k))
+
+
 def make_value_loss(cfg: DictConfig, env) -> TerminalValueLoss | None:
     """The terminal value's loss (its ``.value`` is the planner's), ``None`` when disabled."""
     v = cfg.get("value")
