@@ -7,7 +7,8 @@
     python recipes/compare.py --tasks PushBall --reward-types dense sparse --methods airl sac
 
 Methods: ``airl`` (the recipe's defaults), ``airl-noig`` (expl_scale 0: no information gain),
-``airl-notactile`` (state only), ``airl-value`` (with a terminal value), ``sac`` (TorchRL's
+``airl-notactile`` (state only), ``airl-s5`` (session 5's defaults: plain CEM, one-step
+model loss), ``airl-value`` (with a terminal value), ``sac`` (TorchRL's
 SAC). Success is the object in the goal region at the episode's end; curves are smoothed over a
 sliding window of 10 episodes as in the paper; ``episodes_to_80`` is the number of episodes
 until the 10-episode success rate first reaches 80 % (null where it never does). Entries of an
@@ -49,6 +50,12 @@ METHODS = {
         "airl",
         ["env.tactile_features=[]", "planner.info_gain_dims=[6,7,8,9,10,11]"],
         "-notactile",
+    ),
+    # The defaults of session 5: plain CEM (i.i.d. candidate steps) and a one-step model loss.
+    "airl-s5": (
+        "airl",
+        ["planner.noise_beta=0", "world_model.rollout_steps=1", "world_model.max_steps=300"],
+        "-s5",
     ),
     # The terminal value V(o_H) in the planner's extrinsic term (torchrl_airl.value).
     "airl-value": ("airl", ["value.enabled=true"], "-value"),

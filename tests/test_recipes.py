@@ -199,3 +199,27 @@ def test_the_relative_position_is_an_exact_map_of_the_normalised_observation(tac
         obs[:, derived.index], obs @ derived.weight.T + derived.bias, atol=1e-5, rtol=1e-5
     )
     assert relative_position_features(env, None) is None
+
+
+def test_moved_transitions_make_up_the_configured_fraction_of_the_minibatches():
+    sys.path.insert(0, str(ROOT / "recipes" / "airl"))
+    from omegaconf import OmegaConf
+    from tensordict import TensorDict
+    from utils import moved_sample_weights
+
+    cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml")
+    cfg.world_model.oversample_moved.fraction = 0.25
+    scale = torch.full((15,), 0.1)  # normalised units -> metres
+    obs = torch.zeros(100, 15)
+    nxt = obs.clone()
+    nxt[:5, 6] = 0.5  # 5 transitions moved the object 5 cm in x
+    nxt[5:10, 7] = 0.05  # 5 moved it 5 mm in y: below the 1 cm threshold
+    data = TensorDict({"observation": obs, "next": {"observation": nxt}}, [100])
+    weights = moved_sample_weights(cfg, data, scale)
+    torch.testing.assert_close(weights[:5].sum(), torch.tensor(0.25))
+    torch.testing.assert_close(weights.sum(), torch.tensor(1.0))
+    assert weights[5:10].eq(weights[50]).all()
+    cfg.world_model.oversample_moved.fraction = 0.04  # already 5 %: uniform
+    assert moved_sample_weights(cfg, data, scale) is None
+    cfg.world_model.oversample_moved.fraction = 0.0
+    assert moved_sample_weights(cfg, data, scale) is None

@@ -60,11 +60,13 @@ world_model:
     threshold: 0.01
     fraction: 0.0
   nll_beta: 0.5               # beta-NLL: fit the rare contact transitions instead of calling them noise
-  rollout_steps: 1            # >1: train on K-step windows of the model's own predictions
+  # Train on 4-step windows of the model's own predictions: one-step fits imagined a push that
+  # falls behind the real ball until the tool passes through it (docs/tuning.md, session 6).
+  rollout_steps: 4
   lr: 1.0e-3
   batch_size: 256
   max_epochs: 1000
-  max_steps: 300              # gradient steps per episode (CPU budget: ~4 s on one thread)
+  max_steps: 150              # gradient steps per episode (4-step windows: ~4 s on one thread)
   holdout_fraction: 0.1       # held out for the logged validation NLL
   patience: 1000              # no early stop: max_steps ends each fit
   # Fit in a thread while the planner acts on a copy of the previous fit (one fit behind): the
@@ -82,7 +84,7 @@ planner:
   momentum: 0.1
   min_std: 0.05
   # Candidates' deviations coloured along the horizon (iCEM's red noise): they hold a push for
-  # several decisions, which i.i.d. steps of std 0.5 almost never do (0: plain CEM).
+  # several decisions, which i.i.d. steps of std 0.5 rarely do (0: plain CEM; session 6).
   noise_beta: 2.0
   reward_scale: 1.0
   expl_scale: 0.01            # authors; 0 is the "no information gain" ablation
