@@ -122,6 +122,8 @@ def main() -> None:
     parser.add_argument("--activation", default="relu")
     parser.add_argument("--estimator", default="gaussian")
     parser.add_argument("--skip-stock", action="store_true")
+    # The AIRL recipe's red-noise candidates (planner.noise_beta); TorchRL's CEMPlanner is white.
+    parser.add_argument("--noise-beta", type=float, default=0.0)
     parser.add_argument("--precision", default="auto", choices=PRECISIONS)
     args = parser.parse_args()
 
@@ -152,6 +154,7 @@ def main() -> None:
             optim_steps=args.iterations,
             num_candidates=args.candidates,
             top_k=args.elites,
+            noise_beta=args.noise_beta,
             seed=0,
             precision=precision,
         )
@@ -216,6 +219,7 @@ def main() -> None:
         "reward_model_hidden": [200, 200],
         "candidates": args.candidates,
         "horizon": args.horizon,
+        "noise_beta": args.noise_beta,
         "iterations": args.iterations,
         "elites": args.elites,
         "obs_dim": args.obs_dim,

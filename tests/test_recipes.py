@@ -114,6 +114,21 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     assert report["terminal_value"]["episodes"] == [0, 2]
     assert report["terminal_value"]["return_mean"] < 0
 
+    # Replayed in order: the model fitted on episodes 0-1 is scored on episode 2, unseen.
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "airl" / "prequential.py"), str(run_dir)]
+        + ["--set", "world_model.refit_every=1", "world_model.refit_steps=5"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    ).stdout
+    lines = [line for line in out.splitlines() if line.startswith("{")]  # torchrl logs to stdout
+    *scored, summary = (json.loads(line) for line in lines)
+    assert [r["episode"] for r in scored] == [2]
+    assert scored[0]["open_loop_m"] >= 0 and scored[0]["forward_push_x"] > 0
+    assert summary["windows"][0]["episodes"] == [2, 2]
+
 
 @pytest.mark.parametrize("fit_while_acting", [False, True])
 def test_a_run_killed_mid_episode_resumes_without_losing_stored_transitions(
