@@ -31,7 +31,6 @@ from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives.value.functional import reward2go
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -39,6 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import episode_frames  # noqa: E402
 from utils import (  # noqa: E402
     fit_settings,
+    load_run,
     make_env,
     make_loss_module,
     make_value_loss,
@@ -62,12 +62,8 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
 
-    # The recipe's defaults under the run's own config: runs older than a key still load.
-    defaults = OmegaConf.load(Path(__file__).resolve().parent / "config.yaml")
-    cfg = run_cfg = OmegaConf.merge(defaults, OmegaConf.load(args.run_dir / "config.yaml"))
-    state = torch.load(args.run_dir / "checkpoint.pt", weights_only=False)
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.replay_buffer.size))
-    buffer.loads(args.run_dir / state["buffer_dir"])
+    cfg, state, buffer = load_run(args.run_dir)
+    run_cfg = cfg  # the run's own, whatever --refit changes
     loc, scale = state["obs_loc"], state["obs_scale"]
     env = make_env(cfg.env, args.seed, loc, scale)
 

@@ -32,23 +32,24 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDict
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import episode_frames  # noqa: E402
+from diagnose import OBJECT_X, PUSHED_M  # noqa: E402
 from utils import (  # noqa: E402
     episode_fit_settings,
+    load_run,
     make_env,
     make_loss_module,
+    make_replay_buffer,
     make_world_model,
     moved_sample_weights,
 )
 
 from torchrl_airl.objectives import fit_world_model  # noqa: E402
 
-OBJECT_XY = [6, 7]  # state indices of the object's plane position in the push tasks
-PUSHED_M = 0.02
+OBJECT_XY = [OBJECT_X, OBJECT_X + 1]  # the object's plane x, y in the push tasks
 # Ten decisions of full forward push from a reset state end with the ball at x 0.73-0.74 in
 # the real env whatever the start y (diagnose.py's forward_push, docs/tuning.md).
 FORWARD_DECISIONS = 10
@@ -64,12 +65,8 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
 
-    defaults = OmegaConf.load(Path(__file__).resolve().parent / "config.yaml")
-    cfg = OmegaConf.merge(defaults, OmegaConf.load(args.run_dir / "config.yaml"))
+    cfg, state, stored = load_run(args.run_dir)
     cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(args.set))
-    state = torch.load(args.run_dir / "checkpoint.pt", weights_only=False)
-    stored = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.replay_buffer.size))
-    stored.loads(args.run_dir / state["buffer_dir"])
     loc, scale = state["obs_loc"], state["obs_scale"]
     env = make_env(cfg.env, 0, loc, scale)
     steps = episode_frames(env, cfg.env.action_repeat)
@@ -84,7 +81,7 @@ def main() -> None:
     env.close()
     loss = make_loss_module(cfg, ensemble, reward_model, generator)
     optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.world_model.lr)
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.replay_buffer.size))
+    buffer = make_replay_buffer(cfg)
     buffer.extend(data[: cfg.collector.seed_episodes * steps])
     xy_scale = scale[OBJECT_XY]
     rows = []
@@ -130,7 +127,7 @@ def forward_push(ensemble, episode: TensorDict, scale, loc, act_dim: int) -> flo
     action[..., 0] = 1.0
     states = ensemble.imagine(episode["observation"][:1], action, sample=False)[0]
     end = states[:, 0, -1].mean(0) * scale + loc
-    return round(end[OBJECT_XY[0]].item(), 3)
+    return round(end[OBJECT_X].item(), 3)
 
 
 @torch.no_grad()
@@ -141,12 +138,12 @@ def score(ensemble, episode: TensorDict, xy_scale: torch.Tensor) -> dict:
     imagined = states[:, 0, 1:, OBJECT_XY].mean(0) * xy_scale  # [H, 2]
     real = nxt[:, OBJECT_XY] * xy_scale
     open_loop = (imagined - real).norm(dim=-1).mean().item()
-    moved = (nxt - obs)[:, OBJECT_XY[0]] * xy_scale[0]
+    moved = (nxt - obs)[:, OBJECT_X] * xy_scale[0]
     pushed = moved > PUSHED_M
     ratio = None
     if pushed.any():
         mean, _ = ensemble.predict_next(obs[pushed], episode["action"][pushed])
-        predicted = (mean.mean(0) - obs[pushed])[:, OBJECT_XY[0]] * xy_scale[0]
+        predicted = (mean.mean(0) - obs[pushed])[:, OBJECT_X] * xy_scale[0]
         ratio = round((predicted / moved[pushed]).median().item(), 3)
     return {"open_loop_m": round(open_loop, 4), "push_ratio": ratio, "pushed": int(pushed.sum())}
 

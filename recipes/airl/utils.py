@@ -8,7 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
@@ -25,6 +25,7 @@ from torchrl_airl.world_model import (
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import (  # noqa: E402,F401  (the env the SAC recipe uses too)
+    load_checkpoint,
     make_collector,
     make_env,
     relative_position_features,
@@ -175,6 +176,20 @@ def make_planner(
 
 def make_replay_buffer(cfg: DictConfig) -> TensorDictReplayBuffer:
     return TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.replay_buffer.size))
+
+
+def load_run(run_dir: Path) -> tuple[DictConfig, dict, TensorDictReplayBuffer]:
+    """A run folder's config, last checkpoint and replay buffer, for the diagnosis scripts.
+
+    The config is the recipe's defaults under the run's own, so runs older than a key load.
+    """
+    defaults = OmegaConf.load(Path(__file__).resolve().parent / "config.yaml")
+    cfg = OmegaConf.merge(defaults, OmegaConf.load(run_dir / "config.yaml"))
+    buffer = make_replay_buffer(cfg)
+    state = load_checkpoint(run_dir, buffer)
+    if state is None:
+        raise FileNotFoundError(f"{run_dir} holds no checkpoint.pt")
+    return cfg, state, buffer
 
 
 class BackgroundFit:
