@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from torchrl_airl.noise import colored_noise
+from torchrl_airl.noise import check_beta, colored_noise
 
 __all__ = ["CEMOptimizer", "CEMResult"]
 
@@ -104,8 +104,7 @@ class CEMOptimizer:
         self.min_std = min_std
         self.keep_mean = keep_mean
         self.return_mean_elites = return_mean_elites
-        colored_noise((1, 2), noise_beta)  # validates it
-        self.noise_beta = noise_beta
+        self.noise_beta = check_beta(noise_beta)
 
     @torch.no_grad()
     def optimize(

@@ -21,7 +21,18 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-__all__ = ["colored_noise"]
+__all__ = ["check_beta", "colored_noise"]
+
+
+def check_beta(beta: float) -> float:
+    """``beta`` as a float, or a ``ValueError`` unless it is a finite number >= 0.
+
+    Draws nothing, so that validating a sampler's settings leaves every random stream as it is.
+    """
+    beta = float(beta)
+    if beta < 0 or not math.isfinite(beta):
+        raise ValueError(f"beta must be a finite number >= 0, got {beta}")
+    return beta
 
 
 def colored_noise(
@@ -46,8 +57,7 @@ def colored_noise(
         >>> bool(lag1 > 0.7)  # red noise keeps its direction from step to step
         True
     """
-    if beta < 0 or not math.isfinite(beta):
-        raise ValueError(f"beta must be a finite number >= 0, got {beta}")
+    beta = check_beta(beta)
     shape = tuple(shape)
     if len(shape) == 0:
         raise ValueError("shape needs at least one axis (the correlated one, last)")
