@@ -39,7 +39,7 @@ from torchrl.envs import (
 from torchrl.envs.gym_like import BaseInfoDictReader
 
 import tactile_airl_envs  # noqa: F401  (registers the TactileAIRL/* ids)
-from torchrl_airl.transforms import TactileFeatures
+from torchrl_airl.transforms import ActionRepeat, TactileFeatures
 from torchrl_airl.world_model import DerivedFeatures
 
 # Nominal location and scale of each tactile feature, used in place of statistics of random
@@ -121,14 +121,27 @@ class SuccessReader(BaseInfoDictReader):
         return Composite({"is_success": Binary(1, shape=(1,), dtype=torch.bool)}, shape=())
 
 
+def tactile_pool(cfg: DictConfig) -> str:
+    """``env.tactile_pool``: ``"last"`` (the decision instant's touch) or ``"max"``."""
+    pool = cfg.get("tactile_pool", "last")
+    if pool not in ("last", "max"):
+        raise ValueError(f"env.tactile_pool must be 'last' or 'max', got {pool!r}")
+    return pool
+
+
 def make_base_env(cfg: DictConfig, from_pixels: bool = False) -> GymEnv:
-    """The Gymnasium task as a TorchRL env, with the action repeat and ``is_success`` read."""
+    """The Gymnasium task as a TorchRL env, with ``is_success`` read.
+
+    It repeats each action ``env.action_repeat`` times itself unless the touch is pooled over
+    the repeated steps (``env.tactile_pool=max``): :func:`make_env` then repeats with
+    :class:`~torchrl_airl.transforms.ActionRepeat`.
+    """
     kwargs = dict(OmegaConf.to_container(cfg.kwargs, resolve=True)) if "kwargs" in cfg else {}
     if from_pixels:
         kwargs["render_mode"] = "rgb_array"
     env = GymEnv(
         cfg.id,
-        frame_skip=cfg.action_repeat,
+        frame_skip=cfg.action_repeat if tactile_pool(cfg) == "last" else 1,
         from_pixels=from_pixels,
         pixels_only=False,
         **kwargs,
@@ -151,6 +164,8 @@ def make_env(
     """
     features = tuple(cfg.tactile_features)
     transforms = []
+    if tactile_pool(cfg) == "max":
+        transforms.append(ActionRepeat(cfg.action_repeat, pool={"tactile_depth": "max"}))
     # TorchRL's GymEnv reads a Dict observation's "state" entry as "observation".
     in_keys = ["observation"]
     if features:

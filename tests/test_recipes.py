@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from tensordict.nn import TensorDictModule
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -238,3 +239,30 @@ def test_moved_transitions_make_up_the_configured_fraction_of_the_minibatches():
     assert moved_sample_weights(cfg, data, scale) is None
     cfg.world_model.oversample_moved.fraction = 0.0
     assert moved_sample_weights(cfg, data, scale) is None
+
+
+def test_pooled_touch_sees_a_push_that_the_decision_instants_miss():
+    # env.tactile_pool=max: the same episode (state) with the deepest indentation of each
+    # decision's four steps instead of the last step's.
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from common import make_env
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml").env
+    push = torch.tensor([1.0, 0.0, 0.0])  # full forward: the pad runs into the ball
+    forward = TensorDictModule(lambda obs: push, ["observation"], ["action"])
+    sigma, states = {}, {}
+    for pool in ["last", "max"]:
+        cfg.tactile_pool = pool
+        env = make_env(cfg, seed=5001, obs_loc=torch.zeros(15), obs_scale=torch.ones(15))
+        try:
+            obs = env.rollout(20, forward)["next", "observation"]
+        finally:
+            env.close()
+        states[pool], sigma[pool] = obs[:, :10], obs[:, 12]
+    torch.testing.assert_close(states["max"], states["last"])
+    assert (sigma["max"] >= sigma["last"]).all()
+    assert (sigma["max"] > 0).sum() > (sigma["last"] > 0).sum() > 0
+    cfg.tactile_pool = "min"
+    with pytest.raises(ValueError, match="tactile_pool"):
+        make_env(cfg, seed=0)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import torch
@@ -20,7 +20,95 @@ from torchrl_airl.tactile import (
     depth_moments,
 )
 
-__all__ = ["TactileFeatures"]
+__all__ = ["ActionRepeat", "TactileFeatures"]
+
+POOL_REDUCTIONS = ("max", "mean")
+
+
+class ActionRepeat(Transform):
+    """Repeats each action ``repeat`` times, summing the reward, and pools entries over the steps.
+
+    A decision every ``repeat`` steps sees, without pooling, only its last step's touch: a ball
+    that the pad strikes rolls off it within a step or two, so the contact of a push is mostly
+    missed at the decision instants. ``pool={"tactile_depth": "max"}`` reports the deepest
+    indentation of each pixel over the repeated steps instead (Atari's frame max-pooling, for the
+    gel). Unlike TorchRL's ``FrameSkipTransform``, it stops repeating once the episode is done.
+
+    Put it first in the env's transforms, on an env that does not repeat actions itself (a
+    ``GymEnv`` with ``frame_skip=1``), so that every later transform sees the pooled entries.
+    Only unbatched parents: a batch would have to keep stepping its elements that are not done.
+
+    Args:
+        repeat: steps per action, >= 1.
+        pool: entry of the parent's ``"next"`` output -> reduction over the repeated steps
+            (``"max"`` or ``"mean"``); other entries are those of the last step.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> import numpy as np
+        >>> from torchrl.envs import GymWrapper, TransformedEnv
+        >>> class Taps(gym.Env):  # contact at the first of every two steps only
+        ...     observation_space = gym.spaces.Dict(
+        ...         {"tactile_depth": gym.spaces.Box(0.0, 5.0, (2, 2), np.float32)}
+        ...     )
+        ...     action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        ...     def reset(self, *, seed=None, options=None):
+        ...         self.t = 0
+        ...         return {"tactile_depth": np.zeros((2, 2), np.float32)}, {}
+        ...     def step(self, action):
+        ...         self.t += 1
+        ...         depth = np.full((2, 2), float(self.t % 2), np.float32)
+        ...         return {"tactile_depth": depth}, 1.0, False, False, {}
+        >>> env = TransformedEnv(GymWrapper(Taps()), ActionRepeat(2, pool={"tactile_depth": "max"}))
+        >>> out = env.rollout(1)["next"]
+        >>> out["reward"].item(), out["tactile_depth"].max().item()
+        (2.0, 1.0)
+    """
+
+    def __init__(self, repeat: int, pool: Mapping[NestedKey, str] | None = None):
+        if int(repeat) != repeat or repeat < 1:
+            raise ValueError(f"repeat must be an integer >= 1, got {repeat}")
+        pool = dict(pool or {})
+        for key, reduction in pool.items():
+            if reduction not in POOL_REDUCTIONS:
+                raise ValueError(
+                    f"pool[{key!r}] must be one of {POOL_REDUCTIONS}, got {reduction!r}"
+                )
+        super().__init__()
+        self.repeat = int(repeat)
+        self.pool = pool
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        parent = self.parent
+        if parent is None:
+            raise RuntimeError("ActionRepeat works inside a TransformedEnv (it steps its parent)")
+        if parent.batch_size.numel() != 1:
+            raise ValueError(
+                f"ActionRepeat needs an unbatched env, got batch size {tuple(parent.batch_size)}"
+            )
+        reward_key = parent.reward_key
+        reward = next_tensordict.get(reward_key)
+        pooled = {key: next_tensordict.get(key) for key in self.pool}
+        steps = 1
+        while steps < self.repeat and not _is_done(parent, next_tensordict):
+            next_tensordict = parent._step(tensordict)
+            reward = reward + next_tensordict.get(reward_key)
+            for key, reduction in self.pool.items():
+                value = next_tensordict.get(key)
+                pooled[key] = (
+                    torch.maximum(pooled[key], value) if reduction == "max" else pooled[key] + value
+                )
+            steps += 1
+        for key, reduction in self.pool.items():
+            next_tensordict.set(key, pooled[key] / steps if reduction == "mean" else pooled[key])
+        return next_tensordict.set(reward_key, reward)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        raise RuntimeError("ActionRepeat steps an env: append it to a TransformedEnv")
+
+
+def _is_done(env, next_tensordict: TensorDictBase) -> bool:
+    return any(bool(next_tensordict.get(key).any()) for key in env.done_keys)
 
 
 class TactileFeatures(Transform):

@@ -15,6 +15,9 @@ env:
   # decisions then sees 40 of the 80 steps (docs/tuning.md).
   action_repeat: 4
   tactile_features: [mu_x, mu_y, sigma]   # the paper's simulated tasks use mu and Sigma
+  # Touch at the decision instant (last) or the deepest indentation over the repeated steps
+  # (max): a struck ball leaves the pad within a step or two, so "last" misses most contact.
+  tactile_pool: last
   # Appended to the observation: object minus tool, plane x and y (state indices of the push
   # tasks). Contact, and so the object's motion, depends on them.
   relative_position: [[6, 0], [7, 1]]

@@ -10,6 +10,9 @@ env:
     reward_type: dense
   action_repeat: 2            # as the AIRL recipe (authors' TactilePushBall setting)
   tactile_features: [mu_x, mu_y, sigma]
+  # Touch at the decision instant (last) or the deepest indentation over the repeated steps
+  # (max): a struck ball leaves the pad within a step or two, so "last" misses most contact.
+  tactile_pool: last
   relative_position: [[6, 0], [7, 1]]   # as the AIRL recipe: the same observation for both
 
 collector:
