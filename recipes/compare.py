@@ -57,6 +57,8 @@ METHODS = {
         ["planner.noise_beta=0", "world_model.rollout_steps=1", "world_model.max_steps=300"],
         "-s5",
     ),
+    # The touch pooled over the repeated steps (the deepest indentation of each decision's steps).
+    "airl-pool": ("airl", ["env.tactile_pool=max"], "-pool"),
     # The terminal value V(o_H) in the planner's extrinsic term (torchrl_airl.value).
     "airl-value": ("airl", ["value.enabled=true"], "-value"),
     "sac": ("sac", [], ""),
