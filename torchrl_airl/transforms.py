@@ -41,7 +41,8 @@ class ActionRepeat(Transform):
     Args:
         repeat: steps per action, >= 1.
         pool: entry of the parent's ``"next"`` output -> reduction over the repeated steps
-            (``"max"`` or ``"mean"``); other entries are those of the last step.
+            (``"max"``, or ``"mean"`` for floating-point entries); other entries are those of
+            the last step.
 
     Example:
         >>> import gymnasium as gym
