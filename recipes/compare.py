@@ -59,6 +59,14 @@ METHODS = {
     ),
     # The touch pooled over the repeated steps (the deepest indentation of each decision's steps).
     "airl-pool": ("airl", ["env.tactile_pool=max"], "-pool"),
+    # Pooled touch, with the information gain over the object and the object-minus-tool features
+    # only (not the touch, indices 10-12): pooled touch varies more and drew the sparse planner
+    # to touching for its own sake (results_discussion.md, session 7).
+    "airl-pool-objig": (
+        "airl",
+        ["env.tactile_pool=max", "planner.info_gain_dims=[6,7,8,9,13,14]"],
+        "-pool-objig",
+    ),
     # The terminal value V(o_H) in the planner's extrinsic term (torchrl_airl.value).
     "airl-value": ("airl", ["value.enabled=true"], "-value"),
     "sac": ("sac", [], ""),
