@@ -130,6 +130,27 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     assert scored[0]["open_loop_m"] >= 0 and scored[0]["forward_push_x"] > 0
     assert summary["windows"][0]["episodes"] == [2, 2]
 
+    # Success by start position: the starts read back in metres, where tool and object share
+    # one lateral y0 ~ U(-0.4, 0.4) (state indices 1 and 7).
+    sys.path.insert(0, str(ROOT / "recipes" / "airl"))
+    from starts import start_positions
+
+    first, success = start_positions(run_dir)
+    assert first.shape == (3, 15) and success.tolist() == [int(r["success"]) for r in rows]
+    torch.testing.assert_close(first[:, 1], first[:, 7], atol=1e-4, rtol=0)
+    assert first[:, 7].abs().max() <= 0.4 and first[:, 7].std() > 0.01
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "airl" / "starts.py"), str(run_dir)]
+        + ["--after", "0", "--edges", "0", "0.2", "0.41"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    ).stdout
+    report = json.loads([line for line in out.splitlines() if line.startswith('{"after"')][0])
+    assert [b["abs_y0"] for b in report["pooled"]] == [[0, 0.2], [0.2, 0.41]]
+    assert sum(b["episodes"] for b in report["pooled"]) == 3
+
 
 @pytest.mark.parametrize("fit_while_acting", [False, True])
 def test_a_run_killed_mid_episode_resumes_without_losing_stored_transitions(

@@ -1,0 +1,87 @@
+"""Which starts does a run fail? Success by the start's lateral position, from run folders.
+
+    python recipes/airl/starts.py runs/airl/PushBall-dense/seed0 runs/airl/PushBall-dense/seed1
+    python recipes/airl/starts.py RUN ... --after 40 --edges 0 0.13 0.27 0.4
+
+The push tasks start the tool and the object at one lateral position y0 ~ U(-0.4, 0.4) m, and
+the goal region spans |y| <= 0.1 (envs/push.py): a start far to the side needs a diagonal push.
+Each episode's y0 is read back from the run's replay buffer (the object's y in its first
+observation, un-normalised with the run's own ``obs_loc`` and ``obs_scale``) and its success
+from ``episodes.csv``. Episodes from ``--after`` on (the skill, not the exploration) are binned
+by |y0| at ``--edges`` (metres; the default splits U(-0.4, 0.4) into thirds).
+
+Prints one JSON object: per run and pooled over the runs, the episodes and the success rate in
+each bin.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from diagnose import OBJECT_X  # noqa: E402
+from utils import load_run  # noqa: E402
+
+OBJECT_Y = OBJECT_X + 1  # state index of the object's plane y in the push tasks
+
+
+def start_positions(run_dir: Path) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every episode's first observation in env units ``[episodes, obs_dim]``, and its success.
+
+    Fails with a message when the buffer does not hold one start per logged episode (a buffer
+    that wrapped around, or a run resumed from a checkpoint taken mid-episode).
+    """
+    _, state, buffer = load_run(run_dir)
+    data = buffer[:]
+    starts = data["observation"][data["step_count"].squeeze(-1) == 0]
+    starts = starts * state["obs_scale"] + state["obs_loc"]
+    with (run_dir / "episodes.csv").open() as f:
+        success = torch.tensor([int(row["success"]) for row in csv.DictReader(f)])
+    if len(starts) != len(success):
+        raise ValueError(
+            f"{run_dir}: the replay buffer holds {len(starts)} episode starts but episodes.csv "
+            f"logs {len(success)} episodes; this script needs one start per logged episode"
+        )
+    return starts, success
+
+
+def success_by_bin(y0: torch.Tensor, success: torch.Tensor, edges: list[float]) -> list[dict]:
+    rows = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        inside = (y0.abs() >= lo) & (y0.abs() < hi)
+        n = int(inside.sum())
+        rate = round(success[inside].float().mean().item(), 3) if n else None
+        rows.append({"abs_y0": [lo, hi], "episodes": n, "success": rate})
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dirs", type=Path, nargs="+")
+    parser.add_argument("--after", type=int, default=40, help="first episode counted")
+    parser.add_argument("--edges", type=float, nargs="+", default=[0.0, 0.4 / 3, 0.8 / 3, 0.41])
+    args = parser.parse_args()
+    if len(args.edges) < 2 or sorted(args.edges) != args.edges:
+        parser.error(f"--edges must be at least two increasing values, got {args.edges}")
+
+    report = {"after": args.after, "runs": {}}
+    pooled_y0, pooled_success = [], []
+    for run_dir in args.run_dirs:
+        starts, success = start_positions(run_dir)
+        y0, success = starts[args.after :, OBJECT_Y], success[args.after :]
+        report["runs"][str(run_dir)] = success_by_bin(y0, success, args.edges)
+        pooled_y0.append(y0)
+        pooled_success.append(success)
+    report["pooled"] = success_by_bin(torch.cat(pooled_y0), torch.cat(pooled_success), args.edges)
+    print(json.dumps(report))
+
+
+if __name__ == "__main__":
+    main()
