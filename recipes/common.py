@@ -218,9 +218,18 @@ def observation_stats(env: TransformedEnv, cfg: DictConfig, seed: int, episodes:
     return loc, scale
 
 
-def episode_success(rollout) -> bool:
-    """An episode succeeds when the object is in the goal region at its end."""
-    return bool(rollout["next", "is_success"][..., -1, :].all())
+def episode_outcome(batch) -> tuple[float, bool]:
+    """Return and success of the episode a batch starts with (success: the object in the goal
+    region at the episode's end).
+
+    A collector batch holds one episode's worth of steps. When the episode ends early (the
+    object fell off the slope's low edge) the collector resets and the batch runs on into a
+    new episode: those steps are stored as transitions, but they are not this episode's.
+    """
+    batch = batch.reshape(-1)
+    done = batch["next", "done"].reshape(len(batch), -1).any(-1).nonzero()
+    episode = batch[: int(done[0]) + 1] if len(done) else batch
+    return episode["next", "reward"].sum().item(), bool(episode["next", "is_success"][-1].all())
 
 
 def set_seed(seed: int) -> None:
@@ -430,8 +439,9 @@ def evaluate(env, policy, episodes: int, max_steps: int, video: Path | None, bef
             if before_episode is not None:
                 before_episode()
             rollout = env.rollout(max_steps, policy)
-            returns.append(rollout["next", "reward"].sum().item())
-            successes.append(episode_success(rollout))
+            ep_return, success = episode_outcome(rollout)
+            returns.append(ep_return)
+            successes.append(success)
             if video is not None and k == 0:
                 video.parent.mkdir(exist_ok=True)
                 save_video(rollout["pixels"].numpy(), video)

@@ -287,3 +287,25 @@ def test_pooled_touch_sees_a_push_that_the_decision_instants_miss():
     cfg.tactile_pool = "min"
     with pytest.raises(ValueError, match="tactile_pool"):
         make_env(cfg, seed=0)
+
+
+def test_an_episode_that_ends_early_is_scored_without_the_next_episodes_steps():
+    # A collector batch of one episode's length runs on past a termination (the ball fell off
+    # the slope) into a reset: those steps are stored, but they are not the episode's.
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from common import episode_outcome
+    from tensordict import TensorDict
+
+    def batch(done_at):
+        done = torch.zeros(5, 1, dtype=torch.bool)
+        if done_at is not None:
+            done[done_at] = True
+        success = torch.tensor([[False], [False], [True], [False], [True]])
+        reward = torch.tensor([[1.0], [1.0], [1.0], [5.0], [5.0]])
+        nxt = {"done": done, "reward": reward, "is_success": success}
+        return TensorDict({"next": nxt}, [5])
+
+    assert episode_outcome(batch(done_at=2)) == (3.0, True)
+    assert episode_outcome(batch(done_at=1)) == (2.0, False)
+    assert episode_outcome(batch(done_at=None)) == (13.0, True)
+    assert episode_outcome(batch(done_at=2).unsqueeze(0)) == (3.0, True)  # a batched env's [1, T]

@@ -35,13 +35,17 @@ OBJECT_Y = OBJECT_X + 1  # state index of the object's plane y in the push tasks
 def start_positions(run_dir: Path) -> tuple[torch.Tensor, torch.Tensor]:
     """Every episode's first observation in env units ``[episodes, obs_dim]``, and its success.
 
-    Fails with a message when the buffer does not hold one start per logged episode (a buffer
-    that wrapped around, or a run resumed from a checkpoint taken mid-episode).
+    Episodes cut short by a killed run (stored, then collected again from a reset on resume)
+    are skipped: only an episode whose last transition is done was logged. Fails with a
+    message when the buffer still does not hold one start per logged episode (a buffer that
+    wrapped around).
     """
     _, state, buffer = load_run(run_dir)
     data = buffer[:]
-    starts = data["observation"][data["step_count"].squeeze(-1) == 0]
-    starts = starts * state["obs_scale"] + state["obs_loc"]
+    first = torch.nonzero(data["step_count"].squeeze(-1) == 0).squeeze(-1)
+    last = torch.cat([first[1:], torch.tensor([len(data)])]) - 1
+    finished = data["next", "done"].squeeze(-1)[last]
+    starts = data["observation"][first[finished]] * state["obs_scale"] + state["obs_loc"]
     with (run_dir / "episodes.csv").open() as f:
         success = torch.tensor([int(row["success"]) for row in csv.DictReader(f)])
     if len(starts) != len(success):

@@ -28,7 +28,7 @@ from common import (  # noqa: E402
     EpisodeLog,
     Timer,
     episode_frames,
-    episode_success,
+    episode_outcome,
     evaluate,
     finish_run,
     load_checkpoint,
@@ -182,8 +182,7 @@ def main(cfg: DictConfig) -> dict:
                     row["charts/value"] = round(info["value"]["value_mean"], 4)
         buffer.extend(data.reshape(-1))
         frames += data.numel()
-        ep_return = data["next", "reward"].sum().item()
-        success = episode_success(data)
+        ep_return, success = episode_outcome(data)
         row.update(frames=frames, wall_s=round(timer(), 2))
         row.update({"return": round(ep_return, 4), "success": int(success)})
 

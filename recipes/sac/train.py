@@ -26,7 +26,7 @@ from common import (  # noqa: E402
     EpisodeLog,
     Timer,
     episode_frames,
-    episode_success,
+    episode_outcome,
     evaluate,
     finish_run,
     load_checkpoint,
@@ -121,8 +121,7 @@ def main(cfg: DictConfig) -> dict:
                 "charts/alpha": loss_td["alpha"].item(),
             }
 
-        ep_return = data["next", "reward"].sum().item()
-        success = episode_success(data)
+        ep_return, success = episode_outcome(data)
         row = {
             "episode": episode,
             "frames": frames,
