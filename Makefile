@@ -14,8 +14,11 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# One thread per process, as the recipes' subprocess tests already run: on idle cores the suite
+# took 189 s against 199 s with torch's default of two (session 8, one run each), and it leaves
+# the other core to whatever else the machine runs.
 test: $(STAMP)
-	$(PY) -m pytest
+	OMP_NUM_THREADS=1 $(PY) -m pytest
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

@@ -141,7 +141,7 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     assert first[:, 7].abs().max() <= 0.4 and first[:, 7].std() > 0.01
     out = subprocess.run(
         [sys.executable, str(ROOT / "recipes" / "airl" / "starts.py"), str(run_dir)]
-        + ["--after", "0", "--edges", "0", "0.2", "0.41"],
+        + ["--after", "0", "--edges", "0", "0.2", "0.41", "--plot", str(tmp_path / "starts.png")],
         capture_output=True,
         text=True,
         timeout=120,
@@ -150,6 +150,7 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     report = json.loads([line for line in out.splitlines() if line.startswith('{"after"')][0])
     assert [b["abs_y0"] for b in report["pooled"]] == [[0, 0.2], [0.2, 0.41]]
     assert sum(b["episodes"] for b in report["pooled"]) == 3
+    assert (tmp_path / "starts.png").stat().st_size > 1000
 
 
 @pytest.mark.parametrize("fit_while_acting", [False, True])

@@ -11,7 +11,7 @@ from ``episodes.csv``. Episodes from ``--after`` on (the skill, not the explorat
 by |y0| at ``--edges`` (metres; the default splits U(-0.4, 0.4) into thirds).
 
 Prints one JSON object: per run and pooled over the runs, the episodes and the success rate in
-each bin.
+each bin; ``--plot PATH`` also draws them (bars: pooled, dots: each run).
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def success_by_bin(y0: torch.Tensor, success: torch.Tensor, edges: list[float]) 
         inside = (y0.abs() >= lo) & (y0.abs() < hi)
         n = int(inside.sum())
         rate = round(success[inside].float().mean().item(), 3) if n else None
-        rows.append({"abs_y0": [lo, hi], "episodes": n, "success": rate})
+        rows.append({"abs_y0": [round(lo, 3), round(hi, 3)], "episodes": n, "success": rate})
     return rows
 
 
@@ -70,7 +70,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dirs", type=Path, nargs="+")
     parser.add_argument("--after", type=int, default=40, help="first episode counted")
-    parser.add_argument("--edges", type=float, nargs="+", default=[0.0, 0.4 / 3, 0.8 / 3, 0.41])
+    thirds = [0.0, 0.4 / 3, 0.8 / 3, 0.4 + 1e-6]  # of U(-0.4, 0.4)'s |y0|, the last one inclusive
+    parser.add_argument("--edges", type=float, nargs="+", default=thirds)
+    parser.add_argument("--plot", type=Path, default=None, help="PNG of the success rates")
+    parser.add_argument("--title", default=None)
     args = parser.parse_args()
     if len(args.edges) < 2 or sorted(args.edges) != args.edges:
         parser.error(f"--edges must be at least two increasing values, got {args.edges}")
@@ -85,6 +88,34 @@ def main() -> None:
         pooled_success.append(success)
     report["pooled"] = success_by_bin(torch.cat(pooled_y0), torch.cat(pooled_success), args.edges)
     print(json.dumps(report))
+    if args.plot is not None:
+        plot(report, args.plot, args.title)
+
+
+def plot(report: dict, path: Path, title: str | None) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    bins = report["pooled"]
+    labels = [f"{lo:.2f}-{hi:.2f} m" for lo, hi in (b["abs_y0"] for b in bins)]
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    ax.bar(labels, [b["success"] or 0.0 for b in bins], color="tab:blue", alpha=0.6, label="pooled")
+    for k, rows in enumerate(report["runs"].values()):
+        rates = [float("nan") if r["success"] is None else r["success"] for r in rows]
+        ax.plot(labels, rates, "o", color="k", ms=4, label="each run" if k == 0 else None)
+    for i, b in enumerate(bins):
+        ax.annotate(f"n={b['episodes']}", (i, 0.02), ha="center", fontsize=8)
+    ax.set_ylim(0, 1.05)
+    ax.set_xlabel("|y0|: the start's lateral distance from the centre line")
+    ax.set_ylabel(f"success rate, episodes {report['after']}+")
+    ax.set_title(title or "success by start position")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
