@@ -35,10 +35,10 @@ OBJECT_Y = OBJECT_X + 1  # state index of the object's plane y in the push tasks
 def start_positions(run_dir: Path) -> tuple[torch.Tensor, torch.Tensor]:
     """Every episode's first observation in env units ``[episodes, obs_dim]``, and its success.
 
-    Episodes cut short by a killed run (stored, then collected again from a reset on resume)
-    are skipped: only an episode whose last transition is done was logged. Fails with a
-    message when the buffer still does not hold one start per logged episode (a buffer that
-    wrapped around).
+    A start whose steps do not end done is skipped: when an episode ends early (the object
+    fell off the slope) its collector batch runs on into a reset that is stored but never
+    logged as an episode (``common.episode_outcome``). Fails with a message when the buffer
+    still does not hold one start per logged episode (a buffer that wrapped around).
     """
     _, state, buffer = load_run(run_dir)
     data = buffer[:]
