@@ -67,6 +67,14 @@ METHODS = {
         ["env.tactile_pool=max", "planner.info_gain_dims=[6,7,8,9,13,14]"],
         "-pool-objig",
     ),
+    # Members that do not read absolute positions (pad and object plane x, y; indices 0, 1, 6,
+    # 7): a push learnt near the centre then holds at the sides (session 2's try predates the
+    # fixes of sessions 5 and 6).
+    "airl-transinv": (
+        "airl",
+        ["world_model.input_dims=[2,3,4,5,8,9,10,11,12,13,14]"],
+        "-transinv",
+    ),
     # The terminal value V(o_H) in the planner's extrinsic term (torchrl_airl.value).
     "airl-value": ("airl", ["value.enabled=true"], "-value"),
     "sac": ("sac", [], ""),
