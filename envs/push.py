@@ -277,7 +277,15 @@ class _PushEnv(gym.Env):
         # ~1e-8 after a previous episode. Rebuilding costs ~15 ms, once per 80 steps.
         p.resetSimulation(physicsClientId=c)
         self._populate_world()
+        # Drawn even when options fix it, so that a seed's later draws do not depend on options.
         y0 = float(self.np_random.uniform(-START_Y_HALF_RANGE, START_Y_HALF_RANGE))
+        if options and options.get("start_y") is not None:
+            y0 = float(options["start_y"])
+            if not abs(y0) <= START_Y_HALF_RANGE:
+                raise ValueError(
+                    f"options['start_y'] must lie in [-{START_Y_HALF_RANGE}, "
+                    f"{START_Y_HALF_RANGE}] m, got {options['start_y']!r}"
+                )
         obj_h = BALL_RADIUS if self.object_kind == "ball" else BOX_SIDE / 2
         p.resetBasePositionAndOrientation(
             self.object,
@@ -466,8 +474,8 @@ class PushBallEnv(_PushEnv):
 
     ## Starting State
     One lateral ``y0 ~ U(-0.4, 0.4)`` for both: the pad at (0.25, y0, yaw 0), the ball at
-    (0.32, y0) at rest on the slope. The physics world is rebuilt at every reset,
-    so the same seed and actions give the same episode.
+    (0.32, y0) at rest on the slope; ``reset(options={"start_y": y})`` sets y0. The physics
+    world is rebuilt at every reset, so the same seed and actions give the same episode.
 
     ## Episode End
     - Termination: the ball falls off the low edge of the slope (x < 0.08).
@@ -563,8 +571,8 @@ class PushBoxEnv(_PushEnv):
 
     ## Starting State
     One lateral ``y0 ~ U(-0.4, 0.4)`` for both: the pad at (0.25, y0, yaw 0), the box at
-    (0.32, y0) at rest on the slope. The physics world is rebuilt at every reset,
-    so the same seed and actions give the same episode.
+    (0.32, y0) at rest on the slope; ``reset(options={"start_y": y})`` sets y0. The physics
+    world is rebuilt at every reset, so the same seed and actions give the same episode.
 
     ## Episode End
     - Termination: the box falls off the low edge of the slope (x < 0.08).

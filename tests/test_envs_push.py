@@ -242,3 +242,60 @@ def test_tacto_backend_missing_says_how_to_install():
     with pytest.raises(ImportError, match="libosmesa6"):
         gym.make("TactileAIRL/PushBall-v0", tactile_backend="tacto")
     assert "float" not in np.__dict__  # no numpy shim when TACTO is not used
+
+
+# Reflection about the slope's centre line y = 0: pad y, yaw, their rates, object y, its velocity.
+MIRRORED_STATE = [1, 2, 4, 5, 7, 9]
+
+
+def _column_centroid(depth: np.ndarray) -> float:
+    """mu_x of torchrl_airl.tactile: the depth-weighted column, a fraction of the width."""
+    columns = (np.arange(depth.shape[1]) + 0.5) / depth.shape[1]
+    return float((depth.sum(0) * columns).sum() / depth.sum())
+
+
+@pytest.mark.parametrize("env_id", PUSH_IDS)
+def test_a_mirrored_start_and_mirrored_actions_give_the_mirrored_episode(env_id):
+    # What torchrl_airl.symmetry.Reflection assumes of the push tasks (the recipe's
+    # world_model.reflect). The UR5 is not mirror symmetric, so the object's path differs by
+    # about a centimetre once pushed: as much as moving the start 15 cm along the same side.
+    push = [np.array([1.0, 0.0, 0.0], np.float32)] * 8
+    rand = list(np.random.default_rng(0).uniform(-1, 1, (12, 3)).astype(np.float32))
+    flip = np.array([1.0, -1.0, -1.0], np.float32)
+    env = gym.make(env_id)
+    runs = []
+    for y0, sign in ((0.25, 1.0), (-0.25, -1.0)):
+        obs, _ = env.reset(seed=3, options={"start_y": y0})
+        states, depths = [obs["state"]], [obs["tactile_depth"]]
+        for a in push + rand:
+            obs, *_ = env.step(a if sign > 0 else a * flip)
+            states.append(obs["state"])
+            depths.append(obs["tactile_depth"])
+        runs.append((np.array(states), np.array(depths)))
+    env.close()
+    (right, right_depth), (left, left_depth) = runs
+    mirrored = left.copy()
+    mirrored[:, MIRRORED_STATE] *= -1
+    np.testing.assert_allclose(mirrored[:, :6], right[:, :6], atol=1e-3)  # the pad, exactly
+    np.testing.assert_allclose(mirrored[:4, 6:8], right[:4, 6:8], atol=1e-4)  # before contact
+    assert np.abs(mirrored[:, 6:8] - right[:, 6:8]).max() < 0.02
+    # The first touch comes within a step on both sides, at mirrored columns of the gel (its
+    # columns run along the pad's lateral axis).
+    touched = [
+        [t for t, d in enumerate(depth) if d.max() > 0] for depth in (right_depth, left_depth)
+    ]
+    assert touched[0] and touched[1] and abs(touched[0][0] - touched[1][0]) <= 1
+    assert _column_centroid(right_depth[touched[0][0]]) == pytest.approx(
+        1 - _column_centroid(left_depth[touched[1][0]]), abs=0.05
+    )
+
+
+def test_start_y_option_sets_the_start_and_is_checked():
+    env = gym.make("TactileAIRL/PushBall-v0")
+    obs, _ = env.reset(seed=0, options={"start_y": -0.3})
+    assert obs["state"][1] == pytest.approx(-0.3, abs=2e-3)
+    assert obs["state"][7] == pytest.approx(-0.3, abs=1e-3)
+    for bad in (0.41, float("nan")):
+        with pytest.raises(ValueError, match="start_y"):
+            env.reset(seed=0, options={"start_y": bad})
+    env.close()

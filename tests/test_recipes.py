@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
@@ -118,7 +119,8 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     # Replayed in order: the model fitted on episodes 0-1 is scored on episode 2, unseen.
     out = subprocess.run(
         [sys.executable, str(ROOT / "recipes" / "airl" / "prequential.py"), str(run_dir)]
-        + ["--set", "world_model.refit_every=1", "world_model.refit_steps=5"],
+        + ["--set", "world_model.refit_every=1", "world_model.refit_steps=5"]
+        + ["world_model.reflect.probability=0.5"],
         capture_output=True,
         text=True,
         timeout=120,
@@ -129,6 +131,8 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     assert [r["episode"] for r in scored] == [2]
     assert scored[0]["open_loop_m"] >= 0 and scored[0]["forward_push_x"] > 0
     assert summary["windows"][0]["episodes"] == [2, 2]
+    assert abs(scored[0]["start_y"]) <= 0.4
+    assert sum(b["episodes"] for b in summary["open_loop_m_by_start"]) == 1
 
     # Success by start position: the starts read back in metres, where tool and object share
     # one lateral y0 ~ U(-0.4, 0.4) (state indices 1 and 7).
@@ -310,3 +314,53 @@ def test_an_episode_that_ends_early_is_scored_without_the_next_episodes_steps():
     assert episode_outcome(batch(done_at=1)) == (2.0, False)
     assert episode_outcome(batch(done_at=None)) == (13.0, True)
     assert episode_outcome(batch(done_at=2).unsqueeze(0)) == (3.0, True)  # a batched env's [1, T]
+
+
+@pytest.mark.parametrize("env_name", ["PushBall", "PushBox"])
+def test_the_configured_reflection_maps_an_episode_start_to_its_mirror_image(env_name):
+    # world_model.reflect must name every lateral feature of the recipe's observation: state,
+    # touch (mu_x) and object minus pad. Three random steps from mirrored starts, before the pad
+    # reaches the object, are each other's mirror images in all of them.
+    import gymnasium as gym
+    import numpy as np
+    from omegaconf import OmegaConf
+
+    import tactile_airl_envs  # noqa: F401
+    from torchrl_airl.symmetry import Reflection
+    from torchrl_airl.tactile import depth_moments
+
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from compare import TASK_OVERRIDES
+
+    cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml")
+    overrides = TASK_OVERRIDES.get(env_name, {}).get("airl-mirror", [])
+    cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(overrides))
+    r = cfg.world_model.reflect
+    reflection = Reflection(r.obs_dims, r.obs_centres, r.action_dims)
+    state_dim = 10 if env_name == "PushBall" else 11
+    pairs = [(state_dim + 3 + k, a, b) for k, (a, b) in enumerate(cfg.env.relative_position)]
+
+    env = gym.make(f"TactileAIRL/{env_name}-v0")
+    actions = np.random.default_rng(1).uniform(-1, 1, (3, 3)).astype(np.float32)
+    observations = []
+    for y0, sign in ((0.2, 1.0), (-0.2, -1.0)):
+        obs, _ = env.reset(seed=0, options={"start_y": y0})
+        for a in actions:
+            obs, *_ = env.step(a * np.array([1.0, sign, sign], np.float32))
+        state = torch.as_tensor(obs["state"])
+        touch = depth_moments(torch.as_tensor(obs["tactile_depth"]))
+        relative = torch.stack([state[a] - state[b] for _, a, b in pairs])
+        observations.append(torch.cat([state, touch, relative]).float())
+    env.close()
+    right, left = observations
+    assert right.shape[0] == state_dim + 3 + len(pairs)
+    assert (right[[1, 7, -1]].abs() > 1e-3).all()  # lateral features that are not yet zero
+    td = TensorDict(
+        {
+            "observation": right[None],
+            "action": torch.zeros(1, 3),
+            "next": {"observation": right[None]},
+        },
+        [1],
+    )
+    torch.testing.assert_close(reflection.reflect(td)["observation"][0], left, atol=2e-3, rtol=0)

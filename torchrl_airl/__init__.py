@@ -7,6 +7,8 @@ Modules, one concept each:
 - :mod:`torchrl_airl.wrappers`: the same features as a Gymnasium observation wrapper.
 - :mod:`torchrl_airl.world_model`: the probabilistic ensemble and its model-based env.
 - :mod:`torchrl_airl.value`: :class:`TerminalValue`, the extrinsic value beyond the horizon.
+- :mod:`torchrl_airl.symmetry`: :class:`Reflection`, a task's mirror symmetry as data
+  augmentation for the world model.
 - :mod:`torchrl_airl.objectives`: :class:`WorldModelLoss` and :class:`TerminalValueLoss`,
   TorchRL ``LossModule`` s.
 - :mod:`torchrl_airl.feef`: information gain, extrinsic value and the FEEF.

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -388,6 +389,7 @@ def fit_world_model(
     restore_best: bool = True,
     update_normalizers: bool = True,
     sample_weights: Tensor | None = None,
+    augment: Callable[[TensorDictBase, torch.Generator | None], TensorDictBase] | None = None,
     generator: torch.Generator | None = None,
 ) -> dict:
     """Fit ensemble and reward model on all transitions, with a held-out split and early stopping.
@@ -415,6 +417,10 @@ def fit_world_model(
             weighted by their first transition). The held-out score stays unweighted. For rare
             transitions that the dynamics hinge on, such as contacts, that would otherwise be a
             few per minibatch.
+        augment: ``augment(minibatch, generator) -> minibatch``, applied to every training
+            minibatch (``[b]`` transitions, or ``[b, K]`` windows), for example a
+            :class:`~torchrl_airl.symmetry.Reflection` of the task. The normalisers are
+            computed on one augmented draw of the data; the held-out score sees it as it is.
         generator: random source for the split, the minibatches and the bootstrap.
 
     Returns:
@@ -460,15 +466,17 @@ def fit_world_model(
             optimizer.state.clear()
     keys = loss.tensor_keys
     if update_normalizers:
-        obs, action = data.get(keys.observation), data.get(keys.action)
-        next_obs = data.get(keys.next_observation)
+        # Normalised as training will see it: an augmentation can reach beyond the data.
+        seen = data if augment is None else augment(data, generator)
+        obs, action = seen.get(keys.observation), seen.get(keys.action)
+        next_obs = seen.get(keys.next_observation)
         ensemble.input_normalizer.reset()
         ensemble.target_normalizer.reset()
         ensemble.update_normalizers(obs, action, next_obs)
         if reward_model is not None:
             reward_model.input_normalizer.reset()
             reward_model.target_normalizer.reset()
-            reward_model.update_normalizers(obs, action, next_obs, data.get(keys.reward))
+            reward_model.update_normalizers(obs, action, next_obs, seen.get(keys.reward))
     if optimizer is None:
         optimizer = torch.optim.Adam(loss.parameters(), lr=lr)
 
@@ -533,7 +541,10 @@ def fit_world_model(
         for start in range(0, n_train, batch_size):
             if max_steps is not None and steps >= max_steps:
                 break
-            out = loss(minibatch(order[start : start + batch_size]))
+            batch = minibatch(order[start : start + batch_size])
+            if augment is not None:
+                batch = augment(batch, generator)
+            out = loss(batch)
             objective = sum(v for k, v in out.items() if k.startswith("loss_"))
             optimizer.zero_grad(set_to_none=True)
             objective.backward()

@@ -17,6 +17,8 @@ steered the run. Scores, in metres of the object's plane position (push tasks):
   transitions in which the object moved more than 2 cm.
 - ``forward_push_x``: the object's plane x after 10 imagined decisions of full forward action
   from the episode's first state (the real env: 0.73-0.74 from 0.32).
+- ``start_y``: the episode's lateral start y0; the summary gives ``open_loop_m`` by |y0| in
+  thirds of its range (a start far to the side needs a diagonal push).
 
 Prints one JSON object per scored episode and a summary over windows of episodes at the end.
 """
@@ -37,11 +39,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import episode_frames  # noqa: E402
 from diagnose import OBJECT_X, PUSHED_M  # noqa: E402
+from starts import THIRDS  # noqa: E402
 from utils import (  # noqa: E402
     episode_fit_settings,
     load_run,
     make_env,
     make_loss_module,
+    make_reflection,
     make_replay_buffer,
     make_world_model,
     moved_sample_weights,
@@ -84,6 +88,7 @@ def main() -> None:
     buffer = make_replay_buffer(cfg)
     buffer.extend(data[: cfg.collector.seed_episodes * steps])
     xy_scale = scale[OBJECT_XY]
+    reflection = make_reflection(cfg, loc, scale)
     rows = []
     for k in range(cfg.collector.seed_episodes, last):
         t0 = time.perf_counter()
@@ -93,11 +98,14 @@ def main() -> None:
             optimizer=optimizer,
             generator=generator,
             sample_weights=moved_sample_weights(cfg, buffer, scale),
+            augment=reflection,
             **episode_fit_settings(cfg, k - cfg.collector.seed_episodes),
         )
         fit_s = time.perf_counter() - t0
         episode = data[k * steps : (k + 1) * steps]
         row = {"episode": k, "fit_s": round(fit_s, 2), **score(ensemble, episode, xy_scale)}
+        y0 = episode["observation"][0, OBJECT_X + 1] * scale[OBJECT_X + 1] + loc[OBJECT_X + 1]
+        row["start_y"] = round(y0.item(), 4)
         row["forward_push_x"] = forward_push(ensemble, episode, scale, loc, act_dim)
         rows.append(row)
         print(json.dumps(rows[-1]), flush=True)
@@ -116,6 +124,13 @@ def main() -> None:
             }
         )
     summary["open_loop_m"] = round(sum(r["open_loop_m"] for r in rows) / len(rows), 4)
+    summary["open_loop_m_by_start"] = []  # the start's |y0| in thirds: side starts push diagonally
+    for lo, hi in zip(THIRDS[:-1], THIRDS[1:], strict=True):
+        errors = [r["open_loop_m"] for r in rows if lo <= abs(r["start_y"]) < hi]
+        mean = round(sum(errors) / len(errors), 4) if errors else None
+        summary["open_loop_m_by_start"].append(
+            {"abs_y0": [round(lo, 3), round(hi, 3)], "episodes": len(errors), "open_loop_m": mean}
+        )
     summary["fit_s"] = round(sum(r["fit_s"] for r in rows), 1)
     print(json.dumps(summary))
 

@@ -56,6 +56,10 @@ def start_positions(run_dir: Path) -> tuple[torch.Tensor, torch.Tensor]:
     return starts, success
 
 
+# |y0| of U(-0.4, 0.4) in thirds, the last one inclusive (metres).
+THIRDS = [0.0, 0.4 / 3, 0.8 / 3, 0.4 + 1e-6]
+
+
 def success_by_bin(y0: torch.Tensor, success: torch.Tensor, edges: list[float]) -> list[dict]:
     rows = []
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
@@ -70,8 +74,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dirs", type=Path, nargs="+")
     parser.add_argument("--after", type=int, default=40, help="first episode counted")
-    thirds = [0.0, 0.4 / 3, 0.8 / 3, 0.4 + 1e-6]  # of U(-0.4, 0.4)'s |y0|, the last one inclusive
-    parser.add_argument("--edges", type=float, nargs="+", default=thirds)
+    parser.add_argument("--edges", type=float, nargs="+", default=THIRDS)
     parser.add_argument("--plot", type=Path, default=None, help="PNG of the success rates")
     parser.add_argument("--title", default=None)
     args = parser.parse_args()

@@ -44,6 +44,7 @@ from utils import (  # noqa: E402
     make_env,
     make_loss_module,
     make_planner,
+    make_reflection,
     make_replay_buffer,
     make_value_loss,
     make_world_model,
@@ -97,6 +98,8 @@ def main(cfg: DictConfig) -> dict:
             value_optimizer.load_state_dict(state["value_optimizer"])
         start_episode, frames, wall = state["episode"], state["frames"], state["wall_s"]
 
+    reflection = make_reflection(cfg, obs_norm.loc, obs_norm.scale)
+
     def fit(data, episode: int) -> dict:
         """The world model, then the terminal value, on ``data``: the between-episode fit."""
         info = fit_world_model(
@@ -105,6 +108,7 @@ def main(cfg: DictConfig) -> dict:
             optimizer=optimizer,
             generator=fit_generator,
             sample_weights=moved_sample_weights(cfg, data, obs_norm.scale),
+            augment=reflection,
             **episode_fit_settings(cfg, episode - cfg.collector.seed_episodes),
         )
         if value_loss is not None:

@@ -15,6 +15,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl_airl.feef import FEEF
 from torchrl_airl.objectives import TerminalValueLoss, WorldModelLoss
 from torchrl_airl.planners import FEEFPlanner
+from torchrl_airl.symmetry import Reflection
 from torchrl_airl.value import TerminalValue
 from torchrl_airl.world_model import (
     REWARD_INPUTS,
@@ -127,6 +128,19 @@ def moved_sample_weights(cfg: DictConfig, data, obs_scale: torch.Tensor) -> torc
     if k == 0 or k >= o.fraction * n:
         return None
     return torch.where(moved, o.fraction / k, (1 - o.fraction) / (n - k))
+
+
+def make_reflection(cfg: DictConfig, obs_loc: torch.Tensor, obs_scale: torch.Tensor):
+    """``fit_world_model``'s ``augment``: the task's mirror symmetry, ``None`` when off.
+
+    ``world_model.reflect`` gives the raw observation's reflected features and centres; the
+    buffer holds observations normalised with the env's ``obs_loc``/``obs_scale``.
+    """
+    r = cfg.world_model.get("reflect")
+    if not r or not r.probability:  # runs older than the key: off
+        return None
+    raw = Reflection(r.obs_dims, r.get("obs_centres"), r.action_dims, probability=r.probability)
+    return raw.normalized(obs_loc, obs_scale)
 
 
 def make_value_loss(cfg: DictConfig, env) -> TerminalValueLoss | None:
