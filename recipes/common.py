@@ -394,6 +394,28 @@ def learning_curve_table(run_dir: Path, block: int = 10) -> str:
     return "\n".join(lines)
 
 
+COMMITS_FILE = "commits.txt"
+
+
+def record_commit(run_dir: Path, resume: bool) -> None:
+    """Note the code a run (or its resumed part) starts with: one line per start.
+
+    The summary's ``commit`` is read from here at the end, so that a run during which the
+    repository moved on still names the code it ran.
+    """
+    path = Path(run_dir) / COMMITS_FILE
+    with path.open("a" if resume else "w") as f:
+        f.write(git_commit() + "\n")
+
+
+def run_commits(run_dir: Path) -> str:
+    """The commits a run started from, in order, joined by ``+`` (today's when none noted)."""
+    path = Path(run_dir) / COMMITS_FILE
+    lines = path.read_text().split() if path.exists() else []
+    unique = list(dict.fromkeys(lines))
+    return "+".join(unique) if unique else git_commit()
+
+
 def sliding_mean(x: np.ndarray, window: int) -> np.ndarray:
     """Mean over the last ``window`` values (fewer at the start)."""
     c = np.cumsum(np.insert(np.asarray(x, dtype=float), 0, 0.0))
@@ -408,7 +430,7 @@ def finish_run(run_dir: Path, cfg, frames: int, wall_s: float, collectors, envs)
         "episodes": cfg.collector.episodes,
         "frames": frames,
         "wall_s": wall_s,
-        "commit": git_commit(),
+        "commit": run_commits(run_dir),
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     print(learning_curve_table(run_dir))

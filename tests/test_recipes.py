@@ -86,6 +86,10 @@ def test_a_resumed_sac_run_continues_as_an_uninterrupted_one(tmp_path):
     run("sac", tmp_path / "uninterrupted", "collector.episodes=3", *TINY_SAC)
     returns = [[r["return"] for r in episodes(tmp_path / d)] for d in ("resumed", "uninterrupted")]
     assert returns[0] == returns[1]
+    # The summary names the code each part started from (one start and one resume here).
+    starts = (tmp_path / "resumed" / "commits.txt").read_text().split()
+    summary = json.loads((tmp_path / "resumed" / "summary.json").read_text())
+    assert len(starts) == 2 and summary["commit"] == "+".join(dict.fromkeys(starts))
 
 
 def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):

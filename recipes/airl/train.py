@@ -32,6 +32,7 @@ from common import (  # noqa: E402
     evaluate,
     finish_run,
     load_checkpoint,
+    record_commit,
     rng_state,
     save_checkpoint,
     set_rng_state,
@@ -133,6 +134,7 @@ def main(cfg: DictConfig) -> dict:
     fields += ["losses/value", "charts/value", "time/fit_s", "time/act_s"]
     log = EpisodeLog(run_dir, cfg, fields, resume_episode=start_episode if resume else None)
     OmegaConf.save(cfg, run_dir / "config.yaml")
+    record_commit(run_dir, resume)
 
     random_collector = make_collector(env, RandomPolicy(env.action_spec), frames_per_episode)
     planner_collector = make_collector(env, planner, frames_per_episode)

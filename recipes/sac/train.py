@@ -30,6 +30,7 @@ from common import (  # noqa: E402
     evaluate,
     finish_run,
     load_checkpoint,
+    record_commit,
     rng_state,
     save_checkpoint,
     set_rng_state,
@@ -79,6 +80,7 @@ def main(cfg: DictConfig) -> dict:
     fields += ["losses/actor", "losses/qvalue", "losses/alpha", "charts/alpha"]
     log = EpisodeLog(run_dir, cfg, fields, resume_episode=start_episode if resume else None)
     OmegaConf.save(cfg, run_dir / "config.yaml")
+    record_commit(run_dir, resume)
 
     random_collector = make_collector(env, RandomPolicy(env.action_spec), frames_per_episode)
     policy_collector = make_collector(env, model[0], frames_per_episode)
