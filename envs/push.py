@@ -88,6 +88,8 @@ class _PushEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": SIM_HZ // SUBSTEPS}
     object_kind: str = ""
+    # What a mirror y -> -y changes (see the subclasses' "Symmetry"); None: no symmetry.
+    mirror_symmetry: dict | None = None
 
     def __init__(
         self,
@@ -481,6 +483,13 @@ class PushBallEnv(_PushEnv):
     - Termination: the ball falls off the low edge of the slope (x < 0.08).
     - Truncation: 80 steps (``max_episode_steps`` of the registered id).
 
+    ## Symmetry
+    Mirror symmetric about the slope's centre line y = 0 (slope, walls, goal and arm base), up to
+    the UR5's own asymmetry (a mirrored episode's pad matches to 0.2 mm, its ball drifts ~1 cm
+    over a push). ``mirror_symmetry`` names what changes sign: the state's lateral entries,
+    ``state`` (1, 2, 4, 5, 7, 9), the lateral and yaw actions ``action`` (1, 2), and the
+    tactile images' columns (``tactile_columns``: reversed).
+
     ## Arguments
     ``gymnasium.make("TactileAIRL/PushBall-v0", **kwargs)``:
 
@@ -500,6 +509,7 @@ class PushBallEnv(_PushEnv):
     """
 
     object_kind = "ball"
+    mirror_symmetry = {"state": (1, 2, 4, 5, 7, 9), "action": (1, 2), "tactile_columns": True}
 
 
 class PushBoxEnv(_PushEnv):
@@ -578,6 +588,13 @@ class PushBoxEnv(_PushEnv):
     - Termination: the box falls off the low edge of the slope (x < 0.08).
     - Truncation: 80 steps (``max_episode_steps`` of the registered id).
 
+    ## Symmetry
+    Mirror symmetric about the slope's centre line y = 0 (slope, walls, goal and arm base), up to
+    the UR5's own asymmetry (a mirrored episode's pad matches to 0.2 mm, its box drifts ~1 cm
+    over a push). ``mirror_symmetry`` names what changes sign: the state's lateral entries and
+    the box's yaw, ``state`` (1, 2, 4, 5, 7, 9, 10), the lateral and yaw actions ``action``
+    (1, 2), and the tactile images' columns (``tactile_columns``: reversed).
+
     ## Arguments
     ``gymnasium.make("TactileAIRL/PushBox-v0", **kwargs)``:
 
@@ -597,3 +614,4 @@ class PushBoxEnv(_PushEnv):
     """
 
     object_kind = "box"
+    mirror_symmetry = {"state": (1, 2, 4, 5, 7, 9, 10), "action": (1, 2), "tactile_columns": True}

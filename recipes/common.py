@@ -39,6 +39,8 @@ from torchrl.envs import (
 from torchrl.envs.gym_like import BaseInfoDictReader
 
 import tactile_airl_envs  # noqa: F401  (registers the TactileAIRL/* ids)
+from torchrl_airl.symmetry import Reflection
+from torchrl_airl.tactile import COLUMN_FLIP_CENTRES
 from torchrl_airl.transforms import ActionRepeat, TactileFeatures
 from torchrl_airl.world_model import DerivedFeatures
 
@@ -127,6 +129,40 @@ def tactile_pool(cfg: DictConfig) -> str:
     if pool not in ("last", "max"):
         raise ValueError(f"env.tactile_pool must be 'last' or 'max', got {pool!r}")
     return pool
+
+
+def observation_reflection(
+    cfg: DictConfig, env: TransformedEnv, probability: float
+) -> Reflection | None:
+    """The task's mirror symmetry on :func:`make_env`'s raw observation, ``None`` if it has none.
+
+    The Gymnasium env declares it (``mirror_symmetry``: the state entries and actions that
+    change sign, and whether the tactile images' columns reverse); this maps it onto
+    ``[state, tactile features, relative positions]``. A relative position ``x_a - x_b``
+    changes sign when both of its entries do.
+    """
+    mirror = getattr(env.base_env._env.unwrapped, "mirror_symmetry", None)
+    if not mirror:
+        return None
+    state = set(mirror["state"])
+    dims, centres = sorted(state), [0.0] * len(state)
+    state_dim = env.base_env.observation_spec["observation"].shape[-1]
+    features = list(cfg.tactile_features)
+    if mirror.get("tactile_columns"):
+        for i, name in enumerate(features):
+            if name in COLUMN_FLIP_CENTRES:
+                dims.append(state_dim + i)
+                centres.append(COLUMN_FLIP_CENTRES[name])
+    for k, (a, b) in enumerate(cfg.get("relative_position") or []):
+        if a in state and b in state:
+            dims.append(state_dim + len(features) + k)
+            centres.append(0.0)
+        elif a in state or b in state:
+            raise ValueError(
+                f"relative_position ({a}, {b}): one entry changes sign under the task's mirror "
+                "and the other does not, so their difference has no mirror image"
+            )
+    return Reflection(dims, centres, mirror["action"], probability=probability)
 
 
 def make_base_env(cfg: DictConfig, from_pixels: bool = False) -> GymEnv:

@@ -108,11 +108,6 @@ TASK_OVERRIDES = {
         "env": [],
         "airl": ["planner.info_gain_dims=[6,7,8,9,10,11,12,13,14,15]"],
         "airl-value": ["value.input_dims=[6,7,14,15]"],
-        # The box's yaw (10) changes sign too; mu_x and the relative y are one index later.
-        "airl-mirror": [
-            "world_model.reflect.obs_dims=[1,2,4,5,7,9,10,11,15]",
-            "world_model.reflect.obs_centres=[0,0,0,0,0,0,0,0.5,0]",
-        ],
     },
     "ScrewNut": {
         "env": ["env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y]", "env.relative_position=null"],

@@ -321,43 +321,46 @@ def test_an_episode_that_ends_early_is_scored_without_the_next_episodes_steps():
 
 
 @pytest.mark.parametrize("env_name", ["PushBall", "PushBox"])
-def test_the_configured_reflection_maps_an_episode_start_to_its_mirror_image(env_name):
-    # world_model.reflect must name every lateral feature of the recipe's observation: state,
-    # touch (mu_x) and object minus pad. Three random steps from mirrored starts, before the pad
-    # reaches the object, are each other's mirror images in all of them.
+def test_the_reflection_maps_an_episode_start_to_its_mirror_image(env_name):
+    # The reflection the AIRL recipe builds from the env's declared symmetry must name every
+    # lateral feature of the observation: state, touch (mu_x) and object minus pad. Three
+    # random steps from mirrored starts, before the pad reaches the object, are each other's
+    # mirror images in all of them.
     import gymnasium as gym
     import numpy as np
     from omegaconf import OmegaConf
 
-    import tactile_airl_envs  # noqa: F401
-    from torchrl_airl.symmetry import Reflection
     from torchrl_airl.tactile import depth_moments
 
     sys.path.insert(0, str(ROOT / "recipes"))
-    from compare import TASK_OVERRIDES
+    from common import make_env, observation_reflection
 
-    cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml")
-    overrides = TASK_OVERRIDES.get(env_name, {}).get("airl-mirror", [])
-    cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(overrides))
-    r = cfg.world_model.reflect
-    reflection = Reflection(r.obs_dims, r.obs_centres, r.action_dims)
+    cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml").env
+    cfg.name = env_name
     state_dim = 10 if env_name == "PushBall" else 11
-    pairs = [(state_dim + 3 + k, a, b) for k, (a, b) in enumerate(cfg.env.relative_position)]
+    dim = state_dim + 3 + 2
+    env = make_env(cfg, 0, torch.zeros(dim), torch.ones(dim))
+    reflection = observation_reflection(cfg, env, probability=0.5)
+    env.close()
+    if env_name == "PushBall":  # what session 9's runs used (docs/tuning.md)
+        assert reflection.obs_dims == [1, 2, 4, 5, 7, 9, 10, 14]
+        assert reflection.obs_centres.tolist() == [0, 0, 0, 0, 0, 0, 0.5, 0]
+    assert reflection.action_dims == [1, 2] and reflection.probability == 0.5
 
-    env = gym.make(f"TactileAIRL/{env_name}-v0")
+    gym_env = gym.make(f"TactileAIRL/{env_name}-v0")
     actions = np.random.default_rng(1).uniform(-1, 1, (3, 3)).astype(np.float32)
     observations = []
     for y0, sign in ((0.2, 1.0), (-0.2, -1.0)):
-        obs, _ = env.reset(seed=0, options={"start_y": y0})
+        obs, _ = gym_env.reset(seed=0, options={"start_y": y0})
         for a in actions:
-            obs, *_ = env.step(a * np.array([1.0, sign, sign], np.float32))
+            obs, *_ = gym_env.step(a * np.array([1.0, sign, sign], np.float32))
         state = torch.as_tensor(obs["state"])
         touch = depth_moments(torch.as_tensor(obs["tactile_depth"]))
-        relative = torch.stack([state[a] - state[b] for _, a, b in pairs])
+        relative = torch.stack([state[a] - state[b] for a, b in cfg.relative_position])
         observations.append(torch.cat([state, touch, relative]).float())
-    env.close()
+    gym_env.close()
     right, left = observations
-    assert right.shape[0] == state_dim + 3 + len(pairs)
+    assert right.shape[0] == dim
     assert (right[[1, 7, -1]].abs() > 1e-3).all()  # lateral features that are not yet zero
     td = TensorDict(
         {
@@ -368,3 +371,16 @@ def test_the_configured_reflection_maps_an_episode_start_to_its_mirror_image(env
         [1],
     )
     torch.testing.assert_close(reflection.reflect(td)["observation"][0], left, atol=2e-3, rtol=0)
+
+
+def test_tasks_without_a_mirror_symmetry_get_no_reflection():
+    from omegaconf import OmegaConf
+
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from common import make_env, observation_reflection
+
+    cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml").env
+    cfg.name, cfg.relative_position = "ScrewNut", None
+    env = make_env(cfg, 0, torch.zeros(14), torch.ones(14))
+    assert observation_reflection(cfg, env, probability=0.5) is None
+    env.close()

@@ -40,6 +40,7 @@ import scipy.fft
 import torch
 
 __all__ = [
+    "COLUMN_FLIP_CENTRES",
     "DEPTH_FEATURES",
     "FEATURE_NAMES",
     "FLOW_FEATURES",
@@ -55,6 +56,10 @@ __all__ = [
 DEPTH_FEATURES = ("mu_x", "mu_y", "sigma")
 FLOW_FEATURES = ("h_x", "h_y")
 FEATURE_NAMES = DEPTH_FEATURES + FLOW_FEATURES
+# The features that an image whose columns are reversed changes, and the centre each reflects
+# about: mu_x -> 1 - mu_x. mu_y and sigma keep their values; so do h_x and h_y, the flow
+# histogram's bins being symmetric about 0 (a reversed image negates the x flow).
+COLUMN_FLIP_CENTRES = {"mu_x": 0.5}
 
 # Histogram bin width of the flow entropy, in pixels: a quarter pixel is about the precision of
 # pyramidal Lucas-Kanade on marker dots, so finer bins would measure tracking noise, not shear.

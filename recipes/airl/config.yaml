@@ -62,16 +62,11 @@ world_model:
     dims: [6, 7]
     threshold: 0.01
     fraction: 0.0
-  # The task's mirror symmetry (torchrl_airl.symmetry): each training window is reflected
-  # about the push tasks' centre line y = 0 with this probability (0: off), so that a push seen
-  # on one side is learnt for the other too. PushBall's observation: pad y, yaw, their rates,
-  # ball y and its velocity, the contact centroid mu_x (about the pad's centre, 0.5) and ball
-  # minus pad y; actions: lateral and yaw.
+  # The task's mirror symmetry (torchrl_airl.symmetry), where the env declares one (the push
+  # tasks, about their centre line y = 0): each training window is reflected with this
+  # probability (0: off), so that a push seen on one side is learnt for the other too.
   reflect:
     probability: 0.0
-    obs_dims: [1, 2, 4, 5, 7, 9, 10, 14]
-    obs_centres: [0, 0, 0, 0, 0, 0, 0.5, 0]
-    action_dims: [1, 2]
   nll_beta: 0.5               # beta-NLL: fit the rare contact transitions instead of calling them noise
   # Train on 4-step windows of the model's own predictions: one-step fits imagined a push that
   # falls behind the real ball until the tool passes through it (docs/tuning.md, session 6).

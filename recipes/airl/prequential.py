@@ -82,13 +82,13 @@ def main() -> None:
     ensemble, reward_model = make_world_model(cfg, env)
     generator = torch.Generator().manual_seed(args.seed)
     act_dim = env.action_spec.shape[-1]
+    reflection = make_reflection(cfg, env)
     env.close()
     loss = make_loss_module(cfg, ensemble, reward_model, generator)
     optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.world_model.lr)
     buffer = make_replay_buffer(cfg)
     buffer.extend(data[: cfg.collector.seed_episodes * steps])
     xy_scale = scale[OBJECT_XY]
-    reflection = make_reflection(cfg, loc, scale)
     rows = []
     for k in range(cfg.collector.seed_episodes, last):
         t0 = time.perf_counter()

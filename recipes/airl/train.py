@@ -99,7 +99,7 @@ def main(cfg: DictConfig) -> dict:
             value_optimizer.load_state_dict(state["value_optimizer"])
         start_episode, frames, wall = state["episode"], state["frames"], state["wall_s"]
 
-    reflection = make_reflection(cfg, obs_norm.loc, obs_norm.scale)
+    reflection = make_reflection(cfg, env)
 
     def fit(data, episode: int) -> dict:
         """The world model, then the terminal value, on ``data``: the between-episode fit."""

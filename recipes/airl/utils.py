@@ -29,6 +29,7 @@ from common import (  # noqa: E402,F401  (the env the SAC recipe uses too)
     load_checkpoint,
     make_collector,
     make_env,
+    observation_reflection,
     relative_position_features,
 )
 
@@ -130,17 +131,20 @@ def moved_sample_weights(cfg: DictConfig, data, obs_scale: torch.Tensor) -> torc
     return torch.where(moved, o.fraction / k, (1 - o.fraction) / (n - k))
 
 
-def make_reflection(cfg: DictConfig, obs_loc: torch.Tensor, obs_scale: torch.Tensor):
+def make_reflection(cfg: DictConfig, env) -> Reflection | None:
     """``fit_world_model``'s ``augment``: the task's mirror symmetry, ``None`` when off.
 
-    ``world_model.reflect`` gives the raw observation's reflected features and centres; the
-    buffer holds observations normalised with the env's ``obs_loc``/``obs_scale``.
+    On with ``world_model.reflect.probability`` > 0 where the task declares a symmetry (the
+    push tasks), for observations normalised as ``env``'s are.
     """
     r = cfg.world_model.get("reflect")
     if not r or not r.probability:  # runs older than the key: off
         return None
-    raw = Reflection(r.obs_dims, r.get("obs_centres"), r.action_dims, probability=r.probability)
-    return raw.normalized(obs_loc, obs_scale)
+    raw = observation_reflection(cfg.env, env, r.probability)
+    if raw is None:
+        return None
+    norm = env.transform[-1]
+    return raw.normalized(norm.loc.detach().cpu(), norm.scale.detach().cpu())
 
 
 def make_value_loss(cfg: DictConfig, env) -> TerminalValueLoss | None:
