@@ -42,29 +42,40 @@ SUCCESS_LEVEL = 0.8
 SPARSE_LEVEL = 0.6  # issue 5's bar for PushBall with sparse reward
 
 # method -> (recipe, hydra overrides, run-folder tag)
+# Session 9 made the mirrored transitions a default (world_model.reflect.probability=0.5). The
+# variants run before it keep session 6's defaults, and say so with NO_REFLECTION, so that their
+# commands still reproduce their runs; their reruns with the current defaults are still to do.
+NO_REFLECTION = "world_model.reflect.probability=0"
 METHODS = {
     "airl": ("airl", [], ""),
-    "airl-noig": ("airl", ["planner.expl_scale=0"], "-noig"),
+    # The defaults of sessions 6 to 8: the world model fitted on the transitions as they are.
+    "airl-s6": ("airl", [NO_REFLECTION], "-s6"),
+    "airl-noig": ("airl", [NO_REFLECTION, "planner.expl_scale=0"], "-noig"),
     # Without the three tactile features the relative position moves to indices 10-11.
     "airl-notactile": (
         "airl",
-        ["env.tactile_features=[]", "planner.info_gain_dims=[6,7,8,9,10,11]"],
+        [NO_REFLECTION, "env.tactile_features=[]", "planner.info_gain_dims=[6,7,8,9,10,11]"],
         "-notactile",
     ),
     # The defaults of session 5: plain CEM (i.i.d. candidate steps) and a one-step model loss.
     "airl-s5": (
         "airl",
-        ["planner.noise_beta=0", "world_model.rollout_steps=1", "world_model.max_steps=300"],
+        [
+            NO_REFLECTION,
+            "planner.noise_beta=0",
+            "world_model.rollout_steps=1",
+            "world_model.max_steps=300",
+        ],
         "-s5",
     ),
     # The touch pooled over the repeated steps (the deepest indentation of each decision's steps).
-    "airl-pool": ("airl", ["env.tactile_pool=max"], "-pool"),
+    "airl-pool": ("airl", [NO_REFLECTION, "env.tactile_pool=max"], "-pool"),
     # Pooled touch, with the information gain over the object and the object-minus-tool features
     # only (not the touch, indices 10-12): pooled touch varies more and drew the sparse planner
     # to touching for its own sake (results_discussion.md, session 7).
     "airl-pool-objig": (
         "airl",
-        ["env.tactile_pool=max", "planner.info_gain_dims=[6,7,8,9,13,14]"],
+        [NO_REFLECTION, "env.tactile_pool=max", "planner.info_gain_dims=[6,7,8,9,13,14]"],
         "-pool-objig",
     ),
     # Members that do not read absolute positions (pad and object plane x, y; indices 0, 1, 6,
@@ -72,13 +83,11 @@ METHODS = {
     # fixes of sessions 5 and 6).
     "airl-transinv": (
         "airl",
-        ["world_model.input_dims=[2,3,4,5,8,9,10,11,12,13,14]"],
+        [NO_REFLECTION, "world_model.input_dims=[2,3,4,5,8,9,10,11,12,13,14]"],
         "-transinv",
     ),
-    # The world model also fitted on the transitions mirrored about y = 0 (torchrl_airl.symmetry).
-    "airl-mirror": ("airl", ["world_model.reflect.probability=0.5"], "-mirror"),
     # The terminal value V(o_H) in the planner's extrinsic term (torchrl_airl.value).
-    "airl-value": ("airl", ["value.enabled=true"], "-value"),
+    "airl-value": ("airl", [NO_REFLECTION, "value.enabled=true"], "-value"),
     "sac": ("sac", [], ""),
 }
 _SCALAR = r"(?:-?[\d.e+-]+|null|true|false)"

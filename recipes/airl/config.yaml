@@ -64,9 +64,10 @@ world_model:
     fraction: 0.0
   # The task's mirror symmetry (torchrl_airl.symmetry), where the env declares one (the push
   # tasks, about their centre line y = 0): each training window is reflected with this
-  # probability (0: off), so that a push seen on one side is learnt for the other too.
+  # probability (0: off), so that a push seen on one side is learnt for the other too. It
+  # nearly doubled the success of starts far to the side (docs/tuning.md, session 9).
   reflect:
-    probability: 0.0
+    probability: 0.5
   nll_beta: 0.5               # beta-NLL: fit the rare contact transitions instead of calling them noise
   # Train on 4-step windows of the model's own predictions: one-step fits imagined a push that
   # falls behind the real ball until the tool passes through it (docs/tuning.md, session 6).
