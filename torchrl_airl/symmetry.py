@@ -110,41 +110,31 @@ class Reflection:
             action_key=self.action_key,
         )
 
-    def _reflect_obs(self, obs: Tensor, rows: Tensor | None) -> Tensor:
-        if not self.obs_dims:
-            return obs
-        if max(self.obs_dims) >= obs.shape[-1]:
-            raise ValueError(
-                f"obs_dims {self.obs_dims} reach beyond observations of {obs.shape[-1]} features"
-            )
-        out = obs.clone()
-        centres = self.obs_centres.to(obs.device, obs.dtype)
-        reflected = 2 * centres - obs[..., self.obs_dims]
+    @staticmethod
+    def _reflect(
+        x: Tensor, dims: list[int], centres: Tensor, rows: Tensor | None, name: str, what: str
+    ) -> Tensor:
+        """``x -> 2 c - x`` on ``dims`` of ``x``, in the flagged ``rows`` only (all if None)."""
+        if not dims:
+            return x
+        if max(dims) >= x.shape[-1]:
+            raise ValueError(f"{name} {dims} reach beyond {what} of {x.shape[-1]} features")
+        out = x.clone()
+        part = x[..., dims]
+        reflected = 2 * centres.to(x.device, x.dtype) - part
         if rows is not None:
-            reflected = torch.where(_expand(rows, obs), reflected, obs[..., self.obs_dims])
-        out[..., self.obs_dims] = reflected
-        return out
-
-    def _reflect_action(self, action: Tensor, rows: Tensor | None) -> Tensor:
-        if not self.action_dims:
-            return action
-        if max(self.action_dims) >= action.shape[-1]:
-            raise ValueError(
-                f"action_dims {self.action_dims} reach beyond actions of {action.shape[-1]} "
-                "features"
-            )
-        out = action.clone()
-        part = action[..., self.action_dims]
-        out[..., self.action_dims] = (
-            -part if rows is None else torch.where(_expand(rows, action), -part, part)
-        )
+            reflected = torch.where(_expand(rows, x), reflected, part)
+        out[..., dims] = reflected
         return out
 
     def _apply(self, td: TensorDictBase, rows: Tensor | None) -> TensorDictBase:
+        obs = (self.obs_dims, self.obs_centres, "obs_dims", "observations")
+        action_centres = torch.zeros(len(self.action_dims))  # actions reflect about 0
+        parts = [(self.observation_key, *obs), (self.next_observation_key, *obs)]
+        parts.append((self.action_key, self.action_dims, action_centres, "action_dims", "actions"))
         out = td.clone(recurse=False)
-        for key in (self.observation_key, self.next_observation_key):
-            out.set(key, self._reflect_obs(td.get(key), rows))
-        out.set(self.action_key, self._reflect_action(td.get(self.action_key), rows))
+        for key, dims, centres, name, what in parts:
+            out.set(key, self._reflect(td.get(key), dims, centres, rows, name, what))
         return out
 
     def reflect(self, td: TensorDictBase) -> TensorDictBase:
