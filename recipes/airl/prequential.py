@@ -39,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import episode_frames  # noqa: E402
 from diagnose import OBJECT_X, PUSHED_M  # noqa: E402
-from starts import THIRDS  # noqa: E402
+from starts import OBJECT_Y, THIRDS, mean_by_bin  # noqa: E402
 from utils import (  # noqa: E402
     episode_fit_settings,
     load_run,
@@ -104,7 +104,7 @@ def main() -> None:
         fit_s = time.perf_counter() - t0
         episode = data[k * steps : (k + 1) * steps]
         row = {"episode": k, "fit_s": round(fit_s, 2), **score(ensemble, episode, xy_scale)}
-        y0 = episode["observation"][0, OBJECT_X + 1] * scale[OBJECT_X + 1] + loc[OBJECT_X + 1]
+        y0 = episode["observation"][0, OBJECT_Y] * scale[OBJECT_Y] + loc[OBJECT_Y]
         row["start_y"] = round(y0.item(), 4)
         row["forward_push_x"] = forward_push(ensemble, episode, scale, loc, act_dim)
         rows.append(row)
@@ -124,13 +124,14 @@ def main() -> None:
             }
         )
     summary["open_loop_m"] = round(sum(r["open_loop_m"] for r in rows) / len(rows), 4)
-    summary["open_loop_m_by_start"] = []  # the start's |y0| in thirds: side starts push diagonally
-    for lo, hi in zip(THIRDS[:-1], THIRDS[1:], strict=True):
-        errors = [r["open_loop_m"] for r in rows if lo <= abs(r["start_y"]) < hi]
-        mean = round(sum(errors) / len(errors), 4) if errors else None
-        summary["open_loop_m_by_start"].append(
-            {"abs_y0": [round(lo, 3), round(hi, 3)], "episodes": len(errors), "open_loop_m": mean}
-        )
+    # The start's |y0| in thirds: side starts push diagonally.
+    summary["open_loop_m_by_start"] = mean_by_bin(
+        torch.tensor([r["start_y"] for r in rows]),
+        torch.tensor([r["open_loop_m"] for r in rows]),
+        THIRDS,
+        "open_loop_m",
+        digits=4,
+    )
     summary["fit_s"] = round(sum(r["fit_s"] for r in rows), 1)
     print(json.dumps(summary))
 

@@ -60,14 +60,21 @@ def start_positions(run_dir: Path) -> tuple[torch.Tensor, torch.Tensor]:
 THIRDS = [0.0, 0.4 / 3, 0.8 / 3, 0.4 + 1e-6]
 
 
-def success_by_bin(y0: torch.Tensor, success: torch.Tensor, edges: list[float]) -> list[dict]:
+def mean_by_bin(
+    y0: torch.Tensor, values: torch.Tensor, edges: list[float], name: str, digits: int = 3
+) -> list[dict]:
+    """The mean of ``values`` over the episodes whose start ``|y0|`` lies in each bin."""
     rows = []
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
         inside = (y0.abs() >= lo) & (y0.abs() < hi)
         n = int(inside.sum())
-        rate = round(success[inside].float().mean().item(), 3) if n else None
-        rows.append({"abs_y0": [round(lo, 3), round(hi, 3)], "episodes": n, "success": rate})
+        mean = round(values[inside].float().mean().item(), digits) if n else None
+        rows.append({"abs_y0": [round(lo, 3), round(hi, 3)], "episodes": n, name: mean})
     return rows
+
+
+def success_by_bin(y0: torch.Tensor, success: torch.Tensor, edges: list[float]) -> list[dict]:
+    return mean_by_bin(y0, success, edges, "success")
 
 
 def main() -> None:
