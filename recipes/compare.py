@@ -44,19 +44,21 @@ SPARSE_LEVEL = 0.6  # issue 5's bar for PushBall with sparse reward
 # method -> (recipe, hydra overrides, run-folder tag)
 # Session 9 made the mirrored transitions a default (world_model.reflect.probability=0.5). The
 # variants run before it keep session 6's defaults, and say so with NO_REFLECTION, so that their
-# commands still reproduce their runs; their reruns with the current defaults are still to do.
+# commands still reproduce their runs; the two ablations were rerun with the current defaults in
+# session 10 (their session-6 runs are the "-s6" methods).
 NO_REFLECTION = "world_model.reflect.probability=0"
+NO_IG = "planner.expl_scale=0"
+NO_TACTILE = ["env.tactile_features=[]", "planner.info_gain_dims=[6,7,8,9,10,11]"]
 METHODS = {
     "airl": ("airl", [], ""),
     # The defaults of sessions 6 to 8: the world model fitted on the transitions as they are.
     "airl-s6": ("airl", [NO_REFLECTION], "-s6"),
-    "airl-noig": ("airl", [NO_REFLECTION, "planner.expl_scale=0"], "-noig"),
-    # Without the three tactile features the relative position moves to indices 10-11.
-    "airl-notactile": (
-        "airl",
-        [NO_REFLECTION, "env.tactile_features=[]", "planner.info_gain_dims=[6,7,8,9,10,11]"],
-        "-notactile",
-    ),
+    # The ablations: no information gain (extrinsic value only); no tactile features (without
+    # them the relative position moves to indices 10-11).
+    "airl-noig": ("airl", [NO_IG], "-noig"),
+    "airl-notactile": ("airl", NO_TACTILE, "-notactile"),
+    "airl-noig-s6": ("airl", [NO_REFLECTION, NO_IG], "-noig-s6"),
+    "airl-notactile-s6": ("airl", [NO_REFLECTION, *NO_TACTILE], "-notactile-s6"),
     # The defaults of session 5: plain CEM (i.i.d. candidate steps) and a one-step model loss.
     "airl-s5": (
         "airl",
