@@ -49,13 +49,16 @@ from torchrl_airl.world_model import DerivedFeatures
 # about zero and normalising by it would blow up the first real contact. mu is a fraction of the
 # pad (0.5 without contact); sigma, in mm x pixels at 64x64, reaches a few hundred while a scripted
 # pusher pushes the ball (measured: 170-820 peak over three episodes); the flow entropies are a
-# few nats (docs/tactile.md).
+# few nats (docs/tactile.md); the signed shear, in pixels, is +-0.5 at ScrewNut's slip limit
+# (64x64) and swings by +-4 while the GelSight recording slides (240x320).
 TACTILE_NORM = {
     "mu_x": (0.5, 0.5),
     "mu_y": (0.5, 0.5),
     "sigma": (0.0, 200.0),
     "h_x": (0.0, 2.0),
     "h_y": (0.0, 2.0),
+    "shear_x": (0.0, 0.5),
+    "shear_y": (0.0, 0.5),
 }
 # Floor of the state normalisation scale: a coordinate that a random rollout barely moves (the
 # object's velocity before any contact) would otherwise be divided by ~0.

@@ -9,7 +9,7 @@
 Methods: ``airl`` (the recipe's defaults), ``airl-noig`` (expl_scale 0: no information gain),
 ``airl-notactile`` (state only), ``airl-s5`` (session 5's defaults: plain CEM, one-step
 model loss), ``airl-value`` (with a terminal value), ``sac`` (TorchRL's
-SAC). Success is the object in the goal region at the episode's end; curves are smoothed over a
+SAC), ``airl-shear`` and ``sac-shear`` (ScrewNut with the gel's signed shear). Success is the object in the goal region at the episode's end; curves are smoothed over a
 sliding window of 10 episodes as in the paper; ``episodes_to_80`` is the number of episodes
 until the 10-episode success rate first reaches 80 % (null where it never does). Entries of an
 existing ``results.json`` that this call does not find runs for (outside its grid, or whose
@@ -91,7 +91,14 @@ METHODS = {
     # The terminal value V(o_H) in the planner's extrinsic term (torchrl_airl.value).
     "airl-value": ("airl", [NO_REFLECTION, "value.enabled=true"], "-value"),
     "sac": ("sac", [], ""),
+    # ScrewNut with the gel's signed shear (torchrl_airl.tactile.SHEAR_FEATURES) added to the
+    # paper's features, for both learners: the entropies alone cannot tell the tool running
+    # ahead of the nut from behind it (TASK_OVERRIDES holds the feature list).
+    "airl-shear": ("airl", [], "-shear"),
+    "sac-shear": ("sac", [], "-shear"),
 }
+# Methods defined for one task only.
+METHOD_TASKS = {"airl-shear": ("ScrewNut",), "sac-shear": ("ScrewNut",)}
 _SCALAR = r"(?:-?[\d.e+-]+|null|true|false)"
 # json.dumps(indent=2) opens every non-empty list with a newline, which no string holds.
 NUMBER_LIST = re.compile(rf"\[\n\s*({_SCALAR}(?:,\n\s*{_SCALAR})*)\n\s*\]")
@@ -124,6 +131,8 @@ TASK_OVERRIDES = {
         "env": ["env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y]", "env.relative_position=null"],
         "airl": ["world_model.reward_input_dims=null", "planner.info_gain_dims=null"],
         "airl-value": ["value.input_dims=null"],
+        "airl-shear": ["env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y,shear_y]"],
+        "sac-shear": ["env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y,shear_y]"],
     },
 }
 
@@ -135,6 +144,8 @@ def run_dir(runs: Path, method: str, task: str, reward_type: str, seed: int) -> 
 
 def command(method, task, reward_type, seed, episodes, runs: Path, extra) -> list[str]:
     recipe, overrides, _ = METHODS[method]
+    if task not in METHOD_TASKS.get(method, (task,)):
+        raise ValueError(f"method {method!r} is defined for {METHOD_TASKS[method]} only, not {task}")
     out = run_dir(runs, method, task, reward_type, seed)
     return [
         sys.executable,
@@ -261,6 +272,7 @@ def main() -> None:
         for r in args.reward_types
         for m in args.methods
         for s in args.seeds
+        if t in METHOD_TASKS.get(m, (t,))
     ]
     commands = {}
     for m, t, r, s in grid:

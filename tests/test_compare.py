@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
 import compare  # noqa: E402
@@ -80,3 +82,14 @@ def test_entries_whose_runs_are_elsewhere_are_kept_with_their_curves(tmp_path):
     subprocess.run([*cmd, "--no-keep"], check=True, capture_output=True, timeout=120)
     results = json.loads((docs / "results.json").read_text())["results"]["PushBall"]["dense"]
     assert "sac" not in results
+
+
+def test_the_shear_methods_add_the_signed_shear_on_screwnut_only(tmp_path):
+    for method in ("airl-shear", "sac-shear"):
+        line = compare.command(method, "ScrewNut", "dense", 0, 5, tmp_path, [])
+        features = [a for a in line if a.startswith("env.tactile_features=")]
+        # the last value of a repeated Hydra override is the one that holds
+        assert features[-1] == "env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y,shear_y]"
+        assert f"logger.run_dir={tmp_path}/{method[:-6]}/ScrewNut-dense-shear/seed0" in line
+        with pytest.raises(ValueError, match="ScrewNut"):
+            compare.command(method, "PushBall", "dense", 0, 5, tmp_path, [])

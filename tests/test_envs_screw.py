@@ -12,6 +12,7 @@ from gymnasium.utils.env_checker import check_env
 import tactile_airl_envs  # noqa: F401  (registers the ids)
 from tactile_airl_envs.screw import DESCENT_PER_STEP_MM, ROTATION_SCALE_RAD
 from torchrl_airl.tactile import track_markers
+from torchrl_airl.wrappers import TactileFeaturesObservation
 
 ENV_ID = "TactileAIRL/ScrewNut-v0"
 
@@ -108,4 +109,35 @@ def test_render_and_image_size():
     assert obs["tactile_depth"].max() == pytest.approx(1.0, abs=0.05)  # the 1 mm grip
     frame = env.render()
     assert frame.shape == (240, 320, 3) and frame.std() > 10
+    env.close()
+
+
+def test_the_entropy_cannot_tell_ahead_from_behind_and_the_signed_shear_can():
+    env = TactileFeaturesObservation(gym.make(ENV_ID), features=("h_y", "shear_y"))
+    features = {}
+    for action in (0.0, 1.0):  # the tool ahead of the nut; the nut ahead of the tool
+        env.reset(seed=0)
+        for _ in range(6):
+            obs, *_, info = env.step(np.array([action], np.float32))
+        features[action] = obs["tactile_features"]
+        assert abs(info["shear_mm"]) > 0.4
+    (h_ahead, shear_ahead), (h_behind, shear_behind) = features[0.0], features[1.0]
+    assert h_ahead > 1.0 and h_ahead == pytest.approx(h_behind, rel=0.05)
+    # the gel dragged up the image (tool ahead) or down it (nut ahead)
+    assert shear_ahead < -0.3 and shear_behind > 0.3
+    env.close()
+
+
+def test_feedback_on_the_signed_shear_alone_seats_the_nut_for_any_pitch():
+    # A proportional controller that knows neither pitch nor state: the task is solvable from
+    # touch when the touch keeps the shear's sign.
+    env = TactileFeaturesObservation(gym.make(ENV_ID), features=("shear_y",))
+    for seed in range(3):
+        obs, info = env.reset(seed=seed)
+        done = False
+        while not done:
+            action = 0.6 - obs["tactile_features"]  # gel dragged up: turn faster
+            obs, _, terminated, truncated, info = env.step(np.clip(action, -1, 1))
+            done = terminated or truncated
+        assert info["is_success"], info
     env.close()

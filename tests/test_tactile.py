@@ -6,11 +6,13 @@ import torch
 from tactile_fakes import contact_depth, marker_grid, render_markers, shear_field
 
 from torchrl_airl.tactile import (
+    ALL_FEATURES,
     TactileFeatureExtractor,
     depth_from_rgb,
     depth_moments,
     find_markers,
     flow_entropy,
+    flow_shear,
     poisson_depth,
     track_markers,
 )
@@ -194,6 +196,31 @@ class TestFlowEntropy:
             flow_entropy(np.zeros((10, 2)), bin_width=0.0)
 
 
+class TestFlowShear:
+    sheared_flow = staticmethod(TestFlowEntropy.sheared_flow)
+
+    def test_a_shear_and_its_reverse_have_one_entropy_and_opposite_shear(self):
+        ahead, behind = self.sheared_flow(3.0, (0.0, 1.0)), self.sheared_flow(-3.0, (0.0, 1.0))
+        np.testing.assert_array_equal(flow_entropy(ahead), flow_entropy(behind))
+        assert flow_shear(ahead)[1] > 0.5 and flow_shear(behind)[1] == -flow_shear(ahead)[1]
+        assert flow_shear(ahead)[0] == 0.0
+
+    def test_shear_is_the_mean_displacement_and_grows_linearly(self):
+        flow = self.sheared_flow(2.0, (1.0, 0.0))
+        np.testing.assert_allclose(flow_shear(flow), flow.mean(0), rtol=1e-6)
+        np.testing.assert_allclose(flow_shear(2 * flow), 2 * flow_shear(flow), rtol=1e-6)
+        np.testing.assert_allclose(flow_shear(np.full((50, 2), 3.0)), [3.0, 3.0])
+
+    def test_batched_empty_and_bad_flow(self):
+        flows = np.stack([self.sheared_flow(1.0), self.sheared_flow(4.0)])
+        np.testing.assert_allclose(flow_shear(flows)[1], flow_shear(flows[1]))
+        np.testing.assert_array_equal(flow_shear(np.zeros((3, 0, 2))), np.zeros((3, 2)))
+        with pytest.raises(ValueError, match=r"\[\.\.\., N, 2\]"):
+            flow_shear(np.zeros((10, 3)))
+        with pytest.raises(ValueError, match="NaN"):
+            flow_shear(np.full((10, 2), np.inf))
+
+
 class TestExtractorOnImages:
     def test_flow_entropy_from_images_grows_with_shear_and_resets(self):
         size = (120, 160)
@@ -211,6 +238,23 @@ class TestExtractorOnImages:
         assert h_x[-1] > h_x[0] > 0
         extractor.reset(reference)
         np.testing.assert_array_equal(extractor(rgb=reference), [0.0, 0.0])
+
+    def test_the_shear_features_follow_the_marker_images_with_their_sign(self):
+        size = (120, 160)
+        centres = marker_grid(*size, 12.0)
+        reference = render_markers(*size, centres)
+        extractor = TactileFeatureExtractor(features=ALL_FEATURES[::-1])  # any order in
+        assert extractor.features == ALL_FEATURES
+        for sign in (1.0, -1.0):
+            extractor.reset(reference)
+            for amplitude in np.linspace(0.5, 4.0, 8):
+                field = shear_field(centres, (0.0, sign * amplitude), (80, 60), 30.0)
+                values = extractor(
+                    depth=np.zeros(size, np.float32), rgb=render_markers(*size, centres + field)
+                )
+            # Lucas-Kanade recovers the mean displacement within a tenth of a pixel
+            np.testing.assert_allclose(values[5:], field.mean(0), atol=0.1)
+            assert sign * values[6] > 0.5
 
     def test_missing_images_and_unknown_features_are_named(self):
         with pytest.raises(ValueError, match="subset"):

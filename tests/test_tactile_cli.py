@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from torchrl_airl.tactile import FEATURE_NAMES, main
+from torchrl_airl.tactile import ALL_FEATURES, main
 
 RECORDING = Path(__file__).resolve().parents[2] / "shared/data/gelsight_mini/press_and_slide.avi"
 needs_recording = pytest.mark.skipif(not RECORDING.is_file(), reason=f"{RECORDING} is absent")
@@ -25,9 +25,9 @@ def features(tmp_path_factory):
 @needs_recording
 def test_one_row_per_frame_with_the_named_columns(features):
     header = (features / "f.csv").read_text().splitlines()[0]
-    assert header == "frame," + ",".join(FEATURE_NAMES)
+    assert header == "frame," + ",".join(ALL_FEATURES)
     table = np.loadtxt(features / "f.csv", delimiter=",", skiprows=1)
-    assert table.shape == (219, 6)  # the recording's 219 frames (SOURCE.md)
+    assert table.shape == (219, 8)  # the recording's 219 frames (SOURCE.md)
     np.testing.assert_array_equal(table[:, 0], np.arange(219))
     assert (features / "f.png").stat().st_size > 10_000
 
@@ -42,7 +42,17 @@ def test_sigma_is_near_zero_before_the_first_press_and_large_while_pressed(featu
     assert before.max() < 0.01 * np.median(pressed)
     assert np.median(pressed) > 100 * max(before.mean(), 1e-3)
     # The gel shears while pressed and slid: both flow entropies rise from zero.
-    assert table[:50, 4:].max() < 0.5 and np.median(table[70:140, 4:], axis=0).min() > 2.0
+    assert table[:50, 4:6].max() < 0.5 and np.median(table[70:140, 4:6], axis=0).min() > 2.0
+
+
+@needs_recording
+def test_the_slide_shears_the_gel_one_way_and_then_back(features):
+    table = np.loadtxt(features / "f.csv", delimiter=",", skiprows=1)
+    shear_x = table[:, 6]
+    # Untouched, the markers stay put; slid to and fro while pressed (frames 70-140), their
+    # mean displacement along x swings by pixels in both directions (measured: -3.4 to +4.6).
+    assert np.abs(table[:50, 6:]).max() < 0.1
+    assert shear_x[70:140].min() < -2.0 and shear_x[70:140].max() > 2.0
 
 
 def test_a_missing_video_is_a_clear_error(tmp_path, capsys):

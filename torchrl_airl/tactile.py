@@ -9,6 +9,12 @@ The features Tactile-AIRL adds to the RL state, in this fixed order (:data:`FEAT
   x and y components of the gel's optical flow, measured on its marker dots with Lucas-Kanade;
   they grow with shear.
 
+Beyond the paper, :data:`SHEAR_FEATURES` (``shear_x, shear_y``): the mean marker displacement,
+in pixels. The entropies measure how much the gel shears but not which way (a shear and its
+reverse spread the flow alike); these keep the sign, which a task that has to undo a shear (the
+screwing task: tool ahead of the nut or behind it) needs. :data:`ALL_FEATURES` lists both sets
+in the order every output follows.
+
 Functions work on arrays (NumPy, and for :func:`depth_moments` also torch tensors); the stateful
 :class:`TactileFeatureExtractor` holds the no-contact reference and tracked markers of one sensor
 stream and is what the TorchRL transform, the Gymnasium wrapper, the command line and the hardware
@@ -40,26 +46,31 @@ import scipy.fft
 import torch
 
 __all__ = [
+    "ALL_FEATURES",
     "COLUMN_FLIP_CENTRES",
     "DEPTH_FEATURES",
     "FEATURE_NAMES",
     "FLOW_FEATURES",
+    "SHEAR_FEATURES",
     "TactileFeatureExtractor",
     "depth_from_rgb",
     "depth_moments",
     "find_markers",
     "flow_entropy",
+    "flow_shear",
     "poisson_depth",
     "track_markers",
 ]
 
 DEPTH_FEATURES = ("mu_x", "mu_y", "sigma")
 FLOW_FEATURES = ("h_x", "h_y")
-FEATURE_NAMES = DEPTH_FEATURES + FLOW_FEATURES
+FEATURE_NAMES = DEPTH_FEATURES + FLOW_FEATURES  # the paper's, and the default everywhere
+SHEAR_FEATURES = ("shear_x", "shear_y")
+ALL_FEATURES = FEATURE_NAMES + SHEAR_FEATURES
 # The features that an image whose columns are reversed changes, and the centre each reflects
-# about: mu_x -> 1 - mu_x. mu_y and sigma keep their values; so do h_x and h_y, the flow
-# histogram's bins being symmetric about 0 (a reversed image negates the x flow).
-COLUMN_FLIP_CENTRES = {"mu_x": 0.5}
+# about: mu_x -> 1 - mu_x, shear_x -> -shear_x (a reversed image negates the x flow). mu_y and
+# sigma keep their values; so do h_x and h_y, the flow histogram's bins being symmetric about 0.
+COLUMN_FLIP_CENTRES = {"mu_x": 0.5, "shear_x": 0.0}
 
 # Histogram bin width of the flow entropy, in pixels: a quarter pixel is about the precision of
 # pyramidal Lucas-Kanade on marker dots, so finer bins would measure tracking noise, not shear.
@@ -340,6 +351,32 @@ def flow_entropy(flow, bin_width: float = FLOW_BIN_WIDTH_PX) -> np.ndarray:
     return out.reshape(*batch_shape, 2)
 
 
+def flow_shear(flow) -> np.ndarray:
+    """The gel's net shear (shear_x, shear_y): the mean marker displacement, pixels, signed.
+
+    .. math:: \\bar v = \\frac{1}{N} \\sum_{n=1}^{N} (p_n - p_n^{\\mathrm{ref}})
+
+    Args:
+        flow: ``[..., N, 2]`` displacements (x, y) in pixels.
+
+    Returns:
+        ``[..., 2]`` float32; 0 without markers.
+
+    Example:
+        >>> import numpy as np
+        >>> down = np.array([[0.0, 2.0], [0.0, 1.0]])  # markers dragged down the image
+        >>> flow_shear(down), flow_shear(-down)
+        (array([0. , 1.5], dtype=float32), array([ 0. , -1.5], dtype=float32))
+    """
+    flow = np.asarray(flow, dtype=np.float64)
+    if flow.ndim < 2 or flow.shape[-1] != 2:
+        raise ValueError(f"flow must have shape [..., N, 2], got {flow.shape}")
+    _check_finite("flow", flow)
+    if flow.shape[-2] == 0:
+        return np.zeros((*flow.shape[:-2], 2), dtype=np.float32)
+    return flow.mean(axis=-2).astype(np.float32)
+
+
 def depth_from_rgb(reference, current, noise_floor: float = 0.02) -> np.ndarray:
     """A contact depth proxy for uncalibrated RGB tactile sensors, ``[H, W]`` float32 >= 0.
 
@@ -381,13 +418,13 @@ def depth_from_rgb(reference, current, noise_floor: float = 0.02) -> np.ndarray:
 class TactileFeatureExtractor:
     """Tactile features of one sensor stream, with its no-contact reference and tracked markers.
 
-    Depth features (mu, sigma) need only the current depth image; flow features (h_x, h_y) follow
-    the marker dots from the reference frame frame by frame (Lucas-Kanade from the previous frame,
+    Depth features (mu, sigma) need only the current depth image; flow features (h_x, h_y, and
+    shear_x, shear_y) follow the marker dots from the reference frame frame by frame (Lucas-Kanade from the previous frame,
     which follows larger motions than tracking from the reference directly), and measure the
     displacement from their reference positions.
 
     Args:
-        features: which of :data:`FEATURE_NAMES` to return, in that order.
+        features: which of :data:`ALL_FEATURES` to return, in that order.
         bin_width: histogram bin width of :func:`flow_entropy`, pixels.
 
     Example:
@@ -405,8 +442,8 @@ class TactileFeatureExtractor:
         self.features = _validate_features(features)
         self.bin_width = bin_width
         self.needs_depth = any(f in DEPTH_FEATURES for f in self.features)
-        self.needs_flow = any(f in FLOW_FEATURES for f in self.features)
-        self._index = [FEATURE_NAMES.index(f) for f in self.features]
+        self.needs_flow = any(f in FLOW_FEATURES + SHEAR_FEATURES for f in self.features)
+        self._index = [ALL_FEATURES.index(f) for f in self.features]
         self.reset()
 
     def reset(self, rgb=None) -> None:
@@ -444,7 +481,7 @@ class TactileFeatureExtractor:
 
     def __call__(self, depth=None, rgb=None) -> np.ndarray:
         """Features of one frame, float32 ``[len(features)]``."""
-        values = np.zeros(len(FEATURE_NAMES), dtype=np.float32)
+        values = np.zeros(len(ALL_FEATURES), dtype=np.float32)
         if self.needs_depth:
             if depth is None:
                 raise ValueError(f"features {self.features} need a depth image")
@@ -453,17 +490,18 @@ class TactileFeatureExtractor:
             if rgb is None:
                 raise ValueError(f"features {self.features} need an RGB image for the optical flow")
             _, flow = self.flow(rgb)
-            values[3:] = flow_entropy(flow, self.bin_width)
+            values[3:5] = flow_entropy(flow, self.bin_width)
+            values[5:] = flow_shear(flow)
         return values[self._index]
 
 
 def _validate_features(features: Sequence[str]) -> tuple[str, ...]:
     features = tuple(features)
-    unknown = [f for f in features if f not in FEATURE_NAMES]
+    unknown = [f for f in features if f not in ALL_FEATURES]
     if unknown or not features:
-        raise ValueError(f"features must be a non-empty subset of {FEATURE_NAMES}, got {features}")
-    # Keep the paper's order whatever order the caller listed them in.
-    return tuple(f for f in FEATURE_NAMES if f in features)
+        raise ValueError(f"features must be a non-empty subset of {ALL_FEATURES}, got {features}")
+    # Keep one order (the paper's, then the shear) whatever order the caller listed them in.
+    return tuple(f for f in ALL_FEATURES if f in features)
 
 
 def read_video(path) -> tuple[list[np.ndarray], float]:
@@ -493,7 +531,7 @@ def read_video(path) -> tuple[list[np.ndarray], float]:
 
 
 def video_features(frames: Sequence[np.ndarray], reference: int = 0, progress: bool = True):
-    """Features (:data:`FEATURE_NAMES`) of every frame of a recording, ``[T, 5]`` float32.
+    """Features (:data:`ALL_FEATURES`) of every frame of a recording, ``[T, 7]`` float32.
 
     Depth is :func:`depth_from_rgb` against frame ``reference``, which is also the marker
     reference of the flow.
@@ -502,10 +540,10 @@ def video_features(frames: Sequence[np.ndarray], reference: int = 0, progress: b
 
     if not 0 <= reference < len(frames):
         raise ValueError(f"reference frame {reference} is outside the video's {len(frames)} frames")
-    extractor = TactileFeatureExtractor(FEATURE_NAMES)
+    extractor = TactileFeatureExtractor(ALL_FEATURES)
     ref = frames[reference]
     extractor.reset(ref)
-    rows = np.zeros((len(frames), len(FEATURE_NAMES)), dtype=np.float32)
+    rows = np.zeros((len(frames), len(ALL_FEATURES)), dtype=np.float32)
     for t, frame in enumerate(
         tqdm(frames, desc="tactile features", unit="frame", disable=not progress)
     ):
@@ -516,15 +554,15 @@ def video_features(frames: Sequence[np.ndarray], reference: int = 0, progress: b
 
 
 def plot_features(rows: np.ndarray, path, fps: float = 0.0, title: str = "") -> None:
-    """Save a plot of the five features over a recording (one panel each)."""
+    """Save a plot of the :data:`ALL_FEATURES` over a recording (one panel each)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     t = np.arange(len(rows)) / fps if fps > 0 else np.arange(len(rows))
-    fig, axes = plt.subplots(len(FEATURE_NAMES), 1, sharex=True, figsize=(8, 8))
-    for k, (ax, name) in enumerate(zip(axes, FEATURE_NAMES, strict=True)):
+    fig, axes = plt.subplots(len(ALL_FEATURES), 1, sharex=True, figsize=(8, 10))
+    for k, (ax, name) in enumerate(zip(axes, ALL_FEATURES, strict=True)):
         ax.plot(t, rows[:, k], lw=1.2)
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
@@ -539,12 +577,13 @@ def plot_features(rows: np.ndarray, path, fps: float = 0.0, title: str = "") -> 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m torchrl_airl.tactile",
-        description="Tactile features (mu_x, mu_y, sigma, h_x, h_y) of every frame of a recording.",
+        description="Tactile features (mu_x, mu_y, sigma, h_x, h_y, shear_x, shear_y) of every "
+        "frame of a recording.",
     )
     parser.add_argument(
         "video", help="video file of a vision-based tactile sensor (e.g. GelSight Mini)"
     )
-    parser.add_argument("--csv", required=True, help="output CSV: frame,mu_x,mu_y,sigma,h_x,h_y")
+    parser.add_argument("--csv", required=True, help="output CSV: frame and one column per feature")
     parser.add_argument("--reference", type=int, default=0, help="no-contact reference frame (0)")
     parser.add_argument("--plot", help="also save a PNG plot of the features")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -557,9 +596,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     out = Path(args.csv)
     out.parent.mkdir(parents=True, exist_ok=True)
-    header = "frame," + ",".join(FEATURE_NAMES)
+    header = "frame," + ",".join(ALL_FEATURES)
     table = np.column_stack([np.arange(len(rows)), rows])
-    np.savetxt(out, table, delimiter=",", header=header, comments="", fmt=["%d"] + ["%.6g"] * 5)
+    np.savetxt(out, table, delimiter=",", header=header, comments="", fmt=["%d"] + ["%.6g"] * len(ALL_FEATURES))
     if args.plot:
         plot_features(rows, args.plot, fps, title=Path(args.video).name)
     print(f"wrote {len(rows)} frames to {out}" + (f" and {args.plot}" if args.plot else ""))

@@ -118,7 +118,7 @@ class TactileFeatures(Transform):
     Reads a tactile depth image ``tactile_depth`` ``[*B, H, W]`` (indentation, >= 0) and, when a
     flow feature is asked for, a GelSight-like image ``tactile_rgb`` ``[*B, H, W, 3]`` uint8; writes
     ``tactile_features`` ``[*B, k]`` float32 in the order of
-    :data:`torchrl_airl.tactile.FEATURE_NAMES` restricted to ``features``:
+    :data:`torchrl_airl.tactile.ALL_FEATURES` restricted to ``features``:
 
     .. math:: \\mu = (m_{10}/m_{00},\\ m_{01}/m_{00}),\\quad \\Sigma = m_{00},\\quad
         H(x) = -\\int p(x) \\log p(x)\\,dx,\\quad H(y) = -\\int p(y) \\log p(y)\\,dy
@@ -130,7 +130,8 @@ class TactileFeatures(Transform):
     computes depth features only.
 
     Args:
-        features: subset of ``("mu_x", "mu_y", "sigma", "h_x", "h_y")``; default all five.
+        features: subset of ``("mu_x", "mu_y", "sigma", "h_x", "h_y", "shear_x", "shear_y")``;
+            default the paper's five (without the signed shear, see :mod:`torchrl_airl.tactile`).
         depth_key: input entry of the depth image.
         rgb_key: input entry of the RGB tactile image (read only for flow features).
         out_key: output entry.
@@ -248,8 +249,9 @@ class TactileFeatures(Transform):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.needs_flow:
             raise RuntimeError(
-                "TactileFeatures: flow features (h_x, h_y) follow the gel through an episode and "
-                "can only be computed inside an env; outside one, use depth features only."
+                "TactileFeatures: flow features (h_x, h_y, shear_x, shear_y) follow the gel through "
+                "an episode and can only be computed inside an env; outside one, use depth "
+                "features only."
             )
         return self._call(tensordict)
 

@@ -18,6 +18,8 @@ __all__ = ["TactileFeaturesObservation"]
 # Bounds of each feature: mu is a fraction of the image, sigma and the entropies are >= 0.
 _LOW = {"mu_x": 0.0, "mu_y": 0.0, "sigma": 0.0, "h_x": 0.0, "h_y": 0.0}
 _HIGH = {"mu_x": 1.0, "mu_y": 1.0, "sigma": np.inf, "h_x": np.inf, "h_y": np.inf}
+_LOW.update(shear_x=-np.inf, shear_y=-np.inf)
+_HIGH.update(shear_x=np.inf, shear_y=np.inf)
 
 
 class TactileFeaturesObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
@@ -30,7 +32,8 @@ class TactileFeaturesObservation(gym.ObservationWrapper, gym.utils.RecordConstru
     Args:
         env: an env with a ``gymnasium.spaces.Dict`` observation holding ``depth_key`` (and
             ``rgb_key`` for flow features).
-        features: subset of :data:`~torchrl_airl.tactile.FEATURE_NAMES`, kept in that order.
+        features: subset of :data:`~torchrl_airl.tactile.ALL_FEATURES`, kept in that order
+            (default: the paper's five, :data:`~torchrl_airl.tactile.FEATURE_NAMES`).
         depth_key, rgb_key: observation entries of the depth and RGB tactile images.
         out_key: observation entry of the features, a ``Box`` of shape ``(len(features),)``.
         drop_images: remove the image entries from the observation (smaller replay buffers).
