@@ -9,8 +9,9 @@
 Methods: ``airl`` (the recipe's defaults), ``airl-noig`` (expl_scale 0: no information gain),
 ``airl-notactile`` (state only), ``airl-s5`` (session 5's defaults: plain CEM, one-step
 model loss), ``airl-value`` (with a terminal value), ``sac`` (TorchRL's
-SAC), ``airl-shear`` and ``sac-shear`` (ScrewNut with the gel's signed shear). Success is the object in the goal region at the episode's end; curves are smoothed over a
-sliding window of 10 episodes as in the paper; ``episodes_to_80`` is the number of episodes
+SAC), ``airl-shear`` and ``sac-shear`` (ScrewNut with the gel's signed shear). Success is the
+object in the goal region at the episode's end; curves are smoothed over a sliding window of 10
+episodes as in the paper; ``episodes_to_80`` is the number of episodes
 until the 10-episode success rate first reaches 80 % (null where it never does). Entries of an
 existing ``results.json`` that this call does not find runs for (outside its grid, or whose
 runs are on another machine) are kept as they were, with their curves where it holds them, a
@@ -145,7 +146,9 @@ def run_dir(runs: Path, method: str, task: str, reward_type: str, seed: int) -> 
 def command(method, task, reward_type, seed, episodes, runs: Path, extra) -> list[str]:
     recipe, overrides, _ = METHODS[method]
     if task not in METHOD_TASKS.get(method, (task,)):
-        raise ValueError(f"method {method!r} is defined for {METHOD_TASKS[method]} only, not {task}")
+        raise ValueError(
+            f"method {method!r} is defined for {METHOD_TASKS[method]} only, not {task}"
+        )
     out = run_dir(runs, method, task, reward_type, seed)
     return [
         sys.executable,

@@ -419,9 +419,9 @@ class TactileFeatureExtractor:
     """Tactile features of one sensor stream, with its no-contact reference and tracked markers.
 
     Depth features (mu, sigma) need only the current depth image; flow features (h_x, h_y, and
-    shear_x, shear_y) follow the marker dots from the reference frame frame by frame (Lucas-Kanade from the previous frame,
-    which follows larger motions than tracking from the reference directly), and measure the
-    displacement from their reference positions.
+    shear_x, shear_y) follow the marker dots from the reference frame frame by frame
+    (Lucas-Kanade from the previous frame, which follows larger motions than tracking from the
+    reference directly), and measure the displacement from their reference positions.
 
     Args:
         features: which of :data:`ALL_FEATURES` to return, in that order.
@@ -598,7 +598,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     header = "frame," + ",".join(ALL_FEATURES)
     table = np.column_stack([np.arange(len(rows)), rows])
-    np.savetxt(out, table, delimiter=",", header=header, comments="", fmt=["%d"] + ["%.6g"] * len(ALL_FEATURES))
+    fmt = ["%d"] + ["%.6g"] * len(ALL_FEATURES)
+    np.savetxt(out, table, delimiter=",", header=header, comments="", fmt=fmt)
     if args.plot:
         plot_features(rows, args.plot, fps, title=Path(args.video).name)
     print(f"wrote {len(rows)} frames to {out}" + (f" and {args.plot}" if args.plot else ""))

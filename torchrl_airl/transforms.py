@@ -249,9 +249,9 @@ class TactileFeatures(Transform):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.needs_flow:
             raise RuntimeError(
-                "TactileFeatures: flow features (h_x, h_y, shear_x, shear_y) follow the gel through "
-                "an episode and can only be computed inside an env; outside one, use depth "
-                "features only."
+                "TactileFeatures: flow features (h_x, h_y, shear_x, shear_y) follow the gel "
+                "through an episode and can only be computed inside an env; outside one, use "
+                "depth features only."
             )
         return self._call(tensordict)
 
