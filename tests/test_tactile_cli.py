@@ -50,7 +50,7 @@ def test_the_slide_shears_the_gel_one_way_and_then_back(features):
     table = np.loadtxt(features / "f.csv", delimiter=",", skiprows=1)
     shear_x = table[:, 6]
     # Untouched, the markers stay put; slid to and fro while pressed (frames 70-140), their
-    # mean displacement along x swings by pixels in both directions (measured: -3.4 to +4.6).
+    # mean displacement along x swings by pixels in both directions (measured: -3.6 to +6.5 px).
     assert np.abs(table[:50, 6:]).max() < 0.1
     assert shear_x[70:140].min() < -2.0 and shear_x[70:140].max() > 2.0
 
