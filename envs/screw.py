@@ -86,6 +86,11 @@ class ScrewNutEnv(gym.Env):
     when the tool runs ahead of the nut), ``pitch_mm`` (privileged: for evaluation only) and the
     two reward terms.
 
+    The entropy is the same whichever way the gel shears (turning too slowly or too fast), so a
+    learner that sees only ``h_x, h_y`` cannot tell which way to correct; the signed shear
+    ``shear_y`` of ``torchrl_airl.tactile`` (the markers' mean displacement, negative when the
+    tool runs ahead) can.
+
     ## Starting State
     Nut gripped with no shear, angle 0, descent 0; pitch ~ U(pitch_range_mm).
 
