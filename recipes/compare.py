@@ -100,6 +100,13 @@ METHODS = {
 }
 # Methods defined for one task only.
 METHOD_TASKS = {"airl-shear": ("ScrewNut",), "sac-shear": ("ScrewNut",)}
+
+
+def defined_for(method: str, task: str) -> bool:
+    return task in METHOD_TASKS.get(method, (task,))
+
+
+SCREW_SHEAR_FEATURES = "env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y,shear_y]"
 _SCALAR = r"(?:-?[\d.e+-]+|null|true|false)"
 # json.dumps(indent=2) opens every non-empty list with a newline, which no string holds.
 NUMBER_LIST = re.compile(rf"\[\n\s*({_SCALAR}(?:,\n\s*{_SCALAR})*)\n\s*\]")
@@ -132,8 +139,8 @@ TASK_OVERRIDES = {
         "env": ["env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y]", "env.relative_position=null"],
         "airl": ["world_model.reward_input_dims=null", "planner.info_gain_dims=null"],
         "airl-value": ["value.input_dims=null"],
-        "airl-shear": ["env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y,shear_y]"],
-        "sac-shear": ["env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y,shear_y]"],
+        "airl-shear": [SCREW_SHEAR_FEATURES],
+        "sac-shear": [SCREW_SHEAR_FEATURES],
     },
 }
 
@@ -145,7 +152,7 @@ def run_dir(runs: Path, method: str, task: str, reward_type: str, seed: int) -> 
 
 def command(method, task, reward_type, seed, episodes, runs: Path, extra) -> list[str]:
     recipe, overrides, _ = METHODS[method]
-    if task not in METHOD_TASKS.get(method, (task,)):
+    if not defined_for(method, task):
         raise ValueError(
             f"method {method!r} is defined for {METHOD_TASKS[method]} only, not {task}"
         )
@@ -275,7 +282,7 @@ def main() -> None:
         for r in args.reward_types
         for m in args.methods
         for s in args.seeds
-        if t in METHOD_TASKS.get(m, (t,))
+        if defined_for(m, t)
     ]
     commands = {}
     for m, t, r, s in grid:

@@ -307,6 +307,15 @@ def track_markers(reference, current, points=None) -> tuple[np.ndarray, np.ndarr
     return points[ok], (moved - points)[ok]
 
 
+def _as_flow(flow) -> np.ndarray:
+    """``flow`` as float64 ``[..., N, 2]``, or a ValueError naming what is wrong."""
+    flow = np.asarray(flow, dtype=np.float64)
+    if flow.ndim < 2 or flow.shape[-1] != 2:
+        raise ValueError(f"flow must have shape [..., N, 2], got {flow.shape}")
+    _check_finite("flow", flow)
+    return flow
+
+
 def flow_entropy(flow, bin_width: float = FLOW_BIN_WIDTH_PX) -> np.ndarray:
     """Entropies (h_x, h_y) of the distributions of the flow's x and y components, in nats.
 
@@ -331,10 +340,7 @@ def flow_entropy(flow, bin_width: float = FLOW_BIN_WIDTH_PX) -> np.ndarray:
         >>> bool(h[0] > h[1] == 0.0)
         True
     """
-    flow = np.asarray(flow, dtype=np.float64)
-    if flow.ndim < 2 or flow.shape[-1] != 2:
-        raise ValueError(f"flow must have shape [..., N, 2], got {flow.shape}")
-    _check_finite("flow", flow)
+    flow = _as_flow(flow)
     if not bin_width > 0:
         raise ValueError(f"bin_width must be positive, got {bin_width}")
     batch_shape = flow.shape[:-2]
@@ -368,10 +374,7 @@ def flow_shear(flow) -> np.ndarray:
         >>> flow_shear(down), flow_shear(-down)
         (array([0. , 1.5], dtype=float32), array([ 0. , -1.5], dtype=float32))
     """
-    flow = np.asarray(flow, dtype=np.float64)
-    if flow.ndim < 2 or flow.shape[-1] != 2:
-        raise ValueError(f"flow must have shape [..., N, 2], got {flow.shape}")
-    _check_finite("flow", flow)
+    flow = _as_flow(flow)
     if flow.shape[-2] == 0:
         return np.zeros((*flow.shape[:-2], 2), dtype=np.float32)
     return flow.mean(axis=-2).astype(np.float32)

@@ -15,11 +15,12 @@ from torchrl_airl.tactile import (
 
 __all__ = ["TactileFeaturesObservation"]
 
-# Bounds of each feature: mu is a fraction of the image, sigma and the entropies are >= 0.
+# Bounds of each feature: mu is a fraction of the image, sigma and the entropies are >= 0, the
+# shear is signed.
 _LOW = {"mu_x": 0.0, "mu_y": 0.0, "sigma": 0.0, "h_x": 0.0, "h_y": 0.0}
+_LOW |= {"shear_x": -np.inf, "shear_y": -np.inf}
 _HIGH = {"mu_x": 1.0, "mu_y": 1.0, "sigma": np.inf, "h_x": np.inf, "h_y": np.inf}
-_LOW.update(shear_x=-np.inf, shear_y=-np.inf)
-_HIGH.update(shear_x=np.inf, shear_y=np.inf)
+_HIGH |= {"shear_x": np.inf, "shear_y": np.inf}
 
 
 class TactileFeaturesObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
