@@ -11,8 +11,11 @@ shared machine hits all of them) and each number is the median over rounds:
 - ``latency_ms``: one ``FEEFPlanner`` decision with ``--precision`` (default ``"auto"``, which is
   ``"bf16"`` on a CPU with AMX: candidates scored on a bfloat16 copy of the weights, recursion,
   normalisation, log-variance bounds and information gain in fp32); ``precision`` says which.
-- ``latency_ms_fp32``: the same planner with ``precision="fp32"`` (candidates scored by
-  ``EnsembleModelEnv.imagine``, every op fp32).
+- ``latency_ms_fp32``: the same planner with ``precision="fp32"`` (candidates scored on the
+  fp32 packed copy, every op fp32).
+- ``latency_ms_fp32_env_imagine``: the fp32 planner scoring its candidates with
+  ``EnsembleModelEnv.imagine`` instead (what ``"fp32"`` ran until session 11), and
+  ``speedup_fp32_packing`` its ratio to ``latency_ms_fp32``.
 - ``stock_cem_latency_ms``: ``torchrl.modules.CEMPlanner`` over the same ``EnsembleModelEnv``
   (fp32, stepped one horizon step at a time through ``_step``), same horizon, candidates,
   iterations and elites; ``speedup_vs_stock`` and ``speedup_fp32_vs_stock`` the ratios.
@@ -23,11 +26,11 @@ shared machine hits all of them) and each number is the median over rounds:
 - ``fraction_of_peak``: ``model_gflop / latency_ms`` over the peak of the dtype the planner's
   matmuls ran in (the bf16 peak for ``"bf16"``); ``fraction_of_peak_fp32``: the fp32 planner
   over the fp32 peak.
-- ``matmul_only_ms`` (bf16 only): the packed layers that one decision runs (the dynamics layers
-  for every step and iteration, the reward model's row chunks: their bmm and in-place ReLU),
-  timed alone in the same rounds, with no normalisation, noise, log-variance bound, information
-  gain or CEM update in between;
-  ``fraction_of_peak_matmul_only`` is ``model_gflop`` over that time and the bf16 peak: the
+- ``matmul_only_ms``: the packed layers that one decision of the ``--precision`` planner runs
+  (the dynamics layers for every step and iteration, the reward model's row chunks: their bmm
+  and in-place ReLU), timed alone in the same rounds, with no normalisation, noise,
+  log-variance bound, information gain or CEM update in between;
+  ``fraction_of_peak_matmul_only`` is ``model_gflop`` over that time and that dtype's peak: the
   ceiling of ``fraction_of_peak`` for this planner's matmul shapes.
 
 Usage: ``python benchmarks/planner.py [--device cuda] [--repeats 5]``.
@@ -160,16 +163,21 @@ def main() -> None:
         )
 
     planner, planner_fp32 = make_planner(args.precision), make_planner("fp32")
+    planner_env_imagine = make_planner("fp32")
+    planner_env_imagine._imagine = env.imagine  # the unpacked fp32 path, for the packing's gain
     stock = CEMPlanner(env, args.horizon, args.iterations, args.candidates, args.elites)
     td = TensorDict({"observation": torch.randn(args.obs_dim, device=device)}, [], device=device)
     start_td = env.reset(td.clone())
-    contenders = {"ours": lambda: planner(td.clone()), "fp32": lambda: planner_fp32(td.clone())}
+    contenders = {
+        "ours": lambda: planner(td.clone()),
+        "fp32": lambda: planner_fp32(td.clone()),
+        "fp32_env_imagine": lambda: planner_env_imagine(td.clone()),
+    }
     if not args.skip_stock:
         contenders["stock"] = lambda: stock(start_td.clone())
-    if planner.planning_model is not None:
-        contenders["matmul_only"] = _matmul_only(
-            planner.planning_model, args.candidates, args.horizon, args.iterations, device
-        )
+    contenders["matmul_only"] = _matmul_only(
+        planner.planning_model, args.candidates, args.horizon, args.iterations, device
+    )
     # Interleaved rounds: the 2-core machine is shared, so a slow spell hits every contender
     # instead of one; each number is the median over rounds.
     times: dict[str, list[float]] = {name: [] for name in contenders}
@@ -201,11 +209,12 @@ def main() -> None:
         "matmul_peak_size": {k: v[1] for k, v in peaks.items()},
         "fraction_of_peak": flops / latency / peak,
         "fraction_of_peak_fp32": flops / latency_fp32 / peaks["fp32"][0],
+        "latency_ms_fp32_env_imagine": 1e3 * statistics.median(times["fp32_env_imagine"]),
+        "speedup_fp32_packing": statistics.median(times["fp32_env_imagine"]) / latency_fp32,
     }
-    if "matmul_only" in times:
-        matmul_only = statistics.median(times["matmul_only"])
-        result["matmul_only_ms"] = 1e3 * matmul_only
-        result["fraction_of_peak_matmul_only"] = flops / matmul_only / peak
+    matmul_only = statistics.median(times["matmul_only"])
+    result["matmul_only_ms"] = 1e3 * matmul_only
+    result["fraction_of_peak_matmul_only"] = flops / matmul_only / peak
     if not args.skip_stock:
         stock_latency = statistics.median(times["stock"])
         result["stock_cem_latency_ms"] = 1e3 * stock_latency

@@ -130,7 +130,9 @@ def test_precision_choice():
     assert resolve_precision("fp32") == "fp32"
     assert resolve_precision("auto") in ("bf16", "fp32")
     env = make_env(0, hidden=8)[0]
-    assert FEEFPlanner(env, precision="fp32").planning_model is None  # the env's fp32 imagine
+    # Both precisions score on a packed copy; fp32's has the values of env.imagine (above).
+    assert FEEFPlanner(env, precision="fp32").planning_model.dtype == torch.float32
+    assert FEEFPlanner(env, precision="bf16").planning_model.dtype == torch.bfloat16
     with pytest.raises(ValueError, match="precision"):
         FEEFPlanner(env, precision="fp8")
 

@@ -30,12 +30,19 @@ from torch.nn import functional as F
 
 from torchrl_airl.world_model import EnsembleModelEnv, RewardModel, _StackedMLP
 
-__all__ = ["PRECISIONS", "PlanningModel", "fast_bf16_available", "resolve_precision"]
+__all__ = [
+    "PRECISIONS",
+    "PRECISION_DTYPES",
+    "PlanningModel",
+    "fast_bf16_available",
+    "resolve_precision",
+]
 
 PRECISIONS = ("auto", "bf16", "fp32")
-_DTYPES = {"bf16": torch.bfloat16, "fp32": torch.float32}
+PRECISION_DTYPES = {"bf16": torch.bfloat16, "fp32": torch.float32}
 # Rows per reward-model pass: a [4096, 201] bf16 block is the same 1.6 MB as the fp32 [2048, 200]
-# block that measured best for the fp32 path (REWARD_CHUNK_ROWS in world_model).
+# block that measured best for the fp32 path (REWARD_CHUNK_ROWS in world_model). The fp32 copy
+# uses it too: 1024 to 4096 rows measured within 1 % of each other there.
 REWARD_CHUNK_ROWS_BF16 = 4096
 # Activations with act(1) == 1 pass the constant-1 bias feature on unchanged.
 _ONE_PRESERVING = ("relu", "elu")

@@ -18,7 +18,12 @@ from torch import Tensor
 from torchrl.modules.planners.common import MPCPlannerBase
 
 from torchrl_airl.cem import CEM_MOMENTUM, CEMOptimizer
-from torchrl_airl.imagination import PRECISIONS, PlanningModel, resolve_precision
+from torchrl_airl.imagination import (
+    PRECISION_DTYPES,
+    PRECISIONS,
+    PlanningModel,
+    resolve_precision,
+)
 from torchrl_airl.world_model import EnsembleModelEnv
 
 __all__ = ["FEEFPlanner"]
@@ -55,9 +60,10 @@ class FEEFPlanner(MPCPlannerBase):
         precision: matmul precision of the candidates' evaluation, one of ``PRECISIONS``:
             ``"bf16"`` evaluates them on a bfloat16 copy of the ensemble and reward-model
             weights (:class:`~torchrl_airl.imagination.PlanningModel`; recursion, normalisation,
-            log-variance bounds and information gain stay fp32), ``"fp32"`` on the fp32 model,
-            ``"auto"`` (default) picks ``"bf16"`` where bf16 matmul is fast (AMX on CPU, bf16
-            CUDA devices). The copy follows the fp32 weights automatically (version counters);
+            log-variance bounds and information gain stay fp32), ``"fp32"`` on an fp32 copy
+            (the values of :meth:`EnsembleModelEnv.imagine` up to summation order), ``"auto"``
+            (default) picks ``"bf16"`` where bf16 matmul is fast (AMX on CPU, bf16 CUDA
+            devices). The copy follows the model's weights automatically (version counters);
             :meth:`sync_model` forces a refresh.
         observation_key, action_key, is_init_key: tensordict keys.
 
@@ -131,15 +137,14 @@ class FEEFPlanner(MPCPlannerBase):
         if precision not in PRECISIONS:
             raise ValueError(f"unknown precision {precision!r}; expected one of {PRECISIONS}")
         self.precision = resolve_precision(precision, env.device)
-        # fp32 scores on the env's own imagine: the packed fp32 copy measured ~10% slower there
-        # (201-wide folded-bias matmuls cost more than baddbmm's bias in fp32).
-        self.planning_model = PlanningModel(env) if self.precision == "bf16" else None
-        self._imagine = self.planning_model.imagine if self.planning_model else env.imagine
+        # fp32 too scores on a packed copy: folded biases, padded operands and reused buffers
+        # measured 14 % faster than the env's own imagine (docs/planner_speed.md, session 11).
+        self.planning_model = PlanningModel(env, PRECISION_DTYPES[self.precision])
+        self._imagine = self.planning_model.imagine
 
     def sync_model(self) -> None:
-        """Refresh the bf16 planning copy of the weights now (automatic after in-place updates)."""
-        if self.planning_model is not None:
-            self.planning_model.sync()
+        """Refresh the planning copy of the weights now (automatic after in-place updates)."""
+        self.planning_model.sync()
 
     def reset(self) -> None:
         """Forget the warm start (call on env reset when no ``is_init`` flag is available)."""

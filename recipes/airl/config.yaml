@@ -101,6 +101,9 @@ planner:
   # Information gain on the object, the touch and their relation (observation indices 6-14):
   # over the whole state it sent the tool to the workspace's corners, away from the ball.
   info_gain_dims: [6, 7, 8, 9, 10, 11, 12, 13, 14]
+  # Matmul dtype of the candidates' scoring: auto is bf16 where bf16 matmul is fast (AMX, bf16
+  # GPUs), else fp32 (docs/method.md, "Planning precision").
+  precision: auto
 
 # Terminal value V(o) at the horizon's end (torchrl_airl.value), fitted by expectile TD on the
 # buffer after each world-model fit: extrinsic = imagined rewards + E[V(o_H)]. Off by default.

@@ -189,6 +189,7 @@ def make_planner(
         min_std=p.min_std,
         noise_beta=p.get("noise_beta", 0.0),  # runs older than the key: i.i.d. CEM noise
         seed=seed,
+        precision=p.get("precision", "auto"),
     )
 
 
