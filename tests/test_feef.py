@@ -165,6 +165,24 @@ def test_gaussian_information_gain_is_the_same_for_any_memory_layout_and_given_l
     )
 
 
+def test_a_feature_subset_keeps_the_layout_and_a_kept_workspace_keeps_no_stale_values():
+    from torchrl_airl.feef import _select_features
+
+    g = torch.Generator().manual_seed(0)
+    feef = FEEF(info_gain_dims=[1, 3, 4])
+    workspace = {}
+    for _ in range(2):  # the second call reuses the blocks the first one left
+        mean = torch.randn(5, 4, 6, 7, generator=g)
+        var = torch.rand(5, 4, 6, 7, generator=g) + 0.1
+        expected = feef.info_gain(mean, var)  # features last, contiguous
+        major = [x.permute(0, 3, 1, 2).contiguous().permute(0, 2, 3, 1) for x in (mean, var)]
+        # The selection stays feature-major, so the planner's layout keeps its fast path.
+        assert _select_features(major[0], feef.info_gain_dims).stride(-1) != 1
+        got = feef.info_gain(*major, log_var=major[1].log(), workspace=workspace)
+        torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+    assert {"w", "w64"} <= set(workspace)
+
+
 def test_the_unrolled_determinant_matches_logdet_and_falls_back_on_a_non_positive_pivot():
     from torchrl_airl.feef import _logdet_identity_plus, _logdet_identity_plus_gram
 

@@ -240,7 +240,7 @@ class PlanningModel:
         self._buffers.clear()
         self._key = self._version_key()
 
-    def _scratch(self, name: str, make) -> list[Tensor]:
+    def _scratch(self, name, make):
         if name not in self._buffers:
             self._buffers[name] = make()
         return self._buffers[name]
@@ -279,8 +279,18 @@ class PlanningModel:
         layers = self._scratch(
             ("dyn", members, trajectories), lambda: net.buffers(trajectories, device)
         )
-        states = torch.empty(horizon + 1, members, trajectories, dim, device=device)
-        raw = torch.empty(horizon, members, trajectories, 2 * dim, device=device)
+        # The per-call blocks are kept between calls (a fresh block of a few megabytes is
+        # faulted in page by page once glibc has handed the last one back to the system).
+        block = ("rollout", horizon, members, trajectories, dim, device)
+        states, raw, logvar, pred_mean, var = self._scratch(
+            block,
+            lambda: [
+                torch.empty(horizon + 1, members, trajectories, dim, device=device),
+                torch.empty(horizon, members, trajectories, 2 * dim, device=device),
+                # [E, D, H, P]: see below
+                *(torch.empty(members, dim, horizon, trajectories, device=device) for _ in "lmv"),
+            ],
+        )
         states[0] = state0
         noise = None
         if self.env.sample:
@@ -292,7 +302,6 @@ class PlanningModel:
         # Predictive Gaussians stored feature-major [E, D, H, P] and written through [H, E, P, D]
         # views: the information gain reduces over members and features, and with D outermost
         # every such reduction adds contiguous rows instead of 10-long strided runs.
-        logvar = torch.empty(members, dim, horizon, trajectories, device=device)
         logvar_t = logvar.permute(2, 0, 3, 1)  # [H, E, P, D] view
         for t in range(horizon):
             state = states[t]
@@ -308,7 +317,6 @@ class PlanningModel:
             ensemble.derive_(nxt)
         # Each member's predictive mean of o_t+1 in target-std units, o_t / s + delta_n, without
         # the members' common offset m / s: every estimator is translation invariant.
-        pred_mean = torch.empty_like(logvar)
         pred_mean_t = pred_mean.permute(2, 0, 3, 1)
         torch.div(states[:-1], t_std, out=pred_mean_t).add_(raw[..., :dim])
         reward = self._reward(states, actions).transpose(0, 1)  # [E, H, P]
@@ -317,11 +325,13 @@ class PlanningModel:
         extrinsic = feef.extrinsic(reward).sum(0)
         if self.env.terminal_value is not None:  # fp32: E * P rows, a few percent of the cost
             extrinsic = extrinsic + self.env.value_at_horizon(states[-1])
+        torch.exp(logvar, out=var)
         info_gain = feef.info_gain(
             pred_mean_t.transpose(0, 1),
-            logvar_t.transpose(0, 1).exp(),
+            var.permute(0, 2, 3, 1),
             generator,
             log_var=logvar_t.transpose(0, 1),
+            workspace=self._scratch("info-gain", dict),
         ).sum(0)
         return feef.combine(extrinsic, info_gain), extrinsic, info_gain
 
