@@ -98,8 +98,20 @@ METHODS = {
     "airl-shear": ("airl", [], "-shear"),
     "sac-shear": ("sac", [], "-shear"),
 }
-# Methods defined for one task only.
-METHOD_TASKS = {"airl-shear": ("ScrewNut",), "sac-shear": ("ScrewNut",)}
+# Methods defined for some tasks only: the shear methods for the task that has a shear to read;
+# those whose overrides name PushBall's observation indices (PushBox's come one later, after
+# the box's yaw; ScrewNut's state is another) for PushBall. Elsewhere a task's own overrides,
+# which come after a method's, would also undo them (a test checks that none does).
+TASKS = ("PushBall", "PushBox", "ScrewNut")
+PUSHBALL_ONLY = ("PushBall",)
+METHOD_TASKS = {
+    "airl-shear": ("ScrewNut",),
+    "sac-shear": ("ScrewNut",),
+    "airl-notactile": PUSHBALL_ONLY,
+    "airl-notactile-s6": PUSHBALL_ONLY,
+    "airl-pool-objig": PUSHBALL_ONLY,
+    "airl-transinv": PUSHBALL_ONLY,
+}
 
 
 def defined_for(method: str, task: str) -> bool:
@@ -257,7 +269,7 @@ def plot(task: str, reward_type: str, curves: dict, out: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tasks", nargs="+", default=["PushBall"])
+    parser.add_argument("--tasks", nargs="+", default=["PushBall"], choices=TASKS)
     parser.add_argument("--reward-types", nargs="+", default=["dense", "sparse"])
     parser.add_argument("--methods", nargs="+", default=["airl", "sac"], choices=list(METHODS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])

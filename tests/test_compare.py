@@ -93,3 +93,27 @@ def test_the_shear_methods_add_the_signed_shear_on_screwnut_only(tmp_path):
         assert f"logger.run_dir={tmp_path}/{method[:-6]}/ScrewNut-dense-shear/seed0" in line
         with pytest.raises(ValueError, match="ScrewNut"):
             compare.command(method, "PushBall", "dense", 0, 5, tmp_path, [])
+
+
+@pytest.mark.parametrize("method", list(compare.METHODS))
+def test_no_task_override_undoes_an_override_of_the_method(method, tmp_path):
+    # A Hydra override given twice holds its last value, and the task's come after the
+    # method's: a method that a task would silently undo must be refused for that task.
+    overrides = compare.METHODS[method][1]
+    for task in compare.TASKS:
+        if not compare.defined_for(method, task):
+            with pytest.raises(ValueError, match="defined for"):
+                compare.command(method, task, "dense", 0, 5, tmp_path, [])
+            continue
+        line = compare.command(method, task, "dense", 0, 5, tmp_path, [])
+        holds = dict(arg.split("=", 1) for arg in line[2:])
+        for override in overrides:
+            key, value = override.split("=", 1)
+            assert holds[key] == value, f"{method} on {task}: {key}={holds[key]}, not {value}"
+
+
+def test_the_ablations_that_name_pushball_indices_are_refused_elsewhere(tmp_path):
+    for method in ("airl-notactile", "airl-pool-objig", "airl-transinv"):
+        assert compare.defined_for(method, "PushBall")
+        for task in ("PushBox", "ScrewNut"):
+            assert not compare.defined_for(method, task)
