@@ -124,6 +124,10 @@ def main() -> None:
     parser.add_argument("--action-dim", type=int, default=2)
     parser.add_argument("--activation", default="relu")
     parser.add_argument("--estimator", default="gaussian")
+    # The AIRL recipe measures the information gain on nine features (planner.info_gain_dims);
+    # its planner: --obs-dim 17 --candidates 300 --horizon 10 --elites 30 --noise-beta 2
+    # --info-gain-dims 6 7 8 9 10 11 12 13 14.
+    parser.add_argument("--info-gain-dims", type=int, nargs="*", default=None)
     parser.add_argument("--skip-stock", action="store_true")
     # The AIRL recipe's red-noise candidates (planner.noise_beta); TorchRL's CEMPlanner is white.
     parser.add_argument("--noise-beta", type=float, default=0.0)
@@ -147,7 +151,12 @@ def main() -> None:
     )
     reward = RewardModel(args.obs_dim, args.action_dim, activation=args.activation, device=device)
     spec = Bounded(-1.0, 1.0, shape=(args.action_dim,), device=device)
-    feef = FEEF(reward_scale=1.0, expl_scale=0.01, estimator=args.estimator)
+    feef = FEEF(
+        reward_scale=1.0,
+        expl_scale=0.01,
+        estimator=args.estimator,
+        info_gain_dims=args.info_gain_dims,
+    )
     env = EnsembleModelEnv(ensemble, reward, action_spec=spec, feef=feef)
 
     def make_planner(precision: str) -> FEEFPlanner:
@@ -235,6 +244,7 @@ def main() -> None:
         "action_dim": args.action_dim,
         "activation": args.activation,
         "estimator": args.estimator,
+        "info_gain_dims": args.info_gain_dims,
         "torch": torch.__version__,
     }
     print(json.dumps(result))
