@@ -15,7 +15,9 @@ episodes as in the paper; ``episodes_to_80`` is the number of episodes
 until the 10-episode success rate first reaches 80 % (null where it never does). Entries of an
 existing ``results.json`` that this call does not find runs for (outside its grid, or whose
 runs are on another machine) are kept as they were, with their curves where it holds them, a
-method's seeds all kept or all replaced; ``--no-keep`` drops them.
+method's seeds all kept or all replaced; ``--no-keep`` drops them. Figures: per task and
+reward type, ``results_<task>_<reward>.png`` compares the learners (``HEADLINE``: AIRL and
+SAC with their defaults), ``results_<task>_<reward>_all.png`` has every method reported.
 """
 
 from __future__ import annotations
@@ -98,6 +100,9 @@ METHODS = {
     "airl-shear": ("airl", [], "-shear"),
     "sac-shear": ("sac", [], "-shear"),
 }
+# The paper's comparison, the first figure of each task: both learners with their current
+# defaults, on ScrewNut also with the signed shear.
+HEADLINE = ("airl", "sac", "airl-shear", "sac-shear")
 # Methods defined for some tasks only: the shear methods for the task that has a shear to read;
 # those whose overrides name PushBall's observation indices (PushBox's come one later, after
 # the box's yaw; ScrewNut's state is another) for PushBall. Elsewhere a task's own overrides,
@@ -416,13 +421,19 @@ def main() -> None:
                 cells += [f"{final_ret:.1f}", f"{wall:.1f}"]
                 lines.append("| " + " | ".join(cells) + " |")
             name = f"results_{t}_{r}.png"
+            headline = {m: c for m, c in curves.items() if m in HEADLINE}
             if len(curves) < len(found) and (args.docs / "img" / name).exists():
                 # Kept entries without curves: their earlier plot stays, beside a new one.
                 lines += ["", f"![{t} {r}](img/{name})"]
                 name = f"results_{t}_{r}_{'_'.join(curves)}.png"
+            elif headline and len(headline) < len(curves):
+                # The comparison alone first, then every method (ten curves hide the two).
+                plot(t, r, headline, args.docs / "img" / name)
+                lines += ["", f"![{t} {r}](img/{name})"]
+                name = f"results_{t}_{r}_all.png"
             if curves:
                 plot(t, r, curves, args.docs / "img" / name)
-                lines += ["", f"![{t} {r}](img/{name})"]
+                lines += ["", f"![{t} {r}, every method](img/{name})"]
             lines.append("")
             for m in found:
                 lines += [f"- `{m}` (seed 0; the others change `seed=`): "]

@@ -58,6 +58,22 @@ def test_report_nests_results_by_task_reward_and_method(tmp_path):
     assert "| airl | 2 |" in (docs / "results.md").read_text()
 
 
+def test_the_first_figure_compares_the_learners_and_the_second_has_every_method(tmp_path):
+    runs, docs = tmp_path / "runs", tmp_path / "docs"
+    for method in ("airl", "airl-noig", "sac"):
+        write_run(compare.run_dir(runs, method, "PushBall", "dense", 0), [0, 1] * 6)
+    cmd = [sys.executable, str(ROOT / "recipes" / "compare.py"), "--runs", str(runs)]
+    cmd += ["--docs", str(docs), "--reward-types", "dense", "--seeds", "0"]
+    subprocess.run([*cmd, "--methods", "airl", "airl-noig", "sac"], check=True, capture_output=True)
+    text = (docs / "results.md").read_text()
+    first, every = "(img/results_PushBall_dense.png)", "(img/results_PushBall_dense_all.png)"
+    assert first in text and every in text and text.index(first) < text.index(every)
+    assert (docs / "img" / "results_PushBall_dense_all.png").exists()
+    # Only the comparison's methods: one figure.
+    subprocess.run([*cmd, "--methods", "airl", "sac", "--no-keep"], check=True, capture_output=True)
+    assert "_all.png" not in (docs / "results.md").read_text()
+
+
 def test_entries_whose_runs_are_elsewhere_are_kept_with_their_curves(tmp_path):
     runs, docs = tmp_path / "runs", tmp_path / "docs"
     cmd = [sys.executable, str(ROOT / "recipes" / "compare.py"), "--runs", str(runs)]
