@@ -243,8 +243,7 @@ class TestExtractorOnImages:
         size = (120, 160)
         centres = marker_grid(*size, 12.0)
         reference = render_markers(*size, centres)
-        extractor = TactileFeatureExtractor(features=ALL_FEATURES[::-1])  # any order in
-        assert extractor.features == ALL_FEATURES
+        extractor = TactileFeatureExtractor(features=ALL_FEATURES)
         for sign in (1.0, -1.0):
             extractor.reset(reference)
             for amplitude in np.linspace(0.5, 4.0, 8):

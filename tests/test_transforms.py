@@ -75,9 +75,20 @@ class TestTactileFeaturesSpecs:
 
 
 class TestTactileFeaturesValues:
-    def test_features_are_in_the_paper_order_whatever_order_is_asked(self):
-        env = make_env(features=("sigma", "mu_x"))
-        assert env.transform.features == ("mu_x", "sigma")
+    def test_the_columns_follow_the_order_the_features_are_listed_in(self):
+        # Depth and flow features interleaved: code indexing the observation by its own list
+        # must find each feature there.
+        listed = ("h_y", "sigma", "mu_x", "h_x")
+        features = {}
+        for order in (FEATURE_NAMES, listed):
+            env = make_env(features=order)
+            assert env.transform.features == order
+            values = shear_steps(env, 3)[0][-1]
+            features[order] = dict(zip(order, values.tolist(), strict=True))
+        for name in listed:
+            assert features[listed][name] == pytest.approx(features[FEATURE_NAMES][name])
+        with pytest.raises(ValueError, match="repeat"):
+            make_env(features=("mu_x", "mu_x"))
 
     def test_shear_along_x_raises_h_x_step_by_step(self):
         env = make_env()

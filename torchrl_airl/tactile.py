@@ -427,7 +427,7 @@ class TactileFeatureExtractor:
     reference directly), and measure the displacement from their reference positions.
 
     Args:
-        features: which of :data:`ALL_FEATURES` to return, in that order.
+        features: which of :data:`ALL_FEATURES` to return, in the order given (no repeats).
         bin_width: histogram bin width of :func:`flow_entropy`, pixels.
 
     Example:
@@ -503,8 +503,11 @@ def _validate_features(features: Sequence[str]) -> tuple[str, ...]:
     unknown = [f for f in features if f not in ALL_FEATURES]
     if unknown or not features:
         raise ValueError(f"features must be a non-empty subset of {ALL_FEATURES}, got {features}")
-    # Keep one order (the paper's, then the shear) whatever order the caller listed them in.
-    return tuple(f for f in ALL_FEATURES if f in features)
+    if len(set(features)) != len(features):
+        raise ValueError(f"features must not repeat a name, got {features}")
+    # The caller's order is the columns' order: code that indexes the observation by its own
+    # list (the recipes' normalisation and mirror maps) then finds each feature where it looks.
+    return features
 
 
 def read_video(path) -> tuple[list[np.ndarray], float]:

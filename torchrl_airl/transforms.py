@@ -130,8 +130,8 @@ class TactileFeatures(Transform):
     computes depth features only.
 
     Args:
-        features: subset of ``("mu_x", "mu_y", "sigma", "h_x", "h_y", "shear_x", "shear_y")``;
-            default the paper's five (without the signed shear, see :mod:`torchrl_airl.tactile`).
+        features: subset of ``("mu_x", "mu_y", "sigma", "h_x", "h_y", "shear_x", "shear_y")``,
+            the output's columns in the order given; default the paper's five (without the signed shear, see :mod:`torchrl_airl.tactile`).
         depth_key: input entry of the depth image.
         rgb_key: input entry of the RGB tactile image (read only for flow features).
         out_key: output entry.
@@ -177,6 +177,12 @@ class TactileFeatures(Transform):
         self.out_key = out_key
         self.bin_width = bin_width
         self._depth_index = [DEPTH_FEATURES.index(f) for f in self.features if f in DEPTH_FEATURES]
+        # Computed as [depth features, flow features], each in the caller's order; reordered
+        # into the caller's order overall only where the two kinds interleave.
+        computed = [f for f in self.features if f in DEPTH_FEATURES]
+        computed += [f for f in self.features if f not in DEPTH_FEATURES]
+        columns = [computed.index(f) for f in self.features]
+        self._columns = None if columns == sorted(columns) else columns
         self._extractors: list[TactileFeatureExtractor] = []
 
     def _get(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor:
@@ -198,7 +204,8 @@ class TactileFeatures(Transform):
             parts.append(depth_moments(depth.float())[..., self._depth_index])
         if self.needs_flow:
             parts.append(self._flow_features(self._get(tensordict, self.rgb_key), batch, reset))
-        return torch.cat(parts, dim=-1)
+        features = torch.cat(parts, dim=-1)
+        return features if self._columns is None else features[..., self._columns]
 
     def _flow_features(self, rgb: torch.Tensor, batch, reset: torch.Tensor | None) -> torch.Tensor:
         if rgb.ndim != len(batch) + 3 or rgb.shape[-1] != 3 or rgb.shape[: len(batch)] != batch:

@@ -33,7 +33,7 @@ class TactileFeaturesObservation(gym.ObservationWrapper, gym.utils.RecordConstru
     Args:
         env: an env with a ``gymnasium.spaces.Dict`` observation holding ``depth_key`` (and
             ``rgb_key`` for flow features).
-        features: subset of :data:`~torchrl_airl.tactile.ALL_FEATURES`, kept in that order
+        features: subset of :data:`~torchrl_airl.tactile.ALL_FEATURES`, in the order given
             (default: the paper's five, :data:`~torchrl_airl.tactile.FEATURE_NAMES`).
         depth_key, rgb_key: observation entries of the depth and RGB tactile images.
         out_key: observation entry of the features, a ``Box`` of shape ``(len(features),)``.
