@@ -125,7 +125,7 @@ def main() -> None:
     parser.add_argument("--activation", default="relu")
     parser.add_argument("--estimator", default="gaussian")
     # The AIRL recipe measures the information gain on nine features (planner.info_gain_dims);
-    # its planner: --obs-dim 17 --candidates 300 --horizon 10 --elites 30 --noise-beta 2
+    # its planner: --obs-dim 15 --candidates 300 --horizon 10 --elites 30 --noise-beta 2
     # --info-gain-dims 6 7 8 9 10 11 12 13 14.
     parser.add_argument("--info-gain-dims", type=int, nargs="*", default=None)
     parser.add_argument("--skip-stock", action="store_true")

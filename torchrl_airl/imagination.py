@@ -53,10 +53,12 @@ _INT_VIEW = {torch.bfloat16: torch.int16, torch.float16: torch.int16, torch.floa
 
 
 def fast_bf16_available(device: torch.device | str = "cpu") -> bool:
-    """Whether bf16 matmul is fast on ``device``: AMX on CPU, bf16 support on CUDA."""
+    """Whether bf16 matmul is fast on ``device``: AMX on CPU, native bf16 (sm_80+) on CUDA."""
     device = torch.device(device)
     if device.type == "cuda":
-        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+        # is_bf16_supported() also says yes where bf16 is emulated (V100, T4), and asks about
+        # the current device rather than this one.
+        return torch.cuda.is_available() and torch.cuda.get_device_capability(device)[0] >= 8
     if device.type != "cpu":
         return False
     amx = getattr(torch.cpu, "_is_amx_tile_supported", None)

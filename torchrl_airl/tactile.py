@@ -1,13 +1,16 @@
 """Tactile features from vision-based tactile sensors (paper, section "Tactile Information").
 
-The features Tactile-AIRL adds to the RL state, in this fixed order (:data:`FEATURE_NAMES`):
+The features Tactile-AIRL adds to the RL state (:data:`FEATURE_NAMES`, the default list; a
+caller's list sets the columns' order):
 
 - ``mu_x, mu_y``: the contact centroid from the raw image moments of the depth image,
   :math:`\\mu = (m_{10}/m_{00},\\ m_{01}/m_{00})`, as a fraction of the image width and height;
 - ``sigma``: the depth sum :math:`\\Sigma = m_{00}`;
 - ``h_x, h_y``: the entropies :math:`H(x) = -\\int p(x) \\log p(x) dx` and :math:`H(y)` of the
   x and y components of the gel's optical flow, measured on its marker dots with Lucas-Kanade;
-  they grow with shear.
+  they grow with shear. Estimated as the Shannon entropy of a histogram of the components
+  (:func:`flow_entropy`, bins of ``bin_width`` pixels), in nats: the values depend on the bin
+  width.
 
 Beyond the paper, :data:`SHEAR_FEATURES` (``shear_x, shear_y``): the mean marker displacement,
 in pixels. The entropies measure how much the gel shears but not which way (a shear and its

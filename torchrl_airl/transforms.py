@@ -117,11 +117,14 @@ class TactileFeatures(Transform):
 
     Reads a tactile depth image ``tactile_depth`` ``[*B, H, W]`` (indentation, >= 0) and, when a
     flow feature is asked for, a GelSight-like image ``tactile_rgb`` ``[*B, H, W, 3]`` uint8; writes
-    ``tactile_features`` ``[*B, k]`` float32 in the order of
-    :data:`torchrl_airl.tactile.ALL_FEATURES` restricted to ``features``:
+    ``tactile_features`` ``[*B, k]`` float32, the ``features`` in the order given:
 
     .. math:: \\mu = (m_{10}/m_{00},\\ m_{01}/m_{00}),\\quad \\Sigma = m_{00},\\quad
-        H(x) = -\\int p(x) \\log p(x)\\,dx,\\quad H(y) = -\\int p(y) \\log p(y)\\,dy
+        H(x) = -\\sum_k p_k \\log p_k
+
+    (the paper's :math:`-\\int p(x) \\log p(x)\\,dx`, estimated as the Shannon entropy of the
+    flow's x components in bins of ``bin_width`` pixels, nats; so it depends on ``bin_width``;
+    :math:`H(y)` likewise).
 
     The flow is measured from the gel's state at the last reset: every batch element keeps its own
     reference frame and tracked markers (:class:`~torchrl_airl.tactile.TactileFeatureExtractor`),
@@ -131,7 +134,8 @@ class TactileFeatures(Transform):
 
     Args:
         features: subset of ``("mu_x", "mu_y", "sigma", "h_x", "h_y", "shear_x", "shear_y")``,
-            the output's columns in the order given; default the paper's five (without the signed shear, see :mod:`torchrl_airl.tactile`).
+            the output's columns in the order given; default the paper's five (without the
+            signed shear, see :mod:`torchrl_airl.tactile`).
         depth_key: input entry of the depth image.
         rgb_key: input entry of the RGB tactile image (read only for flow features).
         out_key: output entry.

@@ -8,7 +8,9 @@ env:
   id: TactileAIRL/${env.name}-v0
   kwargs:
     reward_type: dense
-  action_repeat: 2            # as the AIRL recipe (authors' TactilePushBall setting)
+  # The authors' TactilePushBall setting; the AIRL recipe repeats 4 to halve its planning cost,
+  # which SAC does not have. Episodes are the same 80 steps either way.
+  action_repeat: 2
   tactile_features: [mu_x, mu_y, sigma]
   # Touch at the decision instant (last) or the deepest indentation over the repeated steps
   # (max): a struck ball leaves the pad within a step or two, so "last" misses most contact.
