@@ -425,3 +425,39 @@ def test_fit_can_end_on_the_last_weights_instead_of_the_best_held_out_snapshot()
         )
         ends_on_last = torch.equal(model.net.weights[0], last["w"])
         assert ends_on_last == (not restore_best)
+
+
+@pytest.mark.parametrize("precision", ["model env", "fp32 copy", "bf16 copy"])
+def test_a_feature_that_never_changed_adds_no_information_gain(precision):
+    # The touch before any contact: feature 2's change was 0 in every transition, so every
+    # member imagines it unchanged, whatever its (untrained, disagreeing) output for it says.
+    from torchrl_airl.imagination import PlanningModel
+
+    torch.manual_seed(0)
+    ensemble = ProbabilisticEnsemble(3, 1, ensemble_size=5, hidden_size=16)
+    obs = torch.randn(500, 3)
+    next_obs = obs + torch.randn(500, 3) * 0.1
+    next_obs[:, 2] = obs[:, 2]
+    ensemble.update_normalizers(obs, torch.rand(500, 1), next_obs)
+    assert ensemble.changing_features.tolist() == [True, True, False]
+    start, actions = obs[:8], torch.rand(8, 4, 1) * 2 - 1
+
+    def info_gain(feef):
+        env = EnsembleModelEnv(
+            ensemble,
+            lambda o, a, n: n[..., 0],
+            action_spec=Bounded(-1.0, 1.0, shape=(1,)),
+            feef=feef,
+            sample=False,
+        )
+        if precision == "model env":
+            return env.imagine(start, actions)[2]
+        dtype = torch.float32 if precision == "fp32 copy" else torch.bfloat16
+        return PlanningModel(env, dtype).imagine(start, actions)[2]
+
+    everything, moving = info_gain(FEEF()), info_gain(FEEF(info_gain_dims=[0, 1]))
+    torch.testing.assert_close(everything, moving)
+    assert (info_gain(FEEF(info_gain_dims=[2])) == 0).all()
+    # What the members' outputs alone would have added (the test's reason to exist):
+    ensemble.target_normalizer.var[2] = 1e-12
+    assert (info_gain(FEEF(info_gain_dims=[2])) > 0.01).all()

@@ -446,10 +446,21 @@ class FEEF(nn.Module):
         generator: torch.Generator | None = None,
         log_var: Tensor | None = None,
         workspace: dict | None = None,
+        changing: Tensor | None = None,
     ) -> Tensor:
-        """Unweighted information gain per step, ``[E, ..., D] -> [...]``."""
-        if self.info_gain_dims is not None:
-            dims = self.info_gain_dims
+        """Unweighted information gain per step, ``[E, ..., D] -> [...]``.
+
+        ``changing`` (``[D]`` bool, optional): the features the model can change at all
+        (:attr:`~torchrl_airl.world_model.ProbabilisticEnsemble.changing_features`); the others
+        are left out, with ``info_gain_dims`` applied as well.
+        """
+        dims = self.info_gain_dims
+        if changing is not None and not bool(changing.all()):
+            keep = changing.tolist()
+            dims = [d for d in (range(len(keep)) if dims is None else dims) if keep[d]]
+            if not dims:
+                return mean.new_zeros(mean.shape[1:-1])
+        if dims is not None:
             mean, var = _select_features(mean, dims), _select_features(var, dims)
             log_var = None if log_var is None else _select_features(log_var, dims)
         return information_gain(
@@ -467,6 +478,7 @@ class FEEF(nn.Module):
         var: Tensor,
         reward_var: Tensor | None = None,
         generator: torch.Generator | None = None,
+        changing: Tensor | None = None,
     ) -> tuple[Tensor, Tensor, Tensor]:
         if reward.shape != mean.shape[:-1]:
             raise ValueError(
@@ -474,5 +486,5 @@ class FEEF(nn.Module):
                 f"and {mean.shape}"
             )
         extrinsic = self.extrinsic(reward, reward_var).sum(-1)
-        info_gain = self.info_gain(mean, var, generator).sum(-1)
+        info_gain = self.info_gain(mean, var, generator, changing=changing).sum(-1)
         return self.combine(extrinsic, info_gain), extrinsic, info_gain

@@ -334,6 +334,7 @@ class PlanningModel:
             generator,
             log_var=logvar_t.transpose(0, 1),
             workspace=self._scratch("info-gain", dict),
+            changing=ensemble.changing_features,
         ).sum(0)
         return feef.combine(extrinsic, info_gain), extrinsic, info_gain
 

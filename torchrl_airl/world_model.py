@@ -411,6 +411,16 @@ class ProbabilisticEnsemble(nn.Module):
         out = self.net(x)
         return out[..., : self.obs_dim], self._bound_logvar(out[..., self.obs_dim :])
 
+    @property
+    def changing_features(self) -> Tensor:
+        """``[D]`` bool: the features whose change varied in the data the normaliser has seen.
+
+        A feature that never changed (the touch, before any contact) is imagined as exactly its
+        mean change, whatever the members output, so they cannot disagree about it: the
+        information gain leaves it out.
+        """
+        return self.target_normalizer.var > 0
+
     def predict_next(self, obs: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
         """Per-member mean and variance of ``o_t+1`` in observation units, ``[E, P, D]``."""
         mean, logvar = self(obs, action)
@@ -721,7 +731,8 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         )
         act = flat_action.unsqueeze(0).expand(state.shape[0], -1, -1, -1)
         reward = self.reward_of(states[:, :, :-1], act, states[:, :, 1:])  # [E, P, 1]
-        _, extrinsic, info_gain = self.feef(reward, pred_mean, pred_var)
+        changing = self.ensemble.changing_features
+        _, extrinsic, info_gain = self.feef(reward, pred_mean, pred_var, changing=changing)
         value = self.feef.combine(extrinsic, info_gain)  # [P]
         next_members = states[:, :, 1].transpose(0, 1).reshape(*batch, *members.shape[-2:])
         return TensorDict(
@@ -749,7 +760,13 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         )
         act = actions.unsqueeze(0).expand(states.shape[0], -1, -1, -1)  # [E, P, H, A]
         reward = self.reward_of(states[:, :, :-1], act, states[:, :, 1:])  # [E, P, H]
-        value, extrinsic, info_gain = self.feef(reward, pred_mean, pred_var, generator=generator)
+        value, extrinsic, info_gain = self.feef(
+            reward,
+            pred_mean,
+            pred_var,
+            generator=generator,
+            changing=self.ensemble.changing_features,
+        )
         if self.terminal_value is None:
             return value, extrinsic, info_gain
         extrinsic = extrinsic + self.value_at_horizon(states[:, :, -1])
