@@ -159,3 +159,66 @@ def test_planner_is_a_collector_policy():
     # The policy moves towards (1, 1): x grows within a trajectory.
     first = batches[0]
     assert first["next", "observation"][3, 0] > first["observation"][0, 0]
+
+
+def diverging_model(threshold: float | None) -> ProbabilisticEnsemble:
+    """``known_model``, plus a change of ~1e39 * relu(a1 - threshold) (no threshold: always).
+
+    1e39 is beyond float32 (and bf16): those imagined states are infinite.
+    """
+    model = ProbabilisticEnsemble(2, 2, ensemble_size=3, hidden_size=5, num_hidden_layers=1)
+    exact = known_model()
+    with torch.no_grad():
+        for p in model.net.parameters():
+            p.zero_()
+        (w0, w1), (b0, _) = model.net.weights, model.net.biases
+        w0[:, :, :4], w1[:, :4] = exact.net.weights[0], exact.net.weights[1]
+        if threshold is None:
+            b0[..., 4] = 1e19
+        else:
+            w0[:, 2, 4], b0[..., 4] = 1e19, -1e19 * threshold
+        w1[:, 4, 0] = 1e20
+    return model
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_action_sequences_on_which_the_model_diverges_are_never_chosen(precision):
+    # The goal lies where the model blows up (a1 > 0.5): the plan stops short of it instead of
+    # crashing on the NaN of those candidates.
+    env = EnsembleModelEnv(
+        diverging_model(0.5),
+        QuadraticReward((2.0, 0.0)),
+        action_spec=Bounded(-1.0, 1.0, shape=(2,)),
+        feef=FEEF(expl_scale=0.01),
+        sample=False,
+    )
+    planner = FEEFPlanner(
+        env,
+        planning_horizon=3,
+        optim_steps=6,
+        num_candidates=200,
+        top_k=20,
+        seed=0,
+        precision=precision,
+    )
+    # Scored one by one: the diverged sequences get NaN, the others their usual value.
+    a1 = torch.tensor([0.0, 0.4, 0.6, 1.0])
+    actions = torch.stack([a1, torch.zeros(4)], -1).unsqueeze(1).expand(4, 3, 2).contiguous()
+    for imagine in (planner.planning_model.imagine, env.imagine):
+        for term in imagine(torch.zeros(4, 2), actions):  # value, extrinsic, info_gain
+            assert torch.isfinite(term[:2]).all() and torch.isnan(term[2:]).all()
+    out = planner(TensorDict({"observation": torch.zeros(2)}, []))
+    assert torch.isfinite(out["feef_value"]).all()
+    assert 0.3 < out["action"][0].item() <= 0.5
+
+
+def test_a_model_that_diverges_everywhere_is_named():
+    env = EnsembleModelEnv(
+        diverging_model(None),
+        QuadraticReward((0.0, 0.0)),
+        action_spec=Bounded(-1.0, 1.0, shape=(2,)),
+        sample=False,
+    )
+    planner = FEEFPlanner(env, planning_horizon=3, optim_steps=2, num_candidates=16, top_k=4)
+    with pytest.raises(ValueError, match="diverged"):
+        planner(TensorDict({"observation": torch.zeros(2)}, []))

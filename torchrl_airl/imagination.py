@@ -28,7 +28,13 @@ import torch
 from torch import Tensor
 from torch.nn import functional as F
 
-from torchrl_airl.world_model import EnsembleModelEnv, RewardModel, _StackedMLP
+from torchrl_airl.world_model import (
+    EnsembleModelEnv,
+    RewardModel,
+    _diverged_trajectories,
+    _mark_diverged,
+    _StackedMLP,
+)
 
 __all__ = [
     "PRECISIONS",
@@ -317,6 +323,10 @@ class PlanningModel:
             if noise is not None:
                 nxt.addcmul_(lv_t.mul(0.5).exp_(), noise[t])
             ensemble.derive_(nxt)
+        # Diverged action sequences (non-finite states) score NaN, as in EnsembleModelEnv.
+        diverged = _diverged_trajectories((states, 2), (raw, 2))
+        if diverged is not None:
+            states[:, :, diverged], raw[:, :, diverged], logvar[..., diverged] = 0.0, 0.0, 0.0
         # Each member's predictive mean of o_t+1 in target-std units, o_t / s + delta_n, without
         # the members' common offset m / s: every estimator is translation invariant.
         pred_mean_t = pred_mean.permute(2, 0, 3, 1)
@@ -336,7 +346,7 @@ class PlanningModel:
             workspace=self._scratch("info-gain", dict),
             changing=ensemble.changing_features,
         ).sum(0)
-        return feef.combine(extrinsic, info_gain), extrinsic, info_gain
+        return _mark_diverged(diverged, feef.combine(extrinsic, info_gain), extrinsic, info_gain)
 
     def _reward(self, states: Tensor, actions: Tensor) -> Tensor:
         """Reward ``[H, E, P]`` of the imagined transitions in ``states [H+1, E, P, D]``."""

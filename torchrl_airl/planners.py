@@ -203,6 +203,11 @@ class FEEFPlanner(MPCPlannerBase):
                 value = result.value
             else:  # the elite mean was never scored: score it once
                 value, extrinsic, info_gain = self._imagine(obs, result.actions, self.generator)
+                if not torch.isfinite(value).all():
+                    raise ValueError(
+                        "every imagined rollout diverged (non-finite states) from "
+                        f"{self.observation_key!r}: the world model is broken there"
+                    )
         shifted = torch.cat([result.mean[:, 1:], self._initial_mean(batch)[:, :1]], 1)
         self._mean = shifted
         self._last_terms = {

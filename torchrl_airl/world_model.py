@@ -211,6 +211,27 @@ class RunningNormalizer(nn.Module):
         return x * self.var.sqrt() + self.mean
 
 
+def _mark_diverged(diverged: Tensor | None, *terms: Tensor) -> tuple[Tensor, ...]:
+    if diverged is None:
+        return terms
+    return tuple(t.masked_fill(diverged, float("nan")) for t in terms)
+
+
+def _diverged_trajectories(*rollouts: tuple[Tensor, int]) -> Tensor | None:
+    """``[P]`` bool, the trajectories with a non-finite entry in any ``(tensor, its P axis)``.
+
+    ``None`` when every entry is finite, the common case. One sum per tensor: a sum over a
+    trajectory is non-finite iff an entry is (or the entries near the float range, which are
+    as broken).
+    """
+    bad = None
+    for x, axis in rollouts:
+        other = [d for d in range(x.dim()) if d != axis % x.dim()]
+        finite = torch.isfinite(x.sum(other))
+        bad = ~finite if bad is None else bad | ~finite
+    return bad if bool(bad.any()) else None
+
+
 class _StackedMLP(nn.Module):
     # E independent MLPs as stacked weights [E, in, out]: one baddbmm per layer for all members.
     def __init__(
@@ -758,6 +779,11 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         states, pred_mean, pred_var = self.ensemble.imagine(
             obs, actions, sample=self.sample, generator=generator
         )
+        # A model that diverged for some action sequences (non-finite states): those score NaN,
+        # which the CEM ranks below everything, the others as usual.
+        diverged = _diverged_trajectories((states, 1), (pred_mean, 1), (pred_var, 1))
+        if diverged is not None:
+            states[:, diverged], pred_mean[:, diverged], pred_var[:, diverged] = 0.0, 0.0, 1.0
         act = actions.unsqueeze(0).expand(states.shape[0], -1, -1, -1)  # [E, P, H, A]
         reward = self.reward_of(states[:, :, :-1], act, states[:, :, 1:])  # [E, P, H]
         value, extrinsic, info_gain = self.feef(
@@ -767,10 +793,10 @@ class EnsembleModelEnv(ModelBasedEnvBase):
             generator=generator,
             changing=self.ensemble.changing_features,
         )
-        if self.terminal_value is None:
-            return value, extrinsic, info_gain
-        extrinsic = extrinsic + self.value_at_horizon(states[:, :, -1])
-        return self.feef.combine(extrinsic, info_gain), extrinsic, info_gain
+        if self.terminal_value is not None:
+            extrinsic = extrinsic + self.value_at_horizon(states[:, :, -1])
+            value = self.feef.combine(extrinsic, info_gain)
+        return _mark_diverged(diverged, value, extrinsic, info_gain)
 
     def value_at_horizon(self, last: Tensor) -> Tensor:
         """``E_q[V(o_H)]``: the terminal value of members' last states ``[E, P, D]`` -> ``[P]``."""
