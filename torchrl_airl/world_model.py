@@ -643,7 +643,8 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         reward: a :class:`RewardModel`, or a known ``reward_fn(obs, action, next_obs) -> [...]``
             for tasks whose reward is known.
         action_spec: a bounded spec ``[A]``.
-        feef: the value, default ``FEEF()``.
+        feef: the value, default ``FEEF()`` (both weights 1, the paper's sum; the recipes
+            weight the information gain by 0.01, the authors' setting).
         terminal_value: optional ``V(o) -> [...]`` (a :class:`~torchrl_airl.value.TerminalValue`)
             added to the extrinsic value at each member's last imagined state by
             :meth:`imagine`: ``extrinsic = sum_tau E[r_tau] + E[V(o_H)]``. The step-by-step
