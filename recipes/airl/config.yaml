@@ -84,8 +84,8 @@ world_model:
 
 planner:
   # Authors: horizon 20, 500 candidates, 10 iterations, top 20: about 2 s per decision here (80 s
-  # per episode). These take about 0.2 s (bf16 on this CPU) and improved on smaller settings in
-  # short runs (docs/results.md).
+  # per episode). These take about 0.09 s (bf16 on this CPU, one core, session 11) and improved
+  # on smaller settings in short runs (docs/results.md).
   horizon: 10                 # decisions: 40 env steps with action repeat 4
   candidates: 300
   iterations: 5
