@@ -420,7 +420,7 @@ def main() -> None:
                 cells += [per_seed(infos, "best_success", "{:.1f}"), f"{final:.2f}"]
                 cells += [f"{final_ret:.1f}", f"{wall:.1f}"]
                 lines.append("| " + " | ".join(cells) + " |")
-            name = f"results_{t}_{r}.png"
+            name, caption = f"results_{t}_{r}.png", f"{t} {r}"
             headline = {m: c for m, c in curves.items() if m in HEADLINE}
             if len(curves) < len(found) and (args.docs / "img" / name).exists():
                 # Kept entries without curves: their earlier plot stays, beside a new one.
@@ -430,10 +430,10 @@ def main() -> None:
                 # The comparison alone first, then every method (ten curves hide the two).
                 plot(t, r, headline, args.docs / "img" / name)
                 lines += ["", f"![{t} {r}](img/{name})"]
-                name = f"results_{t}_{r}_all.png"
+                name, caption = f"results_{t}_{r}_all.png", f"{t} {r}, every method"
             if curves:
                 plot(t, r, curves, args.docs / "img" / name)
-                lines += ["", f"![{t} {r}, every method](img/{name})"]
+                lines += ["", f"![{caption}](img/{name})"]
             lines.append("")
             for m in found:
                 lines += [f"- `{m}` (seed 0; the others change `seed=`): "]
