@@ -48,6 +48,17 @@ class TestDepthMoments:
         out = depth_moments(np.zeros((32, 32), np.float32))
         np.testing.assert_array_equal(out, [0.5, 0.5, 0.0])
 
+    def test_a_depth_sum_at_or_below_min_sigma_is_no_contact(self):
+        # A real sensor's depth proxy: a speck of noise in a corner is not a contact there.
+        speck = np.zeros((32, 32), np.float32)
+        speck[0, 0] = 0.05
+        np.testing.assert_array_equal(depth_moments(speck, min_sigma=0.1), [0.5, 0.5, 0.0])
+        assert depth_moments(speck)[0] < 0.05  # without the threshold: a corner "contact"
+        d = blob()
+        np.testing.assert_array_equal(depth_moments(d, min_sigma=1.0), depth_moments(d))
+        with pytest.raises(ValueError, match="min_sigma"):
+            depth_moments(d, min_sigma=-1.0)
+
     def test_negative_depth_is_clipped_to_zero(self):
         d = blob()
         noisy = d.copy()

@@ -46,6 +46,21 @@ def test_sigma_is_near_zero_before_the_first_press_and_large_while_pressed(featu
 
 
 @needs_recording
+def test_a_contact_threshold_silences_the_drift_before_the_press(features, tmp_path):
+    # Before the press (frames 0-50) the depth proxy's drift sums to a few units, with a
+    # centroid that means nothing; --min-sigma 10 reports no contact there and leaves the press.
+    assert (
+        main([str(RECORDING), "--csv", str(tmp_path / "t.csv"), "--min-sigma", "10", "--quiet"])
+        == 0
+    )
+    table = np.loadtxt(tmp_path / "t.csv", delimiter=",", skiprows=1)
+    plain = np.loadtxt(features / "f.csv", delimiter=",", skiprows=1)
+    assert plain[:50, 3].max() > 1.0 and (plain[:50, 1] != 0.5).any()
+    np.testing.assert_array_equal(table[:50, 1:4], np.tile([0.5, 0.5, 0.0], (50, 1)))
+    np.testing.assert_array_equal(table[70:140], plain[70:140])
+
+
+@needs_recording
 def test_the_slide_shears_the_gel_one_way_and_then_back(features):
     table = np.loadtxt(features / "f.csv", delimiter=",", skiprows=1)
     shear_x = table[:, 6]

@@ -98,7 +98,7 @@ def _check_finite(name: str, array) -> None:
         raise ValueError(f"{name} contains NaN or inf values")
 
 
-def depth_moments(depth):
+def depth_moments(depth, min_sigma: float = 0.0):
     """Contact centroid and depth sum of tactile depth images, from raw image moments.
 
     .. math:: \\mu = (m_{10}/m_{00},\\ m_{01}/m_{00}), \\qquad \\Sigma = m_{00},
@@ -110,6 +110,11 @@ def depth_moments(depth):
 
     Args:
         depth: indentation ``[..., H, W]``, a NumPy array or a torch tensor.
+        min_sigma: a depth sum at or below it counts as no contact (sigma 0, mu the centre). 0
+            (default) suits a simulated gel, exactly flat without contact; a real sensor's
+            depth proxy leaves drift and specks whose centroid is meaningless (in the GelSight
+            recording the frames before the first press sum to at most 3.8 and the press
+            reaches 26 in its first frame, 2400 in the median: 10 separates them there).
 
     Returns:
         ``[..., 3]`` = (mu_x, mu_y, sigma), float32, of the input's kind (and device).
@@ -137,11 +142,13 @@ def depth_moments(depth):
     m00 = d.sum(dim=(-2, -1))
     m10 = d.sum(dim=-2) @ xs
     m01 = d.sum(dim=-1) @ ys
-    touching = m00 > 0
+    if not min_sigma >= 0:
+        raise ValueError(f"min_sigma must be >= 0, got {min_sigma}")
+    touching = m00 > min_sigma
     safe = torch.where(touching, m00, torch.ones_like(m00))
     mu_x = torch.where(touching, m10 / safe, torch.full_like(m00, 0.5))
     mu_y = torch.where(touching, m01 / safe, torch.full_like(m00, 0.5))
-    out = torch.stack([mu_x, mu_y, m00], dim=-1)
+    out = torch.stack([mu_x, mu_y, torch.where(touching, m00, torch.zeros_like(m00))], dim=-1)
     return out.numpy() if is_numpy else out
 
 
@@ -432,6 +439,7 @@ class TactileFeatureExtractor:
     Args:
         features: which of :data:`ALL_FEATURES` to return, in the order given (no repeats).
         bin_width: histogram bin width of :func:`flow_entropy`, pixels.
+        min_sigma: contact threshold of :func:`depth_moments`.
 
     Example:
         >>> import numpy as np
@@ -443,10 +451,14 @@ class TactileFeatureExtractor:
     """
 
     def __init__(
-        self, features: Sequence[str] = FEATURE_NAMES, bin_width: float = FLOW_BIN_WIDTH_PX
+        self,
+        features: Sequence[str] = FEATURE_NAMES,
+        bin_width: float = FLOW_BIN_WIDTH_PX,
+        min_sigma: float = 0.0,
     ):
         self.features = _validate_features(features)
         self.bin_width = bin_width
+        self.min_sigma = min_sigma
         self.needs_depth = any(f in DEPTH_FEATURES for f in self.features)
         self.needs_flow = any(f in FLOW_FEATURES + SHEAR_FEATURES for f in self.features)
         self._index = [ALL_FEATURES.index(f) for f in self.features]
@@ -491,7 +503,7 @@ class TactileFeatureExtractor:
         if self.needs_depth:
             if depth is None:
                 raise ValueError(f"features {self.features} need a depth image")
-            values[:3] = depth_moments(np.asarray(depth, dtype=np.float32))
+            values[:3] = depth_moments(np.asarray(depth, dtype=np.float32), self.min_sigma)
         if self.needs_flow:
             if rgb is None:
                 raise ValueError(f"features {self.features} need an RGB image for the optical flow")
@@ -539,17 +551,19 @@ def read_video(path) -> tuple[list[np.ndarray], float]:
     return frames, float(fps) if fps and math.isfinite(fps) else 0.0
 
 
-def video_features(frames: Sequence[np.ndarray], reference: int = 0, progress: bool = True):
+def video_features(
+    frames: Sequence[np.ndarray], reference: int = 0, progress: bool = True, min_sigma: float = 0.0
+):
     """Features (:data:`ALL_FEATURES`) of every frame of a recording, ``[T, 7]`` float32.
 
     Depth is :func:`depth_from_rgb` against frame ``reference``, which is also the marker
-    reference of the flow.
+    reference of the flow; ``min_sigma`` is :func:`depth_moments`' contact threshold.
     """
     from tqdm.auto import tqdm
 
     if not 0 <= reference < len(frames):
         raise ValueError(f"reference frame {reference} is outside the video's {len(frames)} frames")
-    extractor = TactileFeatureExtractor(ALL_FEATURES)
+    extractor = TactileFeatureExtractor(ALL_FEATURES, min_sigma=min_sigma)
     ref = frames[reference]
     extractor.reset(ref)
     rows = np.zeros((len(frames), len(ALL_FEATURES)), dtype=np.float32)
@@ -595,11 +609,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--csv", required=True, help="output CSV: frame and one column per feature")
     parser.add_argument("--reference", type=int, default=0, help="no-contact reference frame (0)")
     parser.add_argument("--plot", help="also save a PNG plot of the features")
+    parser.add_argument(
+        "--min-sigma",
+        type=float,
+        default=0.0,
+        help="depth sum at or below which a frame counts as no contact (0: any)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     try:
         frames, fps = read_video(args.video)
-        rows = video_features(frames, reference=args.reference, progress=not args.quiet)
+        rows = video_features(
+            frames, reference=args.reference, progress=not args.quiet, min_sigma=args.min_sigma
+        )
     except (FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -140,6 +140,9 @@ class TactileFeatures(Transform):
         rgb_key: input entry of the RGB tactile image (read only for flow features).
         out_key: output entry.
         bin_width: histogram bin width of the flow entropy, pixels.
+        min_sigma: a depth sum at or below it is no contact
+            (:func:`~torchrl_airl.tactile.depth_moments`; 0 for simulation, more for a real
+            sensor's noisy depth proxy).
 
     Example:
         >>> import gymnasium as gym
@@ -170,6 +173,7 @@ class TactileFeatures(Transform):
         rgb_key: NestedKey = "tactile_rgb",
         out_key: NestedKey = "tactile_features",
         bin_width: float = FLOW_BIN_WIDTH_PX,
+        min_sigma: float = 0.0,
     ):
         self.features = _validate_features(features)
         self.needs_depth = any(f in DEPTH_FEATURES for f in self.features)
@@ -180,6 +184,7 @@ class TactileFeatures(Transform):
         self.rgb_key = rgb_key
         self.out_key = out_key
         self.bin_width = bin_width
+        self.min_sigma = min_sigma
         self._depth_index = [DEPTH_FEATURES.index(f) for f in self.features if f in DEPTH_FEATURES]
         # Computed as [depth features, flow features], each in the caller's order; reordered
         # into the caller's order overall only where the two kinds interleave.
@@ -205,7 +210,8 @@ class TactileFeatures(Transform):
                     f"{self.depth_key!r} must have shape [*batch, H, W] with batch {tuple(batch)}, "
                     f"got {tuple(depth.shape)}"
                 )
-            parts.append(depth_moments(depth.float())[..., self._depth_index])
+            moments = depth_moments(depth.float(), self.min_sigma)
+            parts.append(moments[..., self._depth_index])
         if self.needs_flow:
             parts.append(self._flow_features(self._get(tensordict, self.rgb_key), batch, reset))
         features = torch.cat(parts, dim=-1)
