@@ -208,7 +208,9 @@ def make_env(
     # TorchRL's GymEnv reads a Dict observation's "state" entry as "observation".
     in_keys = ["observation"]
     if features:
-        transforms.append(TactileFeatures(features=features))
+        # A real sensor's depth proxy drifts without contact: below min_sigma it is no contact.
+        min_sigma = cfg.get("tactile_min_sigma", 0.0)
+        transforms.append(TactileFeatures(features=features, min_sigma=min_sigma))
         in_keys.append("tactile_features")
     transforms += [
         CatTensors(in_keys=in_keys, out_key="observation", del_keys=False),

@@ -224,6 +224,25 @@ def test_the_state_only_ablation_builds_an_env_without_tactile_features():
         env.close()
 
 
+def test_the_contact_threshold_reaches_the_tactile_transform():
+    # env.tactile_min_sigma, for a real sensor's drifting depth proxy (docs/hardware.md).
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from common import make_env
+    from omegaconf import OmegaConf
+
+    from torchrl_airl.transforms import TactileFeatures
+
+    cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml").env
+    assert cfg.tactile_min_sigma == 0.0  # the simulated gel is flat without contact
+    cfg.tactile_min_sigma = 5.0
+    env = make_env(cfg, seed=0)
+    try:
+        found = [t for t in env.transform if isinstance(t, TactileFeatures)]
+        assert [t.min_sigma for t in found] == [5.0]
+    finally:
+        env.close()
+
+
 @pytest.mark.parametrize("tactile_features", [None, []])
 def test_the_relative_position_is_an_exact_map_of_the_normalised_observation(tactile_features):
     # What the AIRL recipe's imagined rollouts set the object-minus-tool features from.

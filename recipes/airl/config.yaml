@@ -18,6 +18,9 @@ env:
   # Touch at the decision instant (last) or the deepest indentation over the repeated steps
   # (max): a struck ball leaves the pad within a step or two, so "last" misses most contact.
   tactile_pool: last
+  # Depth sum at or below which the touch is no contact (mu the centre, sigma 0): 0 for the
+  # simulated gel; a real sensor's depth proxy needs more (docs/hardware.md).
+  tactile_min_sigma: 0.0
   # Appended to the observation: object minus tool, plane x and y (state indices of the push
   # tasks). Contact, and so the object's motion, depends on them.
   relative_position: [[6, 0], [7, 1]]

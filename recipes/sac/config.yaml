@@ -15,6 +15,9 @@ env:
   # Touch at the decision instant (last) or the deepest indentation over the repeated steps
   # (max): a struck ball leaves the pad within a step or two, so "last" misses most contact.
   tactile_pool: last
+  # Depth sum at or below which the touch is no contact (mu the centre, sigma 0): 0 for the
+  # simulated gel; a real sensor's depth proxy needs more (docs/hardware.md).
+  tactile_min_sigma: 0.0
   relative_position: [[6, 0], [7, 1]]   # as the AIRL recipe: the same observation for both
 
 collector:
