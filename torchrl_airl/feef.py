@@ -128,13 +128,12 @@ def _workspace_buffer(
     returned the last one to the system (measured: 6800 page faults, ~10 % of a planning
     decision); a kept block is written in place.
     """
+    wanted = (like.shape, dtype, like.device)
     if workspace is None:
         return torch.empty(like.shape, dtype=dtype, device=like.device)
     block = workspace.get(name)
-    if block is None or block.shape != like.shape or block.dtype != dtype:
+    if block is None or (block.shape, block.dtype, block.device) != wanted:
         block = workspace[name] = torch.empty(like.shape, dtype=dtype, device=like.device)
-    elif block.device != like.device:
-        block = workspace[name] = block.to(like.device)
     return block
 
 
