@@ -18,8 +18,10 @@ from torchrl_airl.wrappers import TactileFeaturesObservation
 SHEAR_X = torch.tensor([1.0, 0.0])
 
 
-def make_env(features=FEATURE_NAMES):
-    return TransformedEnv(GymEnv(FAKE_PAD_ID), TactileFeatures(features=features))
+def make_env(features=FEATURE_NAMES, min_sigma=0.0):
+    return TransformedEnv(
+        GymEnv(FAKE_PAD_ID), TactileFeatures(features=features, min_sigma=min_sigma)
+    )
 
 
 def make_base_env():
@@ -153,14 +155,16 @@ class TestGymnasiumWrapper:
             TactileFeaturesObservation(gym.make(FAKE_PAD_ID).unwrapped), skip_render_check=True
         )
 
-    def test_gives_the_same_features_as_the_torchrl_transform(self):
-        wrapped = TactileFeaturesObservation(gym.make(FAKE_PAD_ID))
+    @pytest.mark.parametrize("min_sigma", [0.0, 1e9])
+    def test_gives_the_same_features_as_the_torchrl_transform(self, min_sigma):
+        # min_sigma 1e9: every frame is no contact, in both.
+        wrapped = TactileFeaturesObservation(gym.make(FAKE_PAD_ID), min_sigma=min_sigma)
         obs, _ = wrapped.reset(seed=0)
         gym_features = [obs["tactile_features"]]
         for _ in range(4):
             obs, *_ = wrapped.step(np.array([1.0, 0.5], np.float32))
             gym_features.append(obs["tactile_features"])
-        env = make_env()
+        env = make_env(min_sigma=min_sigma)
         td = env.reset()
         rl_features = [td["tactile_features"]]
         out, _ = shear_steps(env, 4, action=torch.tensor([1.0, 0.5]), td=td)
@@ -168,6 +172,7 @@ class TestGymnasiumWrapper:
         np.testing.assert_allclose(
             np.stack(gym_features), torch.stack(rl_features).numpy(), rtol=1e-6
         )
+        assert (np.stack(gym_features)[:, 2] == 0).all() == (min_sigma > 0)
 
     def test_drop_images_leaves_only_the_state_and_the_features(self):
         wrapped = TactileFeaturesObservation(gym.make(FAKE_PAD_ID), drop_images=True)

@@ -39,6 +39,8 @@ class TactileFeaturesObservation(gym.ObservationWrapper, gym.utils.RecordConstru
         out_key: observation entry of the features, a ``Box`` of shape ``(len(features),)``.
         drop_images: remove the image entries from the observation (smaller replay buffers).
         bin_width: histogram bin width of the flow entropy, pixels.
+        min_sigma: a depth sum at or below it is no contact
+            (:func:`~torchrl_airl.tactile.depth_moments`).
 
     Example:
         >>> import gymnasium as gym
@@ -64,6 +66,7 @@ class TactileFeaturesObservation(gym.ObservationWrapper, gym.utils.RecordConstru
         out_key: str = "tactile_features",
         drop_images: bool = False,
         bin_width: float = FLOW_BIN_WIDTH_PX,
+        min_sigma: float = 0.0,
     ):
         gym.utils.RecordConstructorArgs.__init__(
             self,
@@ -73,9 +76,10 @@ class TactileFeaturesObservation(gym.ObservationWrapper, gym.utils.RecordConstru
             out_key=out_key,
             drop_images=drop_images,
             bin_width=bin_width,
+            min_sigma=min_sigma,
         )
         gym.ObservationWrapper.__init__(self, env)
-        self.extractor = TactileFeatureExtractor(features, bin_width)
+        self.extractor = TactileFeatureExtractor(features, bin_width, min_sigma)
         self.features = self.extractor.features
         self.depth_key, self.rgb_key, self.out_key = depth_key, rgb_key, out_key
         space = env.observation_space
