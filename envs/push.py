@@ -434,7 +434,8 @@ class PushBallEnv(_PushEnv):
     ## Observation Space
     ``Dict`` of:
 
-    ``state``, ``Box(-inf, inf, (10,), float32)``; velocities are the mean over the last step:
+    ``state``, ``Box(-high, high, (10,), float32)`` with loose physical bounds (2 m for positions,
+    pi for angles, 10 m/s or rad/s for velocities); velocities are the mean over the last step:
 
     | Num | Observation                       | Unit  |
     |-----|-----------------------------------|-------|
@@ -538,7 +539,8 @@ class PushBoxEnv(_PushEnv):
     ## Observation Space
     ``Dict`` of:
 
-    ``state``, ``Box(-inf, inf, (11,), float32)``; velocities are the mean over the last step:
+    ``state``, ``Box(-high, high, (11,), float32)`` with loose physical bounds (2 m for positions,
+    pi for angles, 10 m/s or rad/s for velocities); velocities are the mean over the last step:
 
     | Num | Observation                       | Unit  |
     |-----|-----------------------------------|-------|

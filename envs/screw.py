@@ -60,7 +60,8 @@ class ScrewNutEnv(gym.Env):
     Out-of-range values are clipped; NaN/inf or a wrong shape raise ``ValueError``.
 
     ## Observation Space
-    ``state``, ``Box(low=(0, -48), high=(8, 48), float32)`` (80 steps of 0.1 mm and 0.6 rad):
+    ``state``, ``Box(low=(0, -inf), high=(inf, inf), float32)`` (0-8 mm and -48 to 48 rad in
+    the registered 80 steps of 0.1 mm and at most 0.6 rad):
 
     | Num | Observation                     | Unit |
     |-----|---------------------------------|------|
@@ -147,12 +148,11 @@ class ScrewNutEnv(gym.Env):
         h, w = self.image_size
         self.observation_space = spaces.Dict(
             {
+                # Open above: the env has no step limit of its own (the registered id's
+                # TimeLimit truncates at 80 steps, a longer max_episode_steps descends further).
                 "state": spaces.Box(
-                    np.array([0.0, -EPISODE_STEPS * ROTATION_SCALE_RAD], np.float32),
-                    np.array(
-                        [EPISODE_STEPS * DESCENT_PER_STEP_MM, EPISODE_STEPS * ROTATION_SCALE_RAD],
-                        np.float32,
-                    ),
+                    np.array([0.0, -np.inf], np.float32),
+                    np.array([np.inf, np.inf], np.float32),
                 ),
                 "tactile_depth": spaces.Box(0.0, GEL_THICKNESS_M * 1e3, (h, w), np.float32),
                 "tactile_rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),

@@ -40,7 +40,21 @@ def test_check_env(reward_type):
     env = gym.make(ENV_ID, reward_type=reward_type, render_mode="rgb_array")
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        # The descent and the angle have no bound of their own (as in Gymnasium's MuJoCo envs):
+        # the checker's two "probably too low/high" hints are expected, nothing else is.
+        unbounded = r".*Box observation space m\w+ value is -?infinity"
+        warnings.filterwarnings("ignore", message=unbounded)
         check_env(env.unwrapped, skip_render_check=False)
+    env.close()
+
+
+def test_state_stays_in_its_space_beyond_the_registered_steps():
+    env = gym.make(ENV_ID, max_episode_steps=120)
+    obs, _ = env.reset(seed=0)
+    for _ in range(120):  # never seats: the nut is not turned
+        obs, *_ = env.step(np.zeros(1, np.float32))
+        assert env.observation_space.contains(obs), obs["state"]
+    assert obs["state"][0] > 80 * DESCENT_PER_STEP_MM
     env.close()
 
 

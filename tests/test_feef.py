@@ -197,3 +197,13 @@ def test_the_unrolled_determinant_matches_logdet_and_falls_back_on_a_non_positiv
     lower = {(i, j): gram[:, i, j] for i in range(4) for j in range(i + 1)}
     expected = torch.linalg.slogdet(identity + gram).logabsdet
     torch.testing.assert_close(_logdet_identity_plus(lower, 4), expected)
+
+
+def test_info_gain_dims_are_checked():
+    with pytest.raises(ValueError, match="non-negative"):
+        FEEF(info_gain_dims=[-1])
+    with pytest.raises(ValueError, match="repeats"):
+        FEEF(info_gain_dims=[1, 1])
+    mean, var = torch.zeros(3, 4, 2), torch.ones(3, 4, 2)
+    with pytest.raises(ValueError, match="beyond the model's 2"):
+        FEEF(info_gain_dims=[0, 2]).info_gain(mean, var)

@@ -117,17 +117,23 @@ def test_warm_start_shifts_and_resets_on_is_init():
     # The plan's tail is kept (shifted by one), the new last step starts at the centre.
     assert shifted[:, -1].abs().max() == 0
     td["is_init"] = torch.tensor([[False], [True]])
-    warm = planner._warm_start(td, 2)
+    warm = planner._warm_start(td, torch.Size([2]))
     torch.testing.assert_close(warm[0], shifted[0])
     assert warm[1].abs().max() == 0
+    # Another batch shape of as many rows is other envs: no warm start.
+    assert planner._warm_start(td.reshape(1, 2), torch.Size([1, 2])).abs().max() == 0
     planner.reset()
-    assert planner._warm_start(td, 2).abs().max() == 0
+    assert planner._warm_start(td, torch.Size([2])).abs().max() == 0
 
 
 def test_bad_observations_raise():
     planner = make_planner(QuadraticReward((0.0, 0.0)))
     with pytest.raises(ValueError, match="NaN"):
         planner(TensorDict({"observation": torch.full((2,), float("nan"))}, []))
+    with pytest.raises(ValueError, match="contains inf"):
+        planner(TensorDict({"observation": torch.full((2,), float("inf"))}, []))
+    with pytest.raises(ValueError, match="empty batch"):
+        planner(TensorDict({"observation": torch.zeros(0, 2)}, [0]))
     with pytest.raises(ValueError, match="must be"):
         planner(TensorDict({"observation": torch.zeros(3)}, []))
     with pytest.raises(ValueError, match="Bounded"):

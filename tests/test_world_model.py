@@ -228,6 +228,74 @@ def test_loss_rejects_nan_and_bad_shapes():
         loss(bad)
 
 
+def test_loss_names_the_bad_key_before_it_reaches_the_model():
+    loss = WorldModelLoss(
+        ProbabilisticEnsemble(2, 1, ensemble_size=2, hidden_size=8),
+        RewardModel(2, 1, hidden_size=8),
+    )
+    data = linear_gaussian_data(8)
+    bad = data.clone()
+    bad["next", "observation"][3, 0] = float("inf")  # a simulator blow-up
+    with pytest.raises(ValueError, match=r"next_observation.*contains inf"):
+        loss(bad)
+    with pytest.raises(ValueError, match=r"next_observation.*contains inf"):
+        fit_world_model(loss, bad, max_epochs=1)
+    with pytest.raises(ValueError, match=r"observation.*float64.*DoubleToFloat"):
+        loss(data.double())
+    bad = data.clone()
+    bad["next", "reward"] = torch.zeros(8, 2)
+    with pytest.raises(ValueError, match="one value per transition"):
+        loss(bad)
+    with pytest.raises(ValueError, match="no transitions"):
+        loss(data[:0])
+    with pytest.raises(ValueError, match="no transitions"):
+        fit_world_model(loss, data[:0])
+
+
+def test_an_infinite_transition_never_reaches_the_normalisers():
+    model = ProbabilisticEnsemble(2, 1, ensemble_size=2, hidden_size=8)
+    obs = torch.zeros(4, 2)
+    with pytest.raises(ValueError, match="next_obs contains inf"):
+        model.update_normalizers(obs, torch.zeros(4, 1), torch.full((4, 2), float("inf")))
+    assert torch.isfinite(model.target_normalizer.mean).all()
+
+
+def test_models_and_planner_pickle_for_multiprocess_collectors():
+    import pickle
+
+    from torchrl_airl.planners import FEEFPlanner
+
+    model = ProbabilisticEnsemble(2, 1, ensemble_size=2, hidden_size=8, activation="silu")
+    env = EnsembleModelEnv(
+        model, RewardModel(2, 1, hidden_size=8), action_spec=Bounded(-1.0, 1.0, (1,))
+    )
+    planner = FEEFPlanner(env, planning_horizon=2, optim_steps=1, num_candidates=4, top_k=2)
+    copy = pickle.loads(pickle.dumps(model))
+    x, a = torch.randn(3, 2), torch.randn(3, 1)
+    torch.testing.assert_close(copy(x, a), model(x, a))
+    pickle.loads(pickle.dumps(planner))
+
+
+def test_model_env_takes_a_batched_envs_action_spec_and_builds_no_graph():
+    model = ProbabilisticEnsemble(2, 1, ensemble_size=2, hidden_size=8)
+    env = EnsembleModelEnv(
+        model, RewardModel(2, 1, hidden_size=8), action_spec=Bounded(-1.0, 2.0, shape=(3, 1))
+    )
+    assert env.action_spec.shape == (1,) and env.action_spec.space.high.item() == 2.0
+    value, extrinsic, _ = env.imagine(torch.zeros(4, 2), torch.zeros(4, 3, 1))
+    assert not value.requires_grad and not extrinsic.requires_grad
+    uneven = Bounded(torch.tensor([[-1.0], [-2.0]]), torch.ones(2, 1), shape=(2, 1))
+    with pytest.raises(ValueError, match="bounds that differ"):
+        EnsembleModelEnv(model, RewardModel(2, 1, hidden_size=8), action_spec=uneven)
+    with pytest.raises(ValueError, match="info_gain_dims.*beyond"):
+        EnsembleModelEnv(
+            model,
+            RewardModel(2, 1, hidden_size=8),
+            action_spec=Bounded(-1.0, 1.0, (1,)),
+            feef=FEEF(info_gain_dims=[0, 5]),
+        )
+
+
 def test_fit_stops_early_and_reinit_resets_weights():
     data = linear_gaussian_data(400)
     model = ProbabilisticEnsemble(2, 1, ensemble_size=2, hidden_size=16)
@@ -273,6 +341,10 @@ def test_ensemble_rejects_bad_input():
         model(torch.zeros(3, 4), torch.zeros(3, 1))
     with pytest.raises(ValueError, match="actions must be"):
         model.imagine(torch.zeros(3, 2), torch.zeros(3, 1))
+    with pytest.raises(ValueError, match="obs contains inf"):
+        model(torch.full((3, 2), float("-inf")), torch.zeros(3, 1))
+    with pytest.raises(ValueError, match="obs is torch.float64"):
+        model(torch.zeros(3, 2, dtype=torch.float64), torch.zeros(3, 1))
 
 
 def test_a_reward_model_with_input_dims_ignores_the_other_features():

@@ -430,7 +430,15 @@ class FEEF(nn.Module):
         self.estimator = estimator
         self.prior_mean = prior_mean
         self.prior_std = float(prior_std)
-        self.info_gain_dims = None if info_gain_dims is None else list(info_gain_dims)
+        if info_gain_dims is not None:
+            info_gain_dims = [int(d) for d in info_gain_dims]
+            if not info_gain_dims or min(info_gain_dims) < 0:
+                raise ValueError(
+                    f"info_gain_dims must be non-negative feature indices, got {info_gain_dims}"
+                )
+            if len(set(info_gain_dims)) != len(info_gain_dims):
+                raise ValueError(f"info_gain_dims repeats a feature: {info_gain_dims}")
+        self.info_gain_dims = info_gain_dims
 
     def extrinsic(self, reward: Tensor, reward_var: Tensor | None = None) -> Tensor:
         """Unweighted extrinsic value per step, ``[E, ...] -> [...]``."""
@@ -454,6 +462,10 @@ class FEEF(nn.Module):
         are left out, with ``info_gain_dims`` applied as well.
         """
         dims = self.info_gain_dims
+        if dims is not None and max(dims) >= mean.shape[-1]:
+            raise ValueError(
+                f"info_gain_dims {dims} name a feature beyond the model's {mean.shape[-1]}"
+            )
         if changing is not None and not bool(changing.all()):
             keep = changing.tolist()
             dims = [d for d in (range(len(keep)) if dims is None else dims) if keep[d]]

@@ -644,11 +644,12 @@ class RealScrewEnv(gym.Env):
     a wrong shape raise ``ValueError``.
 
     ## Observation Space
-    ScrewNut's: ``state`` ``Box(-inf, inf, (2,), float32)`` = (descent, mm; angle, rad) from the
-    robot; ``tactile_depth`` ``Box(0, 3, (H, W), float32)``; ``tactile_rgb``
-    ``Box(0, 255, (H, W, 3), uint8)``. On hardware ``tactile_depth`` is the uncalibrated
-    :func:`~torchrl_airl.tactile.depth_from_rgb` proxy against the source's no-contact reference
-    (0 to about 1.7, zero without contact), not millimetres.
+    ScrewNut's keys: ``state`` ``Box(-inf, inf, (2,), float32)`` = (descent, mm; angle, rad) as
+    the robot reads them (unbounded below too, unlike ScrewNut's descent); ``tactile_depth``
+    ``Box(0, 3, (H, W), float32)``; ``tactile_rgb`` ``Box(0, 255, (H, W, 3), uint8)``. On
+    hardware ``tactile_depth`` is the uncalibrated :func:`~torchrl_airl.tactile.depth_from_rgb`
+    proxy against the source's no-contact reference (0 to about 1.7, zero without contact), not
+    millimetres.
 
     ## Rewards
     ``h``: entropy (nats) of the markers' flow along ``descent_axis`` ("y": image rows, as in

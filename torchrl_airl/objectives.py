@@ -52,8 +52,9 @@ def _read_checked(
         value = tensordict.get(key, None)
         if value is None:
             raise ValueError(f"{owner}: key {key!r} ({name}) missing from the input")
-        if torch.isnan(value).any():
-            raise ValueError(f"{owner}: {name} ({key!r}) contains NaN")
+        if not torch.isfinite(value).all():
+            kind = "NaN" if torch.isnan(value).any() else "inf"
+            raise ValueError(f"{owner}: {name} ({key!r}) contains {kind}")
         out[name] = value
     return out
 
@@ -196,12 +197,26 @@ class WorldModelLoss(LossModule):
             "next_observation": self.ensemble.obs_dim,
             "action": self.ensemble.action_dim,
         }
+        dtype = self.ensemble.net.weights[0].dtype
         for name, dim in dims.items():
             if out[name].dim() != 2 or out[name].shape[-1] != dim:
                 raise ValueError(
                     f"WorldModelLoss: {name} must end with {dim} features, got "
                     f"{tuple(tensordict.get(names[name]).shape)}"
                 )
+            if out[name].dtype != dtype:
+                raise ValueError(
+                    f"WorldModelLoss: {name} ({names[name]!r}) is {out[name].dtype} but the "
+                    f"ensemble is {dtype}: cast it first (for an env, TorchRL's DoubleToFloat)"
+                )
+        if out["observation"].shape[0] == 0:
+            raise ValueError("WorldModelLoss: the batch holds no transitions")
+        if "reward" in out and out["reward"].numel() != out["observation"].shape[0]:
+            raise ValueError(
+                f"WorldModelLoss: reward ({names['reward']!r}) must hold one value per "
+                f"transition, got shape {tuple(tensordict.get(names['reward']).shape)} for "
+                f"{out['observation'].shape[0]} transitions"
+            )
         if out["observation"].shape != out["next_observation"].shape:
             raise ValueError(
                 f"observation {tuple(out['observation'].shape)} and next observation "
@@ -370,6 +385,8 @@ def _transitions(data: TensorDictBase | ReplayBuffer) -> TensorDictBase:
         data = data[:]
     if not isinstance(data, TensorDictBase):
         raise ValueError(f"expected a TensorDict or a ReplayBuffer, got {type(data).__name__}")
+    if data.numel() == 0:
+        raise ValueError("no transitions to fit the world model on (an empty TensorDict)")
     return data.reshape(-1)
 
 
@@ -468,6 +485,7 @@ def fit_world_model(
     if update_normalizers:
         # Normalised as training will see it: an augmentation can reach beyond the data.
         seen = data if augment is None else augment(data, generator)
+        loss._read(seen)  # bad data named by its key, before the normalisers are reset
         obs, action = seen.get(keys.observation), seen.get(keys.action)
         next_obs = seen.get(keys.next_observation)
         ensemble.input_normalizer.reset()

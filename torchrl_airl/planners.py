@@ -154,8 +154,9 @@ class FEEFPlanner(MPCPlannerBase):
         centre = 0.5 * (self._low + self._high)
         return centre.expand(batch, self.planning_horizon, -1).clone()
 
-    def _warm_start(self, tensordict: TensorDictBase, batch: int) -> Tensor:
-        if self._mean is None or self._mean.shape[0] != batch:
+    def _warm_start(self, tensordict: TensorDictBase, batch_shape: torch.Size) -> Tensor:
+        batch = batch_shape.numel()
+        if self._mean is None or self._mean_batch_shape != batch_shape:
             return self._initial_mean(batch)
         mean = self._mean
         is_init = tensordict.get(self.is_init_key, None)
@@ -172,9 +173,12 @@ class FEEFPlanner(MPCPlannerBase):
         dim = self.env.ensemble.obs_dim
         if obs.dim() == 0 or obs.shape[-1] != dim:
             raise ValueError(f"{self.observation_key!r} must be [*B, {dim}], got {obs.shape}")
-        if torch.isnan(obs).any():
-            raise ValueError(f"{self.observation_key!r} contains NaN")
+        if not torch.isfinite(obs).all():
+            kind = "NaN" if torch.isnan(obs).any() else "inf"
+            raise ValueError(f"{self.observation_key!r} contains {kind}")
         batch_shape = obs.shape[:-1]
+        if batch_shape.numel() == 0:
+            raise ValueError(f"{self.observation_key!r} has an empty batch: {tuple(obs.shape)}")
         obs = obs.reshape(-1, dim)
         batch = obs.shape[0]
         n = self.cem.num_candidates
@@ -190,7 +194,7 @@ class FEEFPlanner(MPCPlannerBase):
             cache.append((extrinsic.view(batch, n), info_gain.view(batch, n)))
             return value.view(batch, n)
 
-        mean = self._warm_start(tensordict, batch)
+        mean = self._warm_start(tensordict, batch_shape)
         std = (self.init_std * (self._high - self._low)).expand_as(mean).clone()
         with torch.no_grad():
             result = self.cem.optimize(
@@ -209,7 +213,7 @@ class FEEFPlanner(MPCPlannerBase):
                         f"{self.observation_key!r}: the world model is broken there"
                     )
         shifted = torch.cat([result.mean[:, 1:], self._initial_mean(batch)[:, :1]], 1)
-        self._mean = shifted
+        self._mean, self._mean_batch_shape = shifted, batch_shape
         self._last_terms = {
             "feef_value": value.reshape(*batch_shape, 1),
             "feef_extrinsic": extrinsic.reshape(*batch_shape, 1),

@@ -48,13 +48,28 @@ NORMALIZER_MIN_STD = 1e-6
 # per-core L2 of this CPU; one [30000, 200] pass was measurably slower per FLOP.
 REWARD_CHUNK_ROWS = 2048
 
+
 # In-place activations: on this 2-core CPU an out-of-place SiLU of a [5, 400, 200] block cost as
 # much as the [5, 400, 200] x [5, 200, 200] bmm before it; in-place ReLU about a fifth of it.
+# Module-level functions, not lambdas, so that the models pickle (multiprocess collectors,
+# ``torch.save`` of a whole module).
+def _relu_(x: Tensor) -> Tensor:
+    return x.relu_()
+
+
+def _silu_(x: Tensor) -> Tensor:
+    return F.silu(x, inplace=True)
+
+
+def _tanh_(x: Tensor) -> Tensor:
+    return x.tanh_()
+
+
 _ACTIVATIONS: dict[str, Callable[[Tensor], Tensor]] = {
-    "relu": lambda x: x.relu_(),
-    "silu": lambda x: F.silu(x, inplace=True),
-    "elu": lambda x: F.elu_(x),
-    "tanh": lambda x: x.tanh_(),
+    "relu": _relu_,
+    "silu": _silu_,
+    "elu": F.elu_,
+    "tanh": _tanh_,
 }
 
 
@@ -94,8 +109,19 @@ def _activation(name: str) -> Callable[[Tensor], Tensor]:
 
 
 def _check_finite(name: str, x: Tensor) -> None:
-    if torch.isnan(x).any():
-        raise ValueError(f"{name} contains NaN")
+    # inf too: one infinite observation in a fit leaves the normaliser's mean at inf and every
+    # later prediction NaN, long after the transition that caused it.
+    if not torch.isfinite(x).all():
+        kind = "NaN" if torch.isnan(x).any() else "inf"
+        raise ValueError(f"{name} contains {kind}")
+
+
+def _check_dtype(name: str, x: Tensor, dtype: torch.dtype) -> None:
+    if x.dtype != dtype:
+        raise ValueError(
+            f"{name} is {x.dtype} but the model is {dtype}: cast it first (for an env, TorchRL's "
+            "DoubleToFloat transform)"
+        )
 
 
 def _check_derived(derived: DerivedFeatures, obs_dim: int) -> tuple[Tensor, Tensor, Tensor]:
@@ -399,12 +425,16 @@ class ProbabilisticEnsemble(nn.Module):
         """Merge a batch of transitions ``[..., D]``, ``[..., A]``, ``[..., D]`` into the stats."""
         self._check_inputs(obs, action)
         _check_last_dim("next_obs", next_obs, self.obs_dim)
+        _check_finite("next_obs", next_obs)
         self.input_normalizer.update(torch.cat([self.read(obs), action], -1))
         self.target_normalizer.update(next_obs - obs)
 
     def _check_inputs(self, obs: Tensor, action: Tensor) -> None:
         _check_last_dim("obs", obs, self.obs_dim)
         _check_last_dim("action", action, self.action_dim)
+        dtype = self.net.weights[0].dtype
+        _check_dtype("obs", obs, dtype)
+        _check_dtype("action", action, dtype)
         _check_finite("obs", obs)
         _check_finite("action", action)
 
@@ -629,6 +659,21 @@ class RewardModel(nn.Module):
 RewardFn = Callable[[Tensor, Tensor, Tensor], Tensor]
 
 
+def _unbatched_action_spec(spec: Bounded, action_dim: int) -> Bounded:
+    if spec.shape[-1:] != (action_dim,):
+        raise ValueError(f"action_spec shape {tuple(spec.shape)} does not end with ({action_dim},)")
+    if spec.ndim == 1:
+        return spec
+    low = spec.space.low.expand(spec.shape).reshape(-1, action_dim)
+    high = spec.space.high.expand(spec.shape).reshape(-1, action_dim)
+    if not ((low == low[0]).all() and (high == high[0]).all()):
+        raise ValueError(
+            f"action_spec {tuple(spec.shape)} is batched with bounds that differ between envs; "
+            "the model plans every env within one [A] box"
+        )
+    return Bounded(low[0], high[0], shape=(action_dim,), dtype=spec.dtype, device=spec.device)
+
+
 class EnsembleModelEnv(ModelBasedEnvBase):
     """A TorchRL model-based env over a :class:`ProbabilisticEnsemble` whose reward is the FEEF.
 
@@ -642,7 +687,8 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         ensemble: the dynamics.
         reward: a :class:`RewardModel`, or a known ``reward_fn(obs, action, next_obs) -> [...]``
             for tasks whose reward is known.
-        action_spec: a bounded spec ``[A]``.
+        action_spec: a bounded spec ``[A]``; a batched env's ``[*B, A]`` spec is taken as its
+            ``[A]`` when every env has the same bounds.
         feef: the value, default ``FEEF()`` (both weights 1, the paper's sum; the recipes
             weight the information gain by 0.01, the authors' setting).
         terminal_value: optional ``V(o) -> [...]`` (a :class:`~torchrl_airl.value.TerminalValue`)
@@ -689,10 +735,13 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         super().__init__(ensemble, device=device)
         if not isinstance(action_spec, Bounded):
             raise ValueError(f"action_spec must be Bounded, got {type(action_spec).__name__}")
-        if action_spec.shape != (ensemble.action_dim,):
-            raise ValueError(
-                f"action_spec shape {tuple(action_spec.shape)} != ({ensemble.action_dim},)"
-            )
+        action_spec = _unbatched_action_spec(action_spec, ensemble.action_dim)
+        if feef is not None and feef.info_gain_dims is not None:
+            if max(feef.info_gain_dims) >= ensemble.obs_dim:
+                raise ValueError(
+                    f"feef.info_gain_dims {feef.info_gain_dims} name a feature beyond the "
+                    f"model's {ensemble.obs_dim}"
+                )
         self.ensemble = ensemble
         self.reward = reward
         self.feef = feef if feef is not None else FEEF()
@@ -742,6 +791,8 @@ class EnsembleModelEnv(ModelBasedEnvBase):
             raise ValueError(f"reward model returned {reward.shape}, expected {obs.shape[:-1]}")
         return reward
 
+    # The models are fitted through WorldModelLoss, never through the env: no autograd graph.
+    @torch.no_grad()
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         members = self._member_states(tensordict)  # [*B, E, D]
         action = tensordict.get("action")  # [*B, A]
@@ -769,6 +820,7 @@ class EnsembleModelEnv(ModelBasedEnvBase):
             device=self.device,
         )
 
+    @torch.no_grad()
     def imagine(
         self, obs: Tensor, actions: Tensor, generator: torch.Generator | None = None
     ) -> tuple[Tensor, Tensor, Tensor]:
