@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pybullet as p
@@ -19,6 +21,13 @@ OBJECT_START_X = 0.32  # plane x of the object's centre at reset (m)
 START_Y_HALF_RANGE = 0.4  # tool and object share one lateral start y ~ U(-0.4, 0.4) (m)
 GOAL_X = (0.55, 0.65)  # goal region on the plane (m)
 GOAL_Y = (-0.1, 0.1)
+# Slope angles, degrees, where the scene is known to work (measured on this project's machine,
+# PyBullet 3.2.7): the IK grid of the facts note (1045 pad poses) solves within 2 mm with no arm
+# link within 3 mm of slope or walls from 2 to 23 degrees (below 2 the far corners miss by up
+# to 3.3 mm); the untouched ball and box stay put up to 21 degrees and slide off from 22
+# (tan 22 deg > 0.5 x 0.8, OBJECT_FRICTION x SLOPE_FRICTION); the scripted pusher solved 4 of 4
+# episodes per object at 2, 10 and 20 degrees.
+SLOPE_DEG_RANGE = (2.0, 20.0)
 SIM_HZ = 240
 SUBSTEPS = 24  # physics substeps per env step: one env step is 0.1 s
 EPISODE_STEPS = 80  # truncation, applied by the registered TimeLimit
@@ -67,6 +76,17 @@ def _validate_action(action, shape) -> np.ndarray:
     return np.clip(a, -1.0, 1.0)
 
 
+def _finite(name: str, value) -> float:
+    """``value`` as a float, or a ValueError naming ``name`` if it is not a finite number."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite number, got {value!r}") from None
+    if not math.isfinite(number):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return number
+
+
 def _validate_modes(reward_type: str, render_mode: str | None) -> None:
     if reward_type not in ("dense", "sparse"):
         raise ValueError(f"reward_type must be 'dense' or 'sparse', got {reward_type!r}")
@@ -102,15 +122,22 @@ class _PushEnv(gym.Env):
         distance_weight: float = 1.0,
         render_mode: str | None = None,
     ):
+        self._closed = False
         _validate_modes(reward_type, render_mode)
-        if not object_mass > 0:
-            raise ValueError(f"object_mass must be positive, got {object_mass}")
+        self.slope_deg = _finite("slope_deg", slope_deg)
+        lo, hi = SLOPE_DEG_RANGE
+        if not lo <= self.slope_deg <= hi:
+            raise ValueError(
+                f"slope_deg must lie in [{lo:g}, {hi:g}] degrees, where the arm's reach and the "
+                f"object at rest were verified, got {slope_deg!r}"
+            )
+        self.object_mass = _finite("object_mass", object_mass)
+        if not self.object_mass > 0:
+            raise ValueError(f"object_mass must be positive, got {object_mass!r}")
         self.reward_type = reward_type
-        self.slope_deg = float(slope_deg)
-        self.object_mass = float(object_mass)
         self.image_size = _parse_image_size(image_size)
-        self.goal_reward = float(goal_reward)
-        self.distance_weight = float(distance_weight)
+        self.goal_reward = _finite("goal_reward", goal_reward)
+        self.distance_weight = _finite("distance_weight", distance_weight)
         self.render_mode = render_mode
         self.frame = SlopeFrame(self.slope_deg)
         self.goal_position = np.array([np.mean(GOAL_X), np.mean(GOAL_Y)])
@@ -272,6 +299,7 @@ class _PushEnv(gym.Env):
 
     # --- gym API -------------------------------------------------------------------------
     def reset(self, *, seed=None, options=None):
+        self._check_usable()
         super().reset(seed=seed)
         c = self._client
         # A fresh world for every episode: restoreState keeps the broadphase's contact pairs and
@@ -304,6 +332,7 @@ class _PushEnv(gym.Env):
         return self._observation(), self._info(0.0, 0.0)
 
     def step(self, action):
+        self._check_usable()
         a = _validate_action(action, self.action_space.shape)
         self._target = np.clip(self._target + a * ACTION_SCALE, TARGET_LOW, TARGET_HIGH)
         self.arm.command(self.arm.solve_ik(*self._target_pose()))
@@ -317,12 +346,14 @@ class _PushEnv(gym.Env):
         return obs, r_goal + r_dist, terminated, False, self._info(r_goal, r_dist)
 
     def render(self):
+        self._check_usable()
         if self.render_mode != "rgb_array":
             return None
         target = self.frame.to_world(0.4, 0.0, 0.0)
         return third_person_image(self._client, target, 1.25, 60.0, -35.0, near=0.05, far=5.0)
 
     def close(self):
+        self._closed = True
         if self.sensor is not None:
             self.sensor.close()
             self.sensor = None
@@ -332,6 +363,11 @@ class _PushEnv(gym.Env):
             self._client = None
 
     # --- internals -----------------------------------------------------------------------
+    def _check_usable(self) -> None:
+        # After close() the physics client is gone: PyBullet's own errors would not say why.
+        if self._closed:
+            raise RuntimeError(f"{type(self).__name__} is closed")
+
     def _target_pose(self):
         x, y, yaw = self._target
         return self.frame.to_world(x, y, self.pad_height), self.frame.pad_quat(yaw)
@@ -497,13 +533,18 @@ class PushBallEnv(_PushEnv):
     | Parameter        | Type          | Default      | Description                               |
     |------------------|---------------|--------------|-------------------------------------------|
     | reward_type      | str           | "dense"      | "dense" or "sparse" (see Rewards)         |
-    | slope_deg        | float         | 10.0         | slope angle, degrees                      |
-    | object_mass      | float         | 0.1          | mass of the ball, kg                      |
+    | slope_deg        | float         | 10.0         | slope angle, degrees, in [2, 20]          |
+    | object_mass      | float         | 0.1          | mass of the ball, kg, > 0                 |
     | image_size       | int or (H, W) | 64           | tactile image size, pixels                |
     | tactile_backend  | str           | "pybullet"   | "pybullet" or "tacto" (optional extra)    |
     | goal_reward      | float         | 1.0          | reward per step with the ball in the goal |
     | distance_weight  | float         | 1.0          | weight of the distance term (dense)       |
     | render_mode      | str or None   | None         | "rgb_array": 320 x 240 third-person view  |
+
+    The numbers must be finite; a value outside its range raises ``ValueError`` naming it. The
+    slope's range is where the arm reaches every target and the object rests until pushed
+    (``SLOPE_DEG_RANGE``). After ``close()``, ``reset``, ``step`` and ``render`` raise
+    ``RuntimeError``; closing again does nothing.
 
     ## Version History
     - v0: initial version.
@@ -603,13 +644,18 @@ class PushBoxEnv(_PushEnv):
     | Parameter        | Type          | Default      | Description                               |
     |------------------|---------------|--------------|-------------------------------------------|
     | reward_type      | str           | "dense"      | "dense" or "sparse" (see Rewards)         |
-    | slope_deg        | float         | 10.0         | slope angle, degrees                      |
-    | object_mass      | float         | 0.1          | mass of the box, kg                      |
+    | slope_deg        | float         | 10.0         | slope angle, degrees, in [2, 20]          |
+    | object_mass      | float         | 0.1          | mass of the box, kg, > 0                  |
     | image_size       | int or (H, W) | 64           | tactile image size, pixels                |
     | tactile_backend  | str           | "pybullet"   | "pybullet" or "tacto" (optional extra)    |
     | goal_reward      | float         | 1.0          | reward per step with the box in the goal |
     | distance_weight  | float         | 1.0          | weight of the distance term (dense)       |
     | render_mode      | str or None   | None         | "rgb_array": 320 x 240 third-person view  |
+
+    The numbers must be finite; a value outside its range raises ``ValueError`` naming it. The
+    slope's range is where the arm reaches every target and the object rests until pushed
+    (``SLOPE_DEG_RANGE``). After ``close()``, ``reset``, ``step`` and ``render`` raise
+    ``RuntimeError``; closing again does nothing.
 
     ## Version History
     - v0: initial version.

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from torchrl_airl.tactile import TactileFeatureExtractor
 
 from .camera import third_person_image
-from .push import _parse_image_size, _validate_action, _validate_modes
+from .push import _finite, _parse_image_size, _validate_action, _validate_modes
 from .tactile_sensor import GEL_THICKNESS_M, make_tactile_sensor
 
 # Paper, "Simulator and Physical Setting": each turn lowers the nut by one pitch, 1.5-2 mm,
@@ -114,6 +114,8 @@ class ScrewNutEnv(gym.Env):
     | render_mode      | str or None   | None         | "rgb_array": 320 x 240 third-person view  |
 
     ``slope_deg`` and ``object_mass`` of the push tasks have no meaning here and are not taken.
+    The numbers must be finite; a bad value raises ``ValueError`` naming it. After ``close()``,
+    ``reset``, ``step`` and ``render`` raise ``RuntimeError``; closing again does nothing.
 
     ## Version History
     - v0: initial version.
@@ -131,18 +133,21 @@ class ScrewNutEnv(gym.Env):
         goal_reward: float = 1.0,
         render_mode: str | None = None,
     ):
+        self._closed = False
         _validate_modes(reward_type, render_mode)
         lo, hi = (float(v) for v in pitch_range_mm)
-        if not 0 < lo <= hi:
-            raise ValueError(f"pitch_range_mm must be 0 < low <= high, got {pitch_range_mm}")
+        if not 0 < lo <= hi < np.inf:
+            raise ValueError(
+                f"pitch_range_mm must be finite with 0 < low <= high, got {pitch_range_mm}"
+            )
         if tactile_backend != "pybullet":
             # The nut is never a PyBullet body that TACTO could see: the surrogate is kinematic.
             raise ValueError("ScrewNut supports tactile_backend='pybullet' only")
         self.reward_type = reward_type
         self.image_size = _parse_image_size(image_size)
         self.pitch_range_mm = (lo, hi)
-        self.shear_weight = float(shear_weight)
-        self.goal_reward = float(goal_reward)
+        self.shear_weight = _finite("shear_weight", shear_weight)
+        self.goal_reward = _finite("goal_reward", goal_reward)
         self.render_mode = render_mode
         self.tactile_backend = tactile_backend
         h, w = self.image_size
@@ -180,6 +185,7 @@ class ScrewNutEnv(gym.Env):
 
     # --- gym API -------------------------------------------------------------------------
     def reset(self, *, seed=None, options=None):
+        self._check_usable()
         super().reset(seed=seed)
         self.pitch_mm = float(self.np_random.uniform(*self.pitch_range_mm))
         self._zero_state()
@@ -189,6 +195,7 @@ class ScrewNutEnv(gym.Env):
         return obs, self._info(0.0, 0.0, 0.0)
 
     def step(self, action):
+        self._check_usable()
         a = _validate_action(action, self.action_space.shape)
         self._t += 1
         self._angle += float(a[0]) * ROTATION_SCALE_RAD
@@ -205,6 +212,7 @@ class ScrewNutEnv(gym.Env):
         return obs, r_shear + r_seated, seated, False, info
 
     def render(self):
+        self._check_usable()
         if self.render_mode != "rgb_array":
             return None
         if self._client is None:
@@ -214,13 +222,20 @@ class ScrewNutEnv(gym.Env):
         return third_person_image(self._client, target, 0.16, 35.0, -20.0, near=0.01, far=2.0)
 
     def close(self):
+        self._closed = True
         if getattr(self, "sensor", None) is not None:
             self.sensor.close()
             self.sensor = None
-        if self._client is not None:
+        if getattr(self, "_client", None) is not None:
             if p.getConnectionInfo(self._client)["isConnected"]:
                 p.disconnect(self._client)
             self._client = None
+
+    def _check_usable(self) -> None:
+        # After close() the renderer is gone, and render() would build a scene that nothing
+        # closes any more.
+        if self._closed:
+            raise RuntimeError(f"{type(self).__name__} is closed")
 
     # --- model ---------------------------------------------------------------------------
     @property

@@ -16,10 +16,12 @@ import random
 import shutil
 import subprocess
 import time
+import uuid
 from pathlib import Path
 
 import numpy as np
 import torch
+from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 from torchrl.collectors import Collector
 from torchrl.data import Binary, Composite, Unbounded
@@ -340,14 +342,23 @@ class EpisodeLog:
         if cfg.logger.backend:
             from torchrl.record.loggers import get_logger
 
+            extra = {}
             if cfg.logger.backend == "wandb":
                 os.environ.setdefault("WANDB_MODE", cfg.logger.wandb_mode)
+                # One wandb run per run folder: a resumed run logs on into the run it started.
+                id_file = run_dir / "wandb_id.txt"
+                if resume_episode is None or not id_file.exists():
+                    id_file.write_text(uuid.uuid4().hex[:12])
+                run_id = id_file.read_text().strip()
+                extra["wandb_kwargs"] = {"project": cfg.logger.project, "id": run_id}
             self.backend = get_logger(
                 cfg.logger.backend,
                 logger_name=str(run_dir),
                 experiment_name=run_dir.name,
-                **({"project": cfg.logger.project} if cfg.logger.backend == "wandb" else {}),
+                **extra,
             )
+            if cfg.logger.backend == "wandb":  # so that runs can be told apart and filtered
+                self.backend.log_hparams(OmegaConf.to_container(cfg, resolve=True))
 
     def log(self, row: dict) -> None:
         with self.path.open("a", newline="") as f:
@@ -374,6 +385,98 @@ def save_checkpoint(run_dir: Path, state: dict, buffer) -> None:
     for old in run_dir.glob("buffer_*"):
         if old.name != buffer_dir:
             shutil.rmtree(old, ignore_errors=True)
+
+
+# Settings a resumed run may change: how long it runs and how it reports, not what it learns.
+RESUMABLE_CHANGES = ("resume", "threads", "collector.episodes", "logger.", "eval.", "checkpoint.")
+
+
+def _flat(cfg: DictConfig) -> dict:
+    out = {}
+
+    def walk(node, prefix: str) -> None:
+        if isinstance(node, dict):
+            for key, value in node.items():
+                walk(value, f"{prefix}{key}.")
+        else:
+            out[prefix[:-1]] = node
+
+    walk(OmegaConf.to_container(cfg, resolve=True), "")
+    return out
+
+
+def config_changes(saved: DictConfig, cfg: DictConfig) -> list[str]:
+    """``key: saved -> now`` for the settings a resumed run may not change."""
+    old, new = _flat(saved), _flat(cfg)
+    return [
+        f"{key}: {old[key]!r} -> {new[key]!r}"
+        for key in sorted(old.keys() & new.keys())
+        if old[key] != new[key] and not key.startswith(RESUMABLE_CHANGES)
+    ]
+
+
+def check_config(cfg: DictConfig, rules: dict) -> None:
+    """Refuse a config whose values are out of range: ``rules`` maps a key to (test, meaning)."""
+    tasks = cfg.get("tasks")
+    if tasks is not None and cfg.env.name not in tasks:
+        raise SystemExit(f"config error: env.name={cfg.env.name!r}: must be one of {list(tasks)}")
+    problems = []
+    for key, (test, meaning) in rules.items():
+        value = OmegaConf.select(cfg, key)
+        ok = False
+        try:
+            ok = bool(test(value))
+        except TypeError:
+            pass
+        if not ok:
+            problems.append(f"{key}={value!r}: must be {meaning}")
+    if problems:
+        raise SystemExit("config error: " + "; ".join(problems))
+
+
+def is_int(lo: int):
+    return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= lo
+
+
+# Both recipes' settings with the same meaning.
+COMMON_RULES = {
+    "collector.episodes": (is_int(0), "an integer >= 0"),
+    "checkpoint.every": (is_int(1), "an integer >= 1"),
+    "eval.every": (is_int(0), "an integer >= 0 (0: never)"),
+    "eval.episodes": (is_int(1), "an integer >= 1"),
+    "env.action_repeat": (is_int(1), "an integer >= 1"),
+    "replay_buffer.size": (is_int(1), "an integer >= 1"),
+}
+
+
+def open_run(cfg: DictConfig, buffer) -> tuple[Path, dict | None]:
+    """The run folder and its checkpoint (``None``: start at episode 0), checked for mistakes.
+
+    A folder that already holds a run is never started over (that would delete its
+    checkpoint and replay buffer): without ``resume=true`` it is refused. A resumed run must
+    have the settings it was started with, apart from ``RESUMABLE_CHANGES``.
+    """
+    run_dir = Path(to_absolute_path(cfg.logger.run_dir))
+    held = [name for name in ("checkpoint.pt", "episodes.csv") if (run_dir / name).exists()]
+    if held and not cfg.resume:
+        raise SystemExit(
+            f"{run_dir} already holds a run ({', '.join(held)}): resume=true continues it; to "
+            "start over, remove the folder or choose another logger.run_dir"
+        )
+    run_dir.mkdir(parents=True, exist_ok=True)
+    state = load_checkpoint(run_dir, buffer) if cfg.resume else None
+    if state is not None and (run_dir / "config.yaml").exists():
+        changes = config_changes(OmegaConf.load(run_dir / "config.yaml"), cfg)
+        if changes:
+            raise SystemExit(
+                f"cannot resume {run_dir} with other settings than it ran with: "
+                + "; ".join(changes)
+            )
+    if state is not None:
+        print(f"resuming {run_dir} at episode {state['episode']}")
+    elif cfg.resume:
+        print(f"no checkpoint in {run_dir}: starting at episode 0")
+    return run_dir, state
 
 
 def load_checkpoint(run_dir: Path, buffer) -> dict | None:
@@ -494,8 +597,39 @@ class Timer:
         return self.offset + time.perf_counter() - self.start
 
 
-def evaluate(env, policy, episodes: int, max_steps: int, video: Path | None, before_episode=None):
-    """Mean return and success rate of ``episodes`` rollouts; the first saved to ``video``."""
+def evaluate(
+    env,
+    policy,
+    episodes: int,
+    max_steps: int,
+    video: Path | None,
+    before_episode=None,
+    seed: int | None = None,
+    generators=(),
+):
+    """Mean return and success rate of ``episodes`` rollouts; the first saved to ``video``.
+
+    ``env`` is seeded with ``seed`` first, so that an evaluation meets the same start states
+    in a resumed run as in an uninterrupted one. The global generators and ``generators``
+    (the policy's own) are restored afterwards: evaluating leaves the training run as it was.
+    """
+    saved = rng_state(), [g.get_state() for g in generators]
+    try:
+        if seed is not None:
+            env.set_seed(seed)
+        return _evaluate(env, policy, episodes, max_steps, video, before_episode)
+    finally:
+        set_rng_state(saved[0])
+        for generator, state in zip(generators, saved[1], strict=True):
+            generator.set_state(state)
+
+
+def eval_seed(cfg: DictConfig, episode: int) -> int:
+    """Seed of the evaluation after ``episode``: apart from the training episodes' seeds."""
+    return (cfg.seed + 7) * 1_000_003 + episode
+
+
+def _evaluate(env, policy, episodes: int, max_steps: int, video: Path | None, before_episode):
     returns, successes = [], []
     with torch.no_grad():
         for k in range(episodes):

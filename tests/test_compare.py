@@ -133,3 +133,19 @@ def test_the_ablations_that_name_pushball_indices_are_refused_elsewhere(tmp_path
         assert compare.defined_for(method, "PushBall")
         for task in ("PushBox", "ScrewNut"):
             assert not compare.defined_for(method, task)
+
+
+@pytest.mark.parametrize("task", ["PushBall", "PushBox", "ScrewNut"])
+@pytest.mark.parametrize("recipe", ["airl", "sac"])
+def test_a_recipe_run_with_only_the_task_named_is_the_method_reported_for_it(recipe, task):
+    from omegaconf import OmegaConf
+
+    defaults = OmegaConf.load(ROOT / "recipes" / recipe / "config.yaml")
+    defaults.pop("hydra", None)  # Hydra's own settings resolve only inside a Hydra app
+    defaults.env.name = task
+    overrides = compare.TASK_OVERRIDES.get(task, {})
+    dotlist = [*overrides.get("env", []), *(overrides.get("airl", []) if recipe == "airl" else [])]
+    reported = OmegaConf.merge(defaults, OmegaConf.from_dotlist(dotlist))
+    assert OmegaConf.to_container(reported, resolve=True) == OmegaConf.to_container(
+        defaults, resolve=True
+    )

@@ -179,11 +179,48 @@ def test_out_of_range_actions_clip():
 
 
 @pytest.mark.parametrize(
-    "kwargs", [{"reward_type": "shaped"}, {"image_size": 4}, {"object_mass": 0}]
+    "kwargs, match",
+    [
+        ({"reward_type": "shaped"}, "reward_type"),
+        ({"image_size": 4}, "image_size"),
+        ({"object_mass": 0}, "object_mass must be positive"),
+        ({"object_mass": float("inf")}, "object_mass must be finite"),
+        ({"goal_reward": float("nan")}, "goal_reward must be finite"),
+        ({"distance_weight": float("-inf")}, "distance_weight must be finite"),
+        ({"distance_weight": "heavy"}, "distance_weight must be a finite number"),
+        ({"slope_deg": float("nan")}, "slope_deg must be finite"),
+        ({"slope_deg": 90.0}, r"slope_deg must lie in \[2, 20\] degrees"),
+        ({"slope_deg": 0.0}, r"slope_deg must lie in \[2, 20\] degrees"),
+        ({"slope_deg": -10.0}, r"slope_deg must lie in \[2, 20\] degrees"),
+    ],
 )
-def test_bad_kwargs_raise(kwargs):
-    with pytest.raises(ValueError):
+def test_bad_kwargs_raise_naming_the_argument(kwargs, match):
+    with pytest.raises(ValueError, match=match):
         gym.make("TactileAIRL/PushBall-v0", **kwargs)
+
+
+@pytest.mark.parametrize("slope_deg", [2.0, 20.0])
+def test_the_ends_of_the_slope_range_are_accepted(slope_deg):
+    # Both ends were measured: every IK grid pose within 2 mm, the object at rest until pushed.
+    env = gym.make("TactileAIRL/PushBox-v0", slope_deg=slope_deg)
+    obs, _ = env.reset(seed=0)
+    for _ in range(5):
+        obs, *_ = env.step(np.zeros(3, np.float32))
+    assert env.observation_space.contains(obs)
+    np.testing.assert_allclose(obs["state"][6], 0.32, atol=2e-3)  # the box has not slid
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", PUSH_IDS)
+def test_a_closed_env_says_so_and_closing_twice_is_harmless(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    env.reset(seed=0)
+    env.close()
+    env.close()
+    name = env.unwrapped.__class__.__name__
+    for use in (lambda: env.reset(seed=0), lambda: env.step(np.zeros(3)), env.render):
+        with pytest.raises(RuntimeError, match=f"{name} is closed"):
+            use()
 
 
 def test_kwargs_take_effect():

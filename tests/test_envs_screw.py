@@ -116,6 +116,32 @@ def test_determinism_and_bad_actions():
     env_b.close()
 
 
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"shear_weight": float("nan")}, "shear_weight must be finite"),
+        ({"goal_reward": float("inf")}, "goal_reward must be finite"),
+        ({"goal_reward": None}, "goal_reward must be a finite number"),
+        ({"pitch_range_mm": (1.5, float("inf"))}, "pitch_range_mm must be finite"),
+        ({"pitch_range_mm": (2.0, 1.5)}, "pitch_range_mm"),
+    ],
+)
+def test_bad_kwargs_raise_naming_the_argument(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make(ENV_ID, **kwargs)
+
+
+def test_a_closed_env_says_so_and_closing_twice_is_harmless():
+    env = gym.make(ENV_ID, render_mode="rgb_array")
+    env.reset(seed=0)
+    env.render()
+    env.close()
+    env.close()
+    for use in (lambda: env.reset(seed=0), lambda: env.step(np.zeros(1)), env.render):
+        with pytest.raises(RuntimeError, match="ScrewNutEnv is closed"):
+            use()
+
+
 def test_render_and_image_size():
     env = gym.make(ENV_ID, image_size=48, render_mode="rgb_array")
     obs, _ = env.reset(seed=0)

@@ -86,8 +86,49 @@ def test_file_end_without_loop_and_resize():
         assert source.mm_per_px == pytest.approx(0.0625 * 320 / 64)
         for _ in range(219):
             source.read()
-        with pytest.raises(SensorError, match="end of .* after 219 frames"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # the whole file, as its header announces: no warning
+            with pytest.raises(SensorError, match="end of .* after 219 frames"):
+                source.read()
+
+
+@needs_recording
+def test_a_truncated_file_warns_at_its_end_with_both_frame_counts(tmp_path):
+    # The first 20 kB of the recording: its header announces 219 frames, 22 decode.
+    truncated = tmp_path / "truncated.avi"
+    truncated.write_bytes(RECORDING.read_bytes()[:20_000])
+    with GelSightSource(truncated) as source:
+        for _ in range(22):
             source.read()
+        with pytest.warns(SensorWarning, match="truncated.avi: the file ended after 22 frames, "):
+            with pytest.raises(SensorError, match="end of .* after 22 frames"):
+                source.read()
+
+
+@needs_recording
+@pytest.mark.parametrize(
+    "crop",
+    [
+        (0, 0, 0, 0),
+        (0, 0, 320, 0),
+        (10, 10, -5, 20),
+        (-1, 0, 10, 10),
+        (0, 0, 320),
+        "mini",
+        (0.5, 0, 10, 10),
+        (True, 0, 10, 10),
+        7,
+    ],
+)
+def test_a_malformed_crop_is_named(crop):
+    with pytest.raises(ValueError, match=r"crop must be .*\(x, y, width, height\): 4 integers"):
+        GelSightSource(RECORDING, crop=crop)
+
+
+@needs_recording
+def test_a_crop_window_of_integers_is_taken_as_given():
+    with GelSightSource(RECORDING, crop=[np.int64(40), 20, 100, 60]) as source:
+        assert source.crop == (40, 20, 100, 60) and source.frame_shape == (60, 100, 3)
 
 
 def test_missing_or_unreadable_video_and_missing_camera(tmp_path):

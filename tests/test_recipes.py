@@ -80,12 +80,26 @@ def test_sac_recipe_runs_and_logs_every_episode(tmp_path):
     assert (run_dir / "summary.json").exists()
 
 
+def logged(run_dir: Path) -> list[dict]:
+    """The episodes' rows without their timings, which no two runs share."""
+    timing = ("wall_s", "time/")
+    return [{k: v for k, v in row.items() if not k.startswith(timing)} for row in episodes(run_dir)]
+
+
+def failed_run(method: str, run_dir: Path, *overrides: str) -> str:
+    proc = run(method, run_dir, *overrides, wait=False)
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode != 0, out[-3000:]
+    return out
+
+
 def test_a_resumed_sac_run_continues_as_an_uninterrupted_one(tmp_path):
-    run("sac", tmp_path / "resumed", "collector.episodes=2", *TINY_SAC)
-    run("sac", tmp_path / "resumed", "collector.episodes=3", "resume=true", *TINY_SAC)
-    run("sac", tmp_path / "uninterrupted", "collector.episodes=3", *TINY_SAC)
-    returns = [[r["return"] for r in episodes(tmp_path / d)] for d in ("resumed", "uninterrupted")]
-    assert returns[0] == returns[1]
+    # Evaluations too: each one meets the same start states in both runs.
+    tiny = [*TINY_SAC, "eval.every=1", "eval.video=false"]
+    run("sac", tmp_path / "resumed", "collector.episodes=2", *tiny)
+    run("sac", tmp_path / "resumed", "collector.episodes=3", "resume=true", *tiny)
+    run("sac", tmp_path / "uninterrupted", "collector.episodes=3", *tiny)
+    assert logged(tmp_path / "resumed") == logged(tmp_path / "uninterrupted")
     # The summary names the code each part started from (one start and one resume here).
     starts = (tmp_path / "resumed" / "commits.txt").read_text().split()
     summary = json.loads((tmp_path / "resumed" / "summary.json").read_text())
@@ -193,11 +207,12 @@ def test_a_run_killed_mid_episode_resumes_without_losing_stored_transitions(
     # The resumed run acted as an uninterrupted one does, episode for episode.
     uninterrupted = tmp_path / "uninterrupted"
     run("airl", uninterrupted, f"collector.episodes={total}", *tiny)
-    assert [r["return"] for r in rows] == [r["return"] for r in episodes(uninterrupted)]
+    # Every logged value, the losses of a fit that finished before the kill included.
+    assert logged(run_dir) == logged(uninterrupted)
     # A background fit's losses are logged with the episode that waited for it: none for the
     # episode after the first planned one, which had no fit to wait for.
-    logged = [r["losses/value"] != "" for r in episodes(uninterrupted)[2:]]
-    assert logged == ([True] * 3 if not fit_while_acting else [True, False, True])
+    value_logged = [r["losses/value"] != "" for r in episodes(uninterrupted)[2:]]
+    assert value_logged == ([True] * 3 if not fit_while_acting else [True, False, True])
     assert "value_optimizer" in torch.load(run_dir / "checkpoint.pt", weights_only=False)
     # Every checkpointed transition is still there, and the resumed episodes added theirs.
     after = stored_transitions(run_dir)
@@ -205,6 +220,39 @@ def test_a_run_killed_mid_episode_resumes_without_losing_stored_transitions(
     assert len(after) == total * per_episode == int(rows[-1]["frames"])
     torch.testing.assert_close(after[: len(before)]["observation"], before["observation"])
     torch.testing.assert_close(after[: len(before)]["action"], before["action"])
+
+
+def test_evaluating_the_planner_does_not_change_what_the_agent_learns(tmp_path):
+    tiny = [*TINY_AIRL, "collector.episodes=4", "eval.video=false"]
+    run("airl", tmp_path / "eval", "eval.every=1", *tiny)
+    run("airl", tmp_path / "plain", "eval.every=0", *tiny)
+    evaluated, plain = logged(tmp_path / "eval"), logged(tmp_path / "plain")
+    assert all(row["eval/return"] != "" for row in evaluated)
+    training = [{k: v for k, v in r.items() if not k.startswith("eval/")} for r in evaluated]
+    assert training == [{k: v for k, v in r.items() if not k.startswith("eval/")} for r in plain]
+
+
+def test_a_folder_that_holds_a_run_is_never_started_over_or_resumed_with_other_settings(
+    tmp_path,
+):
+    run_dir = tmp_path / "sac"
+    run("sac", run_dir, "collector.episodes=1", *TINY_SAC)
+    before = (run_dir / "episodes.csv").read_text(), (run_dir / "checkpoint.pt").read_bytes()
+    out = failed_run("sac", run_dir, "collector.episodes=1", *TINY_SAC)
+    assert "already holds a run" in out and "resume=true" in out
+    out = failed_run("sac", run_dir, "collector.episodes=2", "resume=true", "seed=1", *TINY_SAC)
+    assert "seed: 0 -> 1" in out
+    after = (run_dir / "episodes.csv").read_text(), (run_dir / "checkpoint.pt").read_bytes()
+    assert after == before
+
+
+def test_out_of_range_settings_are_refused_by_name_before_the_run_starts(tmp_path):
+    out = failed_run("airl", tmp_path / "airl", "collector.episodes=-1", "checkpoint.every=0")
+    assert "collector.episodes=-1: must be an integer >= 0" in out
+    assert "checkpoint.every=0: must be an integer >= 1" in out
+    assert not (tmp_path / "airl" / "episodes.csv").exists()
+    out = failed_run("sac", tmp_path / "sac", "network.activation=gelu")
+    assert "network.activation='gelu': must be one of" in out
 
 
 def test_the_state_only_ablation_builds_an_env_without_tactile_features():
@@ -222,6 +270,21 @@ def test_the_state_only_ablation_builds_an_env_without_tactile_features():
         assert env.rollout(2)["next", "observation"].shape == (2, 12)
     finally:
         env.close()
+
+
+def test_naming_the_task_picks_its_observation_layout():
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from common import make_env
+    from omegaconf import OmegaConf
+
+    root = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml")
+    root.env.name = "ScrewNut"  # (descent, angle), five touch features, no object-tool pair
+    env = make_env(root.env, seed=0)
+    try:
+        assert env.rollout(2)["next", "observation"].shape == (2, 2 + 5)
+    finally:
+        env.close()
+    assert root.planner.info_gain_dims is None and root.world_model.reward_input_dims is None
 
 
 def test_the_contact_threshold_reaches_the_tactile_transform():

@@ -15,6 +15,7 @@ from torchrl_airl.tactile import (
     flow_shear,
     poisson_depth,
     track_markers,
+    video_features,
 )
 
 
@@ -170,6 +171,91 @@ class TestMarkerTracking:
             track_markers(grey, grey[:-1])
         with pytest.raises(ValueError, match=r"\[N, 2\]"):
             track_markers(grey, grey, points=np.zeros((4, 3), np.float32))
+
+
+class TestImageInput:
+    """Every function that takes a gel image reads colour and grey frames alike, as 0-255."""
+
+    size = (60, 80)
+
+    def grey(self):
+        return render_markers(*self.size, marker_grid(*self.size, 10.0))
+
+    @staticmethod
+    def colour(grey):
+        return np.repeat(grey[..., None], 3, axis=-1)
+
+    @pytest.mark.parametrize("bad", [np.nan, np.inf])
+    @pytest.mark.parametrize("channels", ["grey", "colour"])
+    def test_nan_or_inf_pixels_are_refused(self, bad, channels):
+        image = self.grey().astype(np.float32)
+        image[20:30, 20:30] = bad
+        if channels == "colour":
+            image = self.colour(image)
+        with pytest.raises(ValueError, match="NaN or inf"):
+            find_markers(image)
+        with pytest.raises(ValueError, match="current contains NaN"):
+            track_markers(self.colour(self.grey()), image)
+
+    def test_colour_values_beyond_255_are_clipped_like_grey_ones(self):
+        # A bright float frame: background 300, dots darker. Clipped, the dots stay dark dots;
+        # a plain cast to uint8 would wrap the background to 44, darker than the dots.
+        bright = self.grey().astype(np.float64) + 100.0
+        from_grey = find_markers(bright)
+        assert len(from_grey) == len(marker_grid(*self.size, 10.0))
+        np.testing.assert_array_equal(find_markers(self.colour(bright)), from_grey)
+
+    @pytest.mark.parametrize("channels", ["grey", "colour"])
+    def test_a_float_image_scaled_to_the_unit_range_is_refused(self, channels):
+        image = self.grey() / 255.0
+        if channels == "colour":
+            image = self.colour(image)
+        with pytest.raises(ValueError, match="expect 0-255 intensities"):
+            find_markers(image)
+        extractor = TactileFeatureExtractor(features=("h_x", "h_y"))
+        with pytest.raises(ValueError, match="rgb is a float image with all values in"):
+            extractor.reset(image)
+
+    def test_float_images_in_0_255_and_an_all_black_one_are_accepted(self):
+        grey = self.grey()
+        np.testing.assert_array_equal(find_markers(grey.astype(np.float32)), find_markers(grey))
+        assert find_markers(np.zeros(self.size, np.float32)).shape == (0, 2)
+
+
+class TestVideoFeatures:
+    size = (120, 160)
+
+    def recording(self, amplitudes):
+        """RGB frames of a gel sheared along x by ``amplitudes`` (px), and each frame's field."""
+        centres = marker_grid(*self.size, 12.0)
+        fields = [shear_field(centres, (a, 0.0), (80, 60), 30.0) for a in amplitudes]
+        frames = [
+            np.repeat(render_markers(*self.size, centres + f)[..., None], 3, axis=-1)
+            for f in fields
+        ]
+        return frames, fields
+
+    @pytest.mark.parametrize("reference", [0, 5, 9])
+    def test_the_reference_row_has_zero_flow_and_others_are_measured_from_it(self, reference):
+        # A press that shears the gel step by step, 8 px at its peak: tracking from the reference
+        # frame straight to frame 0 would have to follow the whole shear in one jump.
+        amplitudes = np.linspace(0.0, 8.0, 10)
+        frames, fields = self.recording(amplitudes)
+        rows = video_features(frames, reference=reference, progress=False)
+        assert rows.shape == (10, len(ALL_FEATURES))
+        np.testing.assert_allclose(rows[reference, 2:], np.zeros(len(ALL_FEATURES) - 2), atol=1e-6)
+        # Each row's shear is its displacement from the reference frame, in either direction.
+        expected = np.array([(f - fields[reference]).mean(0) for f in fields])
+        np.testing.assert_allclose(rows[:, 5:], expected, atol=0.1)
+        assert rows[0 if reference else 9, 3] > 1.0  # the frame farthest away is sheared
+
+    def test_frames_of_another_size_and_a_reference_outside_are_named(self):
+        frames, _ = self.recording([0.0, 1.0, 2.0])
+        with pytest.raises(ValueError, match="outside the video's 3 frames"):
+            video_features(frames, reference=3, progress=False)
+        frames[0] = frames[0][:-1]
+        with pytest.raises(ValueError, match="frame 0 has shape"):
+            video_features(frames, reference=2, progress=False)
 
 
 class TestFlowEntropy:

@@ -2,12 +2,13 @@
 
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from torchrl_airl.tactile import ALL_FEATURES, main
+from torchrl_airl.tactile import ALL_FEATURES, main, read_video
 
 RECORDING = Path(__file__).resolve().parents[2] / "shared/data/gelsight_mini/press_and_slide.avi"
 needs_recording = pytest.mark.skipif(not RECORDING.is_file(), reason=f"{RECORDING} is absent")
@@ -68,6 +69,41 @@ def test_the_slide_shears_the_gel_one_way_and_then_back(features):
     # mean displacement along x swings by pixels in both directions (measured: -3.6 to +6.5 px).
     assert np.abs(table[:50, 6:]).max() < 0.1
     assert shear_x[70:140].min() < -2.0 and shear_x[70:140].max() > 2.0
+
+
+@needs_recording
+def test_a_truncated_recording_is_read_with_a_warning_naming_both_counts(tmp_path):
+    # A copy cut short after 20 kB: the AVI header still announces the recording's 219 frames,
+    # 22 of them decode.
+    truncated = tmp_path / "truncated.avi"
+    truncated.write_bytes(RECORDING.read_bytes()[:20_000])
+    with pytest.warns(UserWarning, match=r"truncated\.avi: decoded 22 frames.* announces 219"):
+        frames, fps = read_video(truncated)
+    assert len(frames) == 22 and fps == 25.0
+    with pytest.warns(UserWarning, match="announces 219"):
+        assert main([str(truncated), "--csv", str(tmp_path / "t.csv"), "--quiet"]) == 0
+    assert np.loadtxt(tmp_path / "t.csv", delimiter=",", skiprows=1).shape == (22, 8)
+
+
+@needs_recording
+def test_the_complete_recording_reads_without_a_warning():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        frames, _ = read_video(RECORDING)
+    assert len(frames) == 219
+
+
+@needs_recording
+def test_a_later_reference_frame_has_zero_flow_on_the_recording(tmp_path):
+    # Frame 100 is pressed and slid: the flow is measured from it, forward and backward.
+    csv = tmp_path / "r.csv"
+    assert main([str(RECORDING), "--csv", str(csv), "--reference", "100", "--quiet"]) == 0
+    table = np.loadtxt(csv, delimiter=",", skiprows=1)
+    # Lucas-Kanade from a frame into itself leaves float noise of 1e-9 px at most.
+    np.testing.assert_allclose(table[100, 3:], np.zeros(5), atol=1e-6)
+    # One frame either side the slide has moved the markers about a pixel, on opposite sides of
+    # the reference (measured: shear_x +1.03 and -1.05 px), not by the slide's swing of pixels.
+    assert np.abs(table[[99, 101], 6:]).max() < 2.0 and table[99, 6] * table[101, 6] < 0
 
 
 def test_a_missing_video_is_a_clear_error(tmp_path, capsys):

@@ -155,6 +155,25 @@ def _parse_size(size, name: str) -> tuple[int, int] | None:
     return int(pair[0]), int(pair[1])
 
 
+def _parse_crop(crop):
+    """``None``, ``"gelsight_mini"`` or ``(x, y, width, height)`` as ints, else a ValueError."""
+    if crop is None or (isinstance(crop, str) and crop == "gelsight_mini"):
+        return crop
+    box = None if isinstance(crop, str) or not hasattr(crop, "__len__") else tuple(crop)
+    if (
+        box is None
+        or len(box) != 4
+        or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in box)
+        or min(box[:2]) < 0
+        or min(box[2:]) <= 0
+    ):
+        raise ValueError(
+            "crop must be None, 'gelsight_mini' or (x, y, width, height): 4 integers with x, y "
+            f">= 0 and width, height > 0, got {crop!r}"
+        )
+    return tuple(int(v) for v in box)
+
+
 def _crop_gelsight_mini(frame: np.ndarray) -> np.ndarray:
     h, w = frame.shape[:2]
     by, bx = int(h * GELSIGHT_MINI_BORDER_FRACTION), int(w * GELSIGHT_MINI_BORDER_FRACTION)
@@ -169,7 +188,9 @@ class GelSightSource:
     previous one (stale, skipped) or a timestamp gap of more than 1.5 frame periods (dropped
     frames) is counted in :attr:`stats` and warned about (:class:`SensorWarning`);
     :class:`SensorError` is raised after ``max_consecutive_failures`` failed reads or
-    ``max_consecutive_stale`` stale frames in a row, or a gap of more than ``max_gap_s``.
+    ``max_consecutive_stale`` stale frames in a row, or a gap of more than ``max_gap_s``. A file
+    that ends before the frame count its header announces is warned about at its end (a
+    truncated copy would otherwise look like a short recording).
 
     A camera is read by a background thread at the sensor's rate, so that no frame waits in the
     driver's buffer and gaps are true drops; :meth:`read` returns the first frame captured after
@@ -181,7 +202,8 @@ class GelSightSource:
         source: a camera index (int), a video file path, or an opened ``cv2.VideoCapture``-like
             object (``read``, ``release``, ``isOpened``, ``get``) that the source then owns.
         crop: ``"gelsight_mini"`` (drop 1/7 of each border, as GelSight's gsrobotics does),
-            ``None`` (whole frame) or ``(x, y, width, height)`` in pixels of the raw frame.
+            ``None`` (whole frame) or ``(x, y, width, height)``, integer pixels of the raw frame
+            with width and height > 0.
             Default: ``"gelsight_mini"`` for a camera, ``None`` otherwise.
         image_size: output ``(height, width)`` or an int; default (240, 320) for a camera, the
             cropped size otherwise.
@@ -219,6 +241,7 @@ class GelSightSource:
         self._capture = None
         self._thread: threading.Thread | None = None
         self._closed = False
+        self._announced_frames = 0
         self.is_camera = isinstance(source, (int, np.integer)) and not isinstance(source, bool)
         self.is_file = isinstance(source, (str, Path))
         if not (self.is_camera or self.is_file or hasattr(source, "read")):
@@ -238,9 +261,7 @@ class GelSightSource:
         self.name = f"camera {source}" if self.is_camera else str(source)
         if isinstance(crop, str) and crop == "auto":
             crop = "gelsight_mini" if self.is_camera else None
-        if not (crop is None or crop == "gelsight_mini" or (len(crop) == 4 and min(crop) >= 0)):
-            raise ValueError(f"crop must be None, 'gelsight_mini' or (x, y, w, h), got {crop!r}")
-        self.crop = crop
+        self.crop = _parse_crop(crop)
         self.image_size = _parse_size(
             GELSIGHT_MINI_SIZE if image_size is None and self.is_camera else image_size,
             "image_size",
@@ -308,6 +329,9 @@ class GelSightSource:
             if not capture.isOpened():
                 capture.release()
                 raise ValueError(f"cannot open {path} as a video: not a format OpenCV can decode")
+            # 0 (or garbage) when the header has no frame count: then there is nothing to check.
+            announced = capture.get(cv2.CAP_PROP_FRAME_COUNT)
+            self._announced_frames = int(announced) if math.isfinite(announced) else 0
             return capture
         if self.is_camera:
             capture = cv2.VideoCapture(int(source))
@@ -341,6 +365,7 @@ class GelSightSource:
         self._consecutive_failures = 0
         self._consecutive_stale = 0
         self._index = 0
+        self._decoded = 0  # frames read since the start, stale ones included
 
     def _process(self, bgr: np.ndarray) -> np.ndarray:
         if bgr.ndim == 2:
@@ -368,6 +393,13 @@ class GelSightSource:
         ok, raw = self._capture.read()
         if not ok or raw is None:
             if self.is_file:  # a file's failed read is its end
+                if 0 < self._decoded < self._announced_frames:
+                    warnings.warn(
+                        f"{self.name}: the file ended after {self._decoded} frames, but its "
+                        f"header announces {self._announced_frames}; it is probably truncated",
+                        SensorWarning,
+                        stacklevel=3,
+                    )
                 if not self.loop:
                     raise SensorError(f"end of {self.name} after {self._index} frames")
                 self.rewind()
@@ -382,6 +414,7 @@ class GelSightSource:
             warnings.warn(f"{self.name}: frame read failed", SensorWarning, stacklevel=3)
             return None
         self._consecutive_failures = 0
+        self._decoded += 1
         timestamp = self._timestamp()
         if self._previous_raw is not None and np.array_equal(raw, self._previous_raw):
             self.stats["stale"] += 1

@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -209,15 +210,25 @@ def poisson_depth(gx, gy, boundary: str = "dirichlet") -> np.ndarray:
 
 def _as_grey(name: str, image) -> np.ndarray:
     image = np.asarray(image)
-    if image.ndim == 3 and image.shape[-1] == 3:
-        image = cv2.cvtColor(np.ascontiguousarray(image, dtype=np.uint8), cv2.COLOR_RGB2GRAY)
-    if image.ndim != 2:
+    colour = image.ndim == 3 and image.shape[-1] == 3
+    if not (colour or image.ndim == 2):
         raise ValueError(
             f"{name} must be a grey [H, W] or colour [H, W, 3] image, got {image.shape}"
         )
     if image.dtype != np.uint8:
+        # Checked and clipped before any cast to uint8: a cast passes NaN on as garbage and wraps
+        # 300 round to 44.
         _check_finite(name, image)
+        if image.dtype.kind == "f" and image.size and image.min() >= 0 and 0 < image.max() <= 1:
+            # An image scaled to [0, 1] is all 0s and 1s as uint8: no marker dot survives it,
+            # and the flow features would come out 0 without an error.
+            raise ValueError(
+                f"{name} is a float image with all values in [0, 1] (max {image.max():.3g}): "
+                "the tactile features expect 0-255 intensities; pass it as uint8 or times 255"
+            )
         image = np.clip(image, 0, 255).astype(np.uint8)
+    if colour:
+        image = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
     return np.ascontiguousarray(image)
 
 
@@ -528,6 +539,10 @@ def _validate_features(features: Sequence[str]) -> tuple[str, ...]:
 def read_video(path) -> tuple[list[np.ndarray], float]:
     """All frames of a video file as RGB uint8 arrays, and its frame rate.
 
+    Decoding stops at the first frame that does not decode. If that leaves fewer frames than the
+    container's header announces, a ``UserWarning`` names both counts: the file is most likely
+    truncated (a copy or a recording cut short), and the frames after the break are missing.
+
     Raises:
         FileNotFoundError: if ``path`` does not exist.
         ValueError: if the file cannot be decoded as video.
@@ -544,10 +559,19 @@ def read_video(path) -> tuple[list[np.ndarray], float]:
                 break
             frames.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
         fps = capture.get(cv2.CAP_PROP_FPS)
+        announced = capture.get(cv2.CAP_PROP_FRAME_COUNT)
     finally:
         capture.release()
     if not frames:
         raise ValueError(f"cannot read any frame from {path}: not a video file OpenCV can decode")
+    # A stream without a frame count in its header reports 0 (or garbage): only a positive
+    # count is a promise to check.
+    if announced and math.isfinite(announced) and 0 < len(frames) < announced:
+        warnings.warn(
+            f"{path}: decoded {len(frames)} frames, but its header announces {int(announced)}; "
+            "the file is probably truncated",
+            stacklevel=2,
+        )
     return frames, float(fps) if fps and math.isfinite(fps) else 0.0
 
 
@@ -557,7 +581,11 @@ def video_features(
     """Features (:data:`ALL_FEATURES`) of every frame of a recording, ``[T, 7]`` float32.
 
     Depth is :func:`depth_from_rgb` against frame ``reference``, which is also the marker
-    reference of the flow; ``min_sigma`` is :func:`depth_moments`' contact threshold.
+    reference of the flow; ``min_sigma`` is :func:`depth_moments`' contact threshold. The markers
+    are tracked frame to frame away from the reference in both directions: forward from
+    ``reference`` to the last frame, then, starting again at the reference, backward to frame 0.
+    Every frame is thus reached through its neighbours, and the reference row has zero flow and
+    shear whatever ``reference`` is.
     """
     from tqdm.auto import tqdm
 
@@ -565,11 +593,12 @@ def video_features(
         raise ValueError(f"reference frame {reference} is outside the video's {len(frames)} frames")
     extractor = TactileFeatureExtractor(ALL_FEATURES, min_sigma=min_sigma)
     ref = frames[reference]
-    extractor.reset(ref)
     rows = np.zeros((len(frames), len(ALL_FEATURES)), dtype=np.float32)
-    for t, frame in enumerate(
-        tqdm(frames, desc="tactile features", unit="frame", disable=not progress)
-    ):
+    order = [*range(reference, len(frames)), *range(reference - 1, -1, -1)]
+    for t in tqdm(order, desc="tactile features", unit="frame", disable=not progress):
+        if t in (reference, reference - 1):  # each pass starts from the reference's markers
+            extractor.reset(ref)
+        frame = frames[t]
         if frame.shape != ref.shape:
             raise ValueError(f"frame {t} has shape {frame.shape}, the reference {ref.shape}")
         rows[t] = extractor(depth=depth_from_rgb(ref, frame), rgb=frame)

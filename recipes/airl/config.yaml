@@ -6,6 +6,29 @@
 seed: 0
 tag: ""
 
+# What depends on the task's state layout, picked by env.name (each can be overridden as usual).
+# PushBox's state has the box's yaw at index 10, so its touch features come one index later;
+# ScrewNut's state (descent, angle) has no object-tool pair, and the task is read through shear.
+tasks:
+  PushBall:
+    tactile_features: [mu_x, mu_y, sigma]
+    relative_position: [[6, 0], [7, 1]]
+    reward_input_dims: [6, 7]
+    info_gain_dims: [6, 7, 8, 9, 10, 11, 12, 13, 14]
+    value_input_dims: [6, 7, 13, 14]
+  PushBox:
+    tactile_features: [mu_x, mu_y, sigma]
+    relative_position: [[6, 0], [7, 1]]
+    reward_input_dims: [6, 7]
+    info_gain_dims: [6, 7, 8, 9, 10, 11, 12, 13, 14, 15]
+    value_input_dims: [6, 7, 14, 15]
+  ScrewNut:
+    tactile_features: [mu_x, mu_y, sigma, h_x, h_y]
+    relative_position: null
+    reward_input_dims: null
+    info_gain_dims: null
+    value_input_dims: null
+
 env:
   name: PushBall              # PushBall, PushBox or ScrewNut
   id: TactileAIRL/${env.name}-v0
@@ -14,7 +37,8 @@ env:
   # Authors: 2. 4 halves the decisions (and the planning cost) per episode, and a horizon of 10
   # decisions then sees 40 of the 80 steps (docs/tuning.md).
   action_repeat: 4
-  tactile_features: [mu_x, mu_y, sigma]   # the paper's simulated tasks use mu and Sigma
+  # The paper's simulated push tasks use mu and Sigma; its screwing task the flow entropies too.
+  tactile_features: ${tasks.${env.name}.tactile_features}
   # Touch at the decision instant (last) or the deepest indentation over the repeated steps
   # (max): a struck ball leaves the pad within a step or two, so "last" misses most contact.
   tactile_pool: last
@@ -23,7 +47,7 @@ env:
   tactile_min_sigma: 0.0
   # Appended to the observation: object minus tool, plane x and y (state indices of the push
   # tasks). Contact, and so the object's motion, depends on them.
-  relative_position: [[6, 0], [7, 1]]
+  relative_position: ${tasks.${env.name}.relative_position}
 
 collector:
   episodes: 100
@@ -44,7 +68,7 @@ world_model:
   reward_hidden_layers: 2
   # The push tasks reward where the object is (its plane x, y): the reward model reads only those,
   # so that it cannot credit the tool for moving alongside the object in the few episodes it has.
-  reward_input_dims: [6, 7]
+  reward_input_dims: ${tasks.${env.name}.reward_input_dims}
   # What the reward network reads of (o_t, a_t, o_t+1). [next_obs] fits a cleaner region bonus
   # but did not plan better with a fixed dynamics model (docs/tuning.md, session 3).
   reward_inputs: [obs, action, next_obs]
@@ -103,7 +127,7 @@ planner:
   estimator: gaussian
   # Information gain on the object, the touch and their relation (observation indices 6-14):
   # over the whole state it sent the tool to the workspace's corners, away from the ball.
-  info_gain_dims: [6, 7, 8, 9, 10, 11, 12, 13, 14]
+  info_gain_dims: ${tasks.${env.name}.info_gain_dims}
   # Matmul dtype of the candidates' scoring: auto is bf16 where bf16 matmul is fast (AMX, bf16
   # GPUs), else fp32 (docs/method.md, "Planning precision").
   precision: auto
@@ -112,7 +136,7 @@ planner:
 # buffer after each world-model fit: extrinsic = imagined rewards + E[V(o_H)]. Off by default.
 value:
   enabled: false
-  input_dims: [6, 7, 13, 14]  # object x, y and object minus tool (the push tasks)
+  input_dims: ${tasks.${env.name}.value_input_dims}  # object x, y and object minus tool
   hidden_size: 200
   num_hidden_layers: 2
   discount: 0.9               # per decision: ~10 decisions, one horizon, beyond it

@@ -4,6 +4,10 @@ defaults:
   - config
   - _self_
 
+# A second `make demo` continues (or, when finished, reprints) the first one's run instead of
+# being refused for the folder it left.
+resume: true
+
 collector:
   episodes: 60
 

@@ -18,20 +18,23 @@ from pathlib import Path
 import hydra
 import torch
 import tqdm
-from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 from torchrl.modules import RandomPolicy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import (  # noqa: E402
+    COMMON_RULES,
     EpisodeLog,
     Timer,
+    check_config,
     episode_frames,
     episode_outcome,
+    eval_seed,
     evaluate,
     finish_run,
-    load_checkpoint,
+    is_int,
+    open_run,
     record_commit,
     rng_state,
     save_checkpoint,
@@ -54,14 +57,19 @@ from utils import (  # noqa: E402
 
 from torchrl_airl.objectives import fit_terminal_value, fit_world_model  # noqa: E402
 
+RULES = {
+    **COMMON_RULES,
+    "collector.seed_episodes": (is_int(1), "an integer >= 1 (the first fit needs data)"),
+    "world_model.holdout_fraction": (lambda v: 0 <= v < 1, "in [0, 1)"),
+}
+
 
 @hydra.main(config_path=".", config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
+    check_config(cfg, RULES)
     torch.set_num_threads(cfg.threads)
-    run_dir = Path(to_absolute_path(cfg.logger.run_dir))
-    run_dir.mkdir(parents=True, exist_ok=True)
     buffer = make_replay_buffer(cfg)
-    state = load_checkpoint(run_dir, buffer) if cfg.resume else None
+    run_dir, state = open_run(cfg, buffer)
     resume = state is not None
     set_seed(cfg.seed)
 
@@ -129,6 +137,8 @@ def main(cfg: DictConfig) -> dict:
         pairs.append((terminal_value, plan_value))
     background = BackgroundFit(fit, pairs)
     background.copy_weights()  # a resumed run's planner acts on the checkpointed fit
+    if resume:  # the checkpointed fit's losses, not logged yet when the run was killed
+        background.pending_info = state.get("background_info")
     fields = ["frames", "return", "success", "wall_s", "eval/return", "eval/success"]
     fields += ["charts/extrinsic", "charts/info_gain", "losses/val_nll", "losses/val_reward_mse"]
     fields += ["losses/value", "charts/value", "time/fit_s", "time/act_s"]
@@ -147,7 +157,11 @@ def main(cfg: DictConfig) -> dict:
     eval_env = None
     timer = Timer(offset=wall)
     bar = tqdm.tqdm(
-        range(start_episode, cfg.collector.episodes), desc="AIRL", unit="ep", initial=start_episode
+        range(start_episode, cfg.collector.episodes),
+        desc="AIRL",
+        unit="ep",
+        initial=start_episode,
+        total=cfg.collector.episodes,
     )
     for episode in bar:
         row = {"episode": episode}
@@ -204,7 +218,14 @@ def main(cfg: DictConfig) -> dict:
                 )
             video = run_dir / "videos" / f"eval_{episode + 1:05d}.mp4" if cfg.eval.video else None
             row["eval/return"], row["eval/success"] = evaluate(
-                eval_env, planner, cfg.eval.episodes, frames_per_episode, video, planner.reset
+                eval_env,
+                planner,
+                cfg.eval.episodes,
+                frames_per_episode,
+                video,
+                planner.reset,
+                seed=eval_seed(cfg, episode),
+                generators=(planner.generator,),
             )
         log.log(row)
         bar.set_postfix(ret=f"{ep_return:.1f}", success=int(success))
@@ -231,6 +252,7 @@ def main(cfg: DictConfig) -> dict:
                     ),
                     "fit_generator": fit_generator.get_state(),
                     "planner_generator": planner.generator.get_state(),
+                    "background_info": background.pending_info,
                     "obs_loc": obs_norm.loc.clone(),
                     "obs_scale": obs_norm.scale.clone(),
                     "rng": rng_state(),

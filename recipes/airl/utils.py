@@ -263,6 +263,15 @@ class BackgroundFit:
                 if copy is not live:
                     copy.load_state_dict(live.state_dict())
 
+    @property
+    def pending_info(self) -> dict | None:
+        """The finished fit's info that :meth:`wait` has not returned yet (checkpointed)."""
+        return self._info
+
+    @pending_info.setter
+    def pending_info(self, info: dict | None) -> None:
+        self._info = info
+
     def wait(self) -> dict | None:
         """Join, and return the last finished fit's info not returned yet (``None`` if none)."""
         self.join()

@@ -3,6 +3,18 @@
 seed: 0
 tag: ""
 
+# The observation's task-dependent parts, picked by env.name: as the AIRL recipe's.
+tasks:
+  PushBall:
+    tactile_features: [mu_x, mu_y, sigma]
+    relative_position: [[6, 0], [7, 1]]
+  PushBox:
+    tactile_features: [mu_x, mu_y, sigma]
+    relative_position: [[6, 0], [7, 1]]
+  ScrewNut:
+    tactile_features: [mu_x, mu_y, sigma, h_x, h_y]
+    relative_position: null
+
 env:
   name: PushBall              # PushBall, PushBox or ScrewNut
   id: TactileAIRL/${env.name}-v0
@@ -11,14 +23,14 @@ env:
   # The authors' TactilePushBall setting; the AIRL recipe repeats 4 to halve its planning cost,
   # which SAC does not have. Episodes are the same 80 steps either way.
   action_repeat: 2
-  tactile_features: [mu_x, mu_y, sigma]
+  tactile_features: ${tasks.${env.name}.tactile_features}
   # Touch at the decision instant (last) or the deepest indentation over the repeated steps
   # (max): a struck ball leaves the pad within a step or two, so "last" misses most contact.
   tactile_pool: last
   # Depth sum at or below which the touch is no contact (mu the centre, sigma 0): 0 for the
   # simulated gel; a real sensor's depth proxy needs more (docs/hardware.md).
   tactile_min_sigma: 0.0
-  relative_position: [[6, 0], [7, 1]]   # as the AIRL recipe: the same observation for both
+  relative_position: ${tasks.${env.name}.relative_position}  # as the AIRL recipe's
 
 collector:
   episodes: 1000              # the paper runs SAC for ~1000 episodes (dense) and more (sparse)

@@ -15,7 +15,6 @@ from pathlib import Path
 import hydra
 import torch
 import tqdm
-from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import RandomPolicy
@@ -23,13 +22,17 @@ from torchrl.modules import RandomPolicy
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import (  # noqa: E402
+    COMMON_RULES,
     EpisodeLog,
     Timer,
+    check_config,
     episode_frames,
     episode_outcome,
+    eval_seed,
     evaluate,
     finish_run,
-    load_checkpoint,
+    is_int,
+    open_run,
     record_commit,
     rng_state,
     save_checkpoint,
@@ -37,6 +40,7 @@ from common import (  # noqa: E402
     set_seed,
 )
 from utils import (  # noqa: E402
+    ACTIVATIONS,
     make_collector,
     make_env,
     make_loss_module,
@@ -45,14 +49,19 @@ from utils import (  # noqa: E402
     make_sac_agent,
 )
 
+RULES = {
+    **COMMON_RULES,
+    "collector.init_random_episodes": (is_int(0), "an integer >= 0"),
+    "network.activation": (lambda v: v in ACTIVATIONS, f"one of {sorted(ACTIVATIONS)}"),
+}
+
 
 @hydra.main(config_path=".", config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
+    check_config(cfg, RULES)
     torch.set_num_threads(cfg.threads)
-    run_dir = Path(to_absolute_path(cfg.logger.run_dir))
-    run_dir.mkdir(parents=True, exist_ok=True)
     buffer = make_replay_buffer(cfg)
-    state = load_checkpoint(run_dir, buffer) if cfg.resume else None
+    run_dir, state = open_run(cfg, buffer)
     resume = state is not None
     set_seed(cfg.seed)
 
@@ -90,8 +99,13 @@ def main(cfg: DictConfig) -> dict:
         set_rng_state(state["rng"])
     eval_env = None
     timer = Timer(offset=wall)
-    bar = tqdm.tqdm(range(start_episode, cfg.collector.episodes), desc="SAC", unit="ep")
-    bar.update(0)
+    bar = tqdm.tqdm(
+        range(start_episode, cfg.collector.episodes),
+        desc="SAC",
+        unit="ep",
+        initial=start_episode,
+        total=cfg.collector.episodes,
+    )
     for episode in bar:
         # Collect one episode; the env is reseeded per episode so that a resumed run meets the
         # same start states as an uninterrupted one.
@@ -146,7 +160,12 @@ def main(cfg: DictConfig) -> dict:
             video = run_dir / "videos" / f"eval_{episode + 1:05d}.mp4" if cfg.eval.video else None
             with set_exploration_type(ExplorationType.DETERMINISTIC):
                 row["eval/return"], row["eval/success"] = evaluate(
-                    eval_env, model[0], cfg.eval.episodes, frames_per_episode, video
+                    eval_env,
+                    model[0],
+                    cfg.eval.episodes,
+                    frames_per_episode,
+                    video,
+                    seed=eval_seed(cfg, episode),
                 )
         log.log(row)
         bar.set_postfix(ret=f"{ep_return:.1f}", success=int(success))
