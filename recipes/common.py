@@ -17,6 +17,7 @@ import shutil
 import subprocess
 import time
 import uuid
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -388,7 +389,17 @@ def save_checkpoint(run_dir: Path, state: dict, buffer) -> None:
 
 
 # Settings a resumed run may change: how long it runs and how it reports, not what it learns.
-RESUMABLE_CHANGES = ("resume", "threads", "collector.episodes", "logger.", "eval.", "checkpoint.")
+# (``tag`` only names the run folder; ``tasks`` is read through the resolved keys it feeds.)
+RESUMABLE_CHANGES = (
+    "resume",
+    "threads",
+    "tag",
+    "tasks.",
+    "collector.episodes",
+    "logger.",
+    "eval.",
+    "checkpoint.",
+)
 
 
 def _flat(cfg: DictConfig) -> dict:
@@ -405,14 +416,30 @@ def _flat(cfg: DictConfig) -> dict:
     return out
 
 
-def config_changes(saved: DictConfig, cfg: DictConfig) -> list[str]:
-    """``key: saved -> now`` for the settings a resumed run may not change."""
+def _ignored(key: str, old: dict, new: dict) -> bool:
+    if key.startswith(RESUMABLE_CHANGES):
+        return True
+    # A part switched off in both configs (the terminal value) reads none of its settings.
+    section = key.split(".", 1)[0]
+    enabled = f"{section}.enabled"
+    return old.get(enabled) is False and new.get(enabled) is False
+
+
+def config_changes(saved: DictConfig, cfg: DictConfig) -> tuple[list[str], list[str]]:
+    """Settings of a resumed run: ``key: saved -> now`` changes it may not make, and the
+    ``key = now`` settings its saved config lacks (added to the recipe since it started)."""
     old, new = _flat(saved), _flat(cfg)
-    return [
+    changes = [
         f"{key}: {old[key]!r} -> {new[key]!r}"
         for key in sorted(old.keys() & new.keys())
-        if old[key] != new[key] and not key.startswith(RESUMABLE_CHANGES)
+        if old[key] != new[key] and not _ignored(key, old, new)
     ]
+    added = [
+        f"{key} = {new[key]!r}"
+        for key in sorted(new.keys() - old.keys())
+        if not _ignored(key, old, new)
+    ]
+    return changes, added
 
 
 def check_config(cfg: DictConfig, rules: dict) -> None:
@@ -466,11 +493,19 @@ def open_run(cfg: DictConfig, buffer) -> tuple[Path, dict | None]:
     run_dir.mkdir(parents=True, exist_ok=True)
     state = load_checkpoint(run_dir, buffer) if cfg.resume else None
     if state is not None and (run_dir / "config.yaml").exists():
-        changes = config_changes(OmegaConf.load(run_dir / "config.yaml"), cfg)
+        changes, added = config_changes(OmegaConf.load(run_dir / "config.yaml"), cfg)
         if changes:
             raise SystemExit(
                 f"cannot resume {run_dir} with other settings than it ran with: "
                 + "; ".join(changes)
+            )
+        if added:
+            # Not refused: such a run could never be resumed. Whether today's value is what
+            # the older code did is for the user to judge, so it is said loudly.
+            warnings.warn(
+                f"resuming {run_dir}, started before these settings existed; they take "
+                "today's values: " + "; ".join(added),
+                stacklevel=2,
             )
     if state is not None:
         print(f"resuming {run_dir} at episode {state['episode']}")

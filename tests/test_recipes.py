@@ -246,6 +246,31 @@ def test_a_folder_that_holds_a_run_is_never_started_over_or_resumed_with_other_s
     assert after == before
 
 
+def test_a_resume_compares_what_the_run_reads_and_lists_what_its_config_lacks():
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from common import config_changes
+    from omegaconf import OmegaConf
+
+    saved = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml")
+    saved.pop("hydra", None)
+    now = saved.copy()
+    now.collector.episodes, now.tag = 500, "-longer"  # extending, renaming: allowed
+    now.tasks.ScrewNut.tactile_features = ["h_y"]  # another task's entry: not read here
+    now.value.input_dims = [0]  # the terminal value is off in both
+    assert config_changes(saved, now) == ([], [])
+    now.world_model.nll_beta = 0.0
+    now.value.enabled = True
+    changes, _ = config_changes(saved, now)
+    assert changes == [
+        "value.enabled: False -> True",
+        "value.input_dims: [6, 7, 13, 14] -> [0]",
+        "world_model.nll_beta: 0.5 -> 0.0",
+    ]
+    older = saved.copy()
+    del older.env["tactile_min_sigma"]  # a run from before the setting existed
+    assert config_changes(older, saved) == ([], ["env.tactile_min_sigma = 0.0"])
+
+
 def test_out_of_range_settings_are_refused_by_name_before_the_run_starts(tmp_path):
     out = failed_run("airl", tmp_path / "airl", "collector.episodes=-1", "checkpoint.every=0")
     assert "collector.episodes=-1: must be an integer >= 0" in out

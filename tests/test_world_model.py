@@ -287,6 +287,10 @@ def test_model_env_takes_a_batched_envs_action_spec_and_builds_no_graph():
     uneven = Bounded(torch.tensor([[-1.0], [-2.0]]), torch.ones(2, 1), shape=(2, 1))
     with pytest.raises(ValueError, match="bounds that differ"):
         EnsembleModelEnv(model, RewardModel(2, 1, hidden_size=8), action_spec=uneven)
+    with pytest.raises(ValueError, match="empty batch"):
+        EnsembleModelEnv(
+            model, RewardModel(2, 1, hidden_size=8), action_spec=Bounded(-1.0, 1.0, (0, 1))
+        )
     with pytest.raises(ValueError, match="info_gain_dims.*beyond"):
         EnsembleModelEnv(
             model,

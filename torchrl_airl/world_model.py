@@ -664,6 +664,8 @@ def _unbatched_action_spec(spec: Bounded, action_dim: int) -> Bounded:
         raise ValueError(f"action_spec shape {tuple(spec.shape)} does not end with ({action_dim},)")
     if spec.ndim == 1:
         return spec
+    if spec.shape.numel() == 0:
+        raise ValueError(f"action_spec {tuple(spec.shape)} has an empty batch")
     low = spec.space.low.expand(spec.shape).reshape(-1, action_dim)
     high = spec.space.high.expand(spec.shape).reshape(-1, action_dim)
     if not ((low == low[0]).all() and (high == high[0]).all()):
