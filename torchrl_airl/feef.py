@@ -440,6 +440,14 @@ class FEEF(nn.Module):
                 raise ValueError(f"info_gain_dims repeats a feature: {info_gain_dims}")
         self.info_gain_dims = info_gain_dims
 
+    def check_features(self, num_features: int) -> None:
+        """Raise if ``info_gain_dims`` names a feature beyond a model's ``num_features``."""
+        dims = self.info_gain_dims
+        if dims is not None and max(dims) >= num_features:
+            raise ValueError(
+                f"info_gain_dims {dims} name a feature beyond the model's {num_features}"
+            )
+
     def extrinsic(self, reward: Tensor, reward_var: Tensor | None = None) -> Tensor:
         """Unweighted extrinsic value per step, ``[E, ...] -> [...]``."""
         return extrinsic_value(
@@ -461,11 +469,8 @@ class FEEF(nn.Module):
         (:attr:`~torchrl_airl.world_model.ProbabilisticEnsemble.changing_features`); the others
         are left out, with ``info_gain_dims`` applied as well.
         """
+        self.check_features(mean.shape[-1])
         dims = self.info_gain_dims
-        if dims is not None and max(dims) >= mean.shape[-1]:
-            raise ValueError(
-                f"info_gain_dims {dims} name a feature beyond the model's {mean.shape[-1]}"
-            )
         if changing is not None and not bool(changing.all()):
             keep = changing.tolist()
             dims = [d for d in (range(len(keep)) if dims is None else dims) if keep[d]]

@@ -26,7 +26,13 @@ from torchrl.data import ReplayBuffer
 from torchrl.objectives import LossModule
 
 from torchrl_airl.value import TerminalValue
-from torchrl_airl.world_model import NORMALIZER_MIN_STD, ProbabilisticEnsemble, RewardModel
+from torchrl_airl.world_model import (
+    NORMALIZER_MIN_STD,
+    ProbabilisticEnsemble,
+    RewardModel,
+    _check_dtype,
+    _check_finite,
+)
 
 __all__ = ["TerminalValueLoss", "WorldModelLoss", "fit_terminal_value", "fit_world_model"]
 
@@ -46,15 +52,13 @@ DIAGNOSTIC_SAMPLES = 64
 def _read_checked(
     owner: str, tensordict: TensorDictBase, names: dict[str, NestedKey]
 ) -> dict[str, Tensor]:
-    """``{name: tensordict[key]}``; a missing key or a NaN raises, naming the loss and the key."""
+    """``{name: tensordict[key]}``; a missing key, a NaN or an inf raises, naming loss and key."""
     out = {}
     for name, key in names.items():
         value = tensordict.get(key, None)
         if value is None:
             raise ValueError(f"{owner}: key {key!r} ({name}) missing from the input")
-        if not torch.isfinite(value).all():
-            kind = "NaN" if torch.isnan(value).any() else "inf"
-            raise ValueError(f"{owner}: {name} ({key!r}) contains {kind}")
+        _check_finite(f"{owner}: {name} ({key!r})", value)
         out[name] = value
     return out
 
@@ -204,11 +208,7 @@ class WorldModelLoss(LossModule):
                     f"WorldModelLoss: {name} must end with {dim} features, got "
                     f"{tuple(tensordict.get(names[name]).shape)}"
                 )
-            if out[name].dtype != dtype:
-                raise ValueError(
-                    f"WorldModelLoss: {name} ({names[name]!r}) is {out[name].dtype} but the "
-                    f"ensemble is {dtype}: cast it first (for an env, TorchRL's DoubleToFloat)"
-                )
+            _check_dtype(f"WorldModelLoss: {name} ({names[name]!r})", out[name], dtype)
         if out["observation"].shape[0] == 0:
             raise ValueError("WorldModelLoss: the batch holds no transitions")
         if "reward" in out and out["reward"].numel() != out["observation"].shape[0]:

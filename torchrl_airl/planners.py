@@ -24,7 +24,7 @@ from torchrl_airl.imagination import (
     PlanningModel,
     resolve_precision,
 )
-from torchrl_airl.world_model import EnsembleModelEnv
+from torchrl_airl.world_model import EnsembleModelEnv, _check_finite
 
 __all__ = ["FEEFPlanner"]
 
@@ -173,9 +173,7 @@ class FEEFPlanner(MPCPlannerBase):
         dim = self.env.ensemble.obs_dim
         if obs.dim() == 0 or obs.shape[-1] != dim:
             raise ValueError(f"{self.observation_key!r} must be [*B, {dim}], got {obs.shape}")
-        if not torch.isfinite(obs).all():
-            kind = "NaN" if torch.isnan(obs).any() else "inf"
-            raise ValueError(f"{self.observation_key!r} contains {kind}")
+        _check_finite(repr(self.observation_key), obs)
         batch_shape = obs.shape[:-1]
         if batch_shape.numel() == 0:
             raise ValueError(f"{self.observation_key!r} has an empty batch: {tuple(obs.shape)}")

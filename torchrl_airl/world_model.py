@@ -738,12 +738,8 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         if not isinstance(action_spec, Bounded):
             raise ValueError(f"action_spec must be Bounded, got {type(action_spec).__name__}")
         action_spec = _unbatched_action_spec(action_spec, ensemble.action_dim)
-        if feef is not None and feef.info_gain_dims is not None:
-            if max(feef.info_gain_dims) >= ensemble.obs_dim:
-                raise ValueError(
-                    f"feef.info_gain_dims {feef.info_gain_dims} name a feature beyond the "
-                    f"model's {ensemble.obs_dim}"
-                )
+        if feef is not None:
+            feef.check_features(ensemble.obs_dim)
         self.ensemble = ensemble
         self.reward = reward
         self.feef = feef if feef is not None else FEEF()
