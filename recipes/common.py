@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import tqdm
 from hydra.utils import to_absolute_path
 from omegaconf import DictConfig, OmegaConf
 from torchrl.collectors import Collector
@@ -659,9 +660,26 @@ def evaluate(
             generator.set_state(state)
 
 
+def episode_seed(cfg: DictConfig, episode: int) -> int:
+    """Seed of training episode ``episode``: the env is reseeded per episode so that a resumed
+    run meets the same start states as an uninterrupted one."""
+    return cfg.seed * 1_000_003 + episode
+
+
 def eval_seed(cfg: DictConfig, episode: int) -> int:
     """Seed of the evaluation after ``episode``: apart from the training episodes' seeds."""
     return (cfg.seed + 7) * 1_000_003 + episode
+
+
+def episode_bar(cfg: DictConfig, start_episode: int, desc: str):
+    """The episodes from ``start_episode`` on, as a tqdm bar counting ``k/N`` of the whole run."""
+    return tqdm.tqdm(
+        range(start_episode, cfg.collector.episodes),
+        desc=desc,
+        unit="ep",
+        initial=start_episode,
+        total=cfg.collector.episodes,
+    )
 
 
 def _evaluate(env, policy, episodes: int, max_steps: int, video: Path | None, before_episode):

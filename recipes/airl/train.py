@@ -17,7 +17,6 @@ from pathlib import Path
 
 import hydra
 import torch
-import tqdm
 from omegaconf import DictConfig, OmegaConf
 from torchrl.modules import RandomPolicy
 
@@ -28,8 +27,10 @@ from common import (  # noqa: E402
     EpisodeLog,
     Timer,
     check_config,
+    episode_bar,
     episode_frames,
     episode_outcome,
+    episode_seed,
     eval_seed,
     evaluate,
     finish_run,
@@ -156,17 +157,10 @@ def main(cfg: DictConfig) -> dict:
         set_rng_state(state["rng"])
     eval_env = None
     timer = Timer(offset=wall)
-    bar = tqdm.tqdm(
-        range(start_episode, cfg.collector.episodes),
-        desc="AIRL",
-        unit="ep",
-        initial=start_episode,
-        total=cfg.collector.episodes,
-    )
+    bar = episode_bar(cfg, start_episode, "AIRL")
     for episode in bar:
         row = {"episode": episode}
-        # The env is reseeded per episode so that a resumed run meets the same start states.
-        env.set_seed(cfg.seed * 1_000_003 + episode)
+        env.set_seed(episode_seed(cfg, episode))
         if episode < cfg.collector.seed_episodes:
             data = next(iter(random_collector))
         else:

@@ -14,7 +14,6 @@ from pathlib import Path
 
 import hydra
 import torch
-import tqdm
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import RandomPolicy
@@ -26,8 +25,10 @@ from common import (  # noqa: E402
     EpisodeLog,
     Timer,
     check_config,
+    episode_bar,
     episode_frames,
     episode_outcome,
+    episode_seed,
     eval_seed,
     evaluate,
     finish_run,
@@ -99,17 +100,10 @@ def main(cfg: DictConfig) -> dict:
         set_rng_state(state["rng"])
     eval_env = None
     timer = Timer(offset=wall)
-    bar = tqdm.tqdm(
-        range(start_episode, cfg.collector.episodes),
-        desc="SAC",
-        unit="ep",
-        initial=start_episode,
-        total=cfg.collector.episodes,
-    )
+    bar = episode_bar(cfg, start_episode, "SAC")
     for episode in bar:
-        # Collect one episode; the env is reseeded per episode so that a resumed run meets the
-        # same start states as an uninterrupted one.
-        env.set_seed(cfg.seed * 1_000_003 + episode)
+        # Collect one episode.
+        env.set_seed(episode_seed(cfg, episode))
         collector = (
             random_collector if episode < cfg.collector.init_random_episodes else policy_collector
         )
