@@ -291,3 +291,127 @@ class TactileFeatures(Transform):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(features={self.features}, out_key={self.out_key!r})"
+
+
+class RelativePosition(Transform):
+    """Appends the differences ``x[..., a] - x[..., b]`` of index pairs to an observation.
+
+    Contact, and so the object's motion, depends on where the object is relative to the tool: a
+    model that reads ``object - tool`` sees that directly instead of having to learn the
+    difference of two of its inputs. For each ``(a, b)`` of ``pairs`` it appends one column:
+
+    .. math:: o' = [\\,o,\\ o_{a_1} - o_{b_1},\\ \\dots,\\ o_{a_K} - o_{b_K}\\,]
+
+    A stateless map of each observation: applied at reset and step, on replay-buffer samples
+    too (``forward``), and declared in the observation spec (the last dim grows by ``K``).
+
+    Args:
+        pairs: ``K`` index pairs ``(a, b)`` into the last dim of each input entry.
+        in_keys: observation entries to extend (default ``["observation"]``).
+        out_keys: where the extended entries go (default ``in_keys``: in place).
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.envs import TransformedEnv
+        >>> from torchrl.envs.utils import check_env_specs
+        >>> from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv
+        >>> t = RelativePosition([(2, 0)])  # entry 2 minus entry 0
+        >>> t(TensorDict({"observation": torch.tensor([1.0, 5.0, 4.0])}))["observation"]
+        tensor([1., 5., 4., 3.])
+        >>> env = TransformedEnv(ContinuousActionVecMockEnv(), RelativePosition([(1, 0), (2, 0)]))
+        >>> env.observation_spec["observation"].shape
+        torch.Size([9])
+        >>> check_env_specs(env)
+    """
+
+    def __init__(
+        self,
+        pairs: Sequence[Sequence[int]],
+        in_keys: Sequence[NestedKey] | None = None,
+        out_keys: Sequence[NestedKey] | None = None,
+    ):
+        in_keys = ["observation"] if in_keys is None else list(in_keys)
+        out_keys = list(in_keys) if out_keys is None else list(out_keys)
+        if len(out_keys) != len(in_keys):
+            raise ValueError(
+                f"RelativePosition: {len(in_keys)} in_keys but {len(out_keys)} out_keys"
+            )
+        self.pairs = [tuple(int(i) for i in pair) for pair in pairs]
+        if not self.pairs or any(len(pair) != 2 or min(pair) < 0 for pair in self.pairs):
+            raise ValueError(
+                f"RelativePosition: pairs must be one or more (a, b) of indices >= 0, got {pairs}"
+            )
+        super().__init__(in_keys=in_keys, out_keys=out_keys)
+        self.register_buffer("minuend", torch.tensor([a for a, _ in self.pairs]))
+        self.register_buffer("subtrahend", torch.tensor([b for _, b in self.pairs]))
+
+    def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
+        largest = max(max(pair) for pair in self.pairs)
+        if obs.shape[-1] <= largest:
+            raise ValueError(
+                f"RelativePosition: pair index {largest} is out of range for an observation of "
+                f"{obs.shape[-1]} entries (shape {tuple(obs.shape)})"
+            )
+        return torch.cat([obs, obs[..., self.minuend] - obs[..., self.subtrahend]], dim=-1)
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
+        for in_key, out_key in zip(self.in_keys, self.out_keys, strict=True):
+            spec = observation_spec[in_key]
+            observation_spec[out_key] = Unbounded(
+                shape=(*spec.shape[:-1], spec.shape[-1] + len(self.pairs)),
+                dtype=spec.dtype,
+                device=spec.device,
+            )
+        return observation_spec
+
+    def derived_features(self, loc: torch.Tensor, scale: torch.Tensor):
+        """The appended columns as a :class:`~torchrl_airl.modules.DerivedFeatures` of the others.
+
+        For a model that reads this transform's output normalised afterwards,
+        ``o = (x - loc) / scale`` (an ``ObservationNorm`` with ``standard_normal=True``; pass
+        zeros and ones for none): the column ``x_i = x_a - x_b`` is
+
+        .. math:: o_i = (s_a o_a - s_b o_b + l_a - l_b - l_i) / s_i
+
+        so that imagined rollouts can set it from the predicted positions
+        (``ProbabilisticEnsemble(derived=...)``).
+
+        Args:
+            loc: ``[D]``, the normaliser's location over the whole output.
+            scale: ``[D]``, its scale.
+
+        Example:
+            >>> import torch
+            >>> from tensordict import TensorDict
+            >>> t = RelativePosition([(2, 0)])
+            >>> x = t(TensorDict({"observation": torch.tensor([1.0, 5.0, 4.0])}))["observation"]
+            >>> loc, scale = torch.tensor([1.0, 0.0, 2.0, 0.5]), torch.tensor([2.0, 1.0, 4.0, 0.5])
+            >>> o = (x - loc) / scale
+            >>> derived = t.derived_features(loc, scale)
+            >>> torch.allclose(o[derived.index], derived.weight @ o + derived.bias)
+            True
+        """
+        from torchrl_airl.modules import DerivedFeatures
+
+        loc, scale = loc.detach().cpu().reshape(-1), scale.detach().cpu().reshape(-1)
+        dim, k = loc.shape[-1], len(self.pairs)
+        if scale.shape != loc.shape or dim <= max(max(pair) for pair in self.pairs) + k:
+            raise ValueError(
+                f"RelativePosition.derived_features: loc {tuple(loc.shape)} and scale "
+                f"{tuple(scale.shape)} must both cover the output, its {k} appended entries last"
+            )
+        index = list(range(dim - k, dim))
+        weight, bias = torch.zeros(k, dim), torch.zeros(k)
+        for row, (i, (a, b)) in enumerate(zip(index, self.pairs, strict=True)):
+            weight[row, a], weight[row, b] = scale[a] / scale[i], -scale[b] / scale[i]
+            bias[row] = (loc[a] - loc[b] - loc[i]) / scale[i]
+        return DerivedFeatures(index, weight, bias)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(pairs={self.pairs}, in_keys={self.in_keys})"
