@@ -6,22 +6,29 @@ The paper (METHOD, "Evaluating F_pi", per planning step tau) writes the negative
               + H[ E_q(theta) q(o_tau | o_tau-1, theta) ] - E_q(theta) H[ q(o_tau | ., theta) ]
                                                                        (state information gain, c)
 
-and the value of an action sequence is the sum over the horizon. This module holds the two terms
-and their weighted sum; it knows nothing of models or planners. Tensors follow the imagined-rollout
-axis order of the package, ``[E, ...]`` with the ensemble members first and the features ``D``
-last; every function here reduces the member axis (and ``D``) and returns ``[...]``.
+and the value of an action sequence is the sum over the horizon. This module holds the two terms,
+their estimators and :class:`FEEF`, which scores an imagined
+:class:`~torchrl_airl.modules.Rollout`; it knows nothing of planners, and the models know nothing
+of it. Tensors follow the imagined-rollout axis order of the package, ``[E, ...]`` with the
+ensemble members first and the features ``D`` last; every estimator reduces the member axis (and
+``D``) and returns ``[...]``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
 
+from torchrl_airl.modules.rollout import Rollout, diverged_trajectories
+
 __all__ = [
+    "ESTIMATORS",
     "FEEF",
+    "FEEFTerms",
     "extrinsic_value",
     "gaussian_entropy",
     "information_gain",
@@ -152,7 +159,7 @@ def _gaussian_information_gain(
     if mean.stride(-1) == 1:
         return _gaussian_information_gain_feature_last(mean, var, log_var).view(lead)
     # Feature-major [E, D, N]: every reduction over members or features then adds contiguous
-    # rows of N. A caller that stores its tensors that way (PlanningModel) pays no copy here.
+    # rows of N. A caller that stores its tensors that way (PackedWorldModel) pays no copy here.
     mean = mean.movedim(-1, 1).reshape(members, dim, -1)
     var = var.movedim(-1, 1).reshape(members, dim, -1)
     if log_var is None:
@@ -385,8 +392,8 @@ class FEEF(nn.Module):
     Each weight is applied exactly once, here (the reference code applied the exploration weight
     twice). Values are summed over the horizon axis; larger is better (it is ``-F_pi``).
 
-    The prototype measured an information gain of ~270 nats against a return of ~-7 over a
-    horizon: pick ``expl_scale`` so the two terms are commensurate (see docs/method.md).
+    Pick ``expl_scale`` so the two terms are commensurate: the information gain over a horizon
+    can be two orders of magnitude larger than the return (docs/method.md).
 
     Args:
         reward_scale: weight of the extrinsic term.
@@ -400,17 +407,21 @@ class FEEF(nn.Module):
             over the whole state, send the exploration to the workspace's corners.
 
     Shapes (the package's imagined-rollout order ``[E, P, H, D]``: members, trajectories,
-    horizon, features):
-        reward ``[E, P, H]``, mean and var ``[E, P, H, D]`` -> value, extrinsic, info_gain ``[P]``.
+    horizon, features): a :class:`~torchrl_airl.modules.Rollout` -> value, extrinsic,
+    info_gain ``[P]``.
 
     Example:
         >>> import torch
+        >>> from torchrl_airl.modules import ProbabilisticEnsemble, RewardModel, WorldModel
+        >>> model = WorldModel(ProbabilisticEnsemble(3, 2, ensemble_size=5, hidden_size=16),
+        ...                    RewardModel(3, 2, hidden_size=16))
         >>> feef = FEEF(reward_scale=1.0, expl_scale=0.5)
-        >>> reward = torch.ones(5, 4, 3)
-        >>> mean, var = torch.zeros(5, 4, 3, 2), torch.ones(5, 4, 3, 2)
-        >>> value, extrinsic, info_gain = feef(reward, mean, var)
-        >>> extrinsic.tolist(), value.shape
-        ([3.0, 3.0, 3.0, 3.0], torch.Size([4]))
+        >>> with torch.no_grad():
+        ...     terms = feef(model.imagine(torch.randn(4, 3), torch.rand(4, 6, 2)))
+        >>> terms.value.shape, bool((terms.info_gain >= 0).all())
+        (torch.Size([4]), True)
+        >>> torch.allclose(terms.value, terms.extrinsic + 0.5 * terms.info_gain)
+        True
     """
 
     def __init__(
@@ -466,7 +477,7 @@ class FEEF(nn.Module):
         """Unweighted information gain per step, ``[E, ..., D] -> [...]``.
 
         ``changing`` (``[D]`` bool, optional): the features the model can change at all
-        (:attr:`~torchrl_airl.world_model.ProbabilisticEnsemble.changing_features`); the others
+        (:attr:`~torchrl_airl.modules.ProbabilisticEnsemble.changing_features`); the others
         are left out, with ``info_gain_dims`` applied as well.
         """
         self.check_features(mean.shape[-1])
@@ -489,18 +500,85 @@ class FEEF(nn.Module):
 
     def forward(
         self,
-        reward: Tensor,
-        mean: Tensor,
-        var: Tensor,
-        reward_var: Tensor | None = None,
+        rollout: Rollout,
+        *,
+        terminal_value: Callable[[Tensor], Tensor] | None = None,
         generator: torch.Generator | None = None,
-        changing: Tensor | None = None,
-    ) -> tuple[Tensor, Tensor, Tensor]:
-        if reward.shape != mean.shape[:-1]:
+        workspace: dict | None = None,
+    ) -> FEEFTerms:
+        """``-F_pi`` of each imagined trajectory: the one place the FEEF is summed.
+
+        Trajectories on which the model diverged (a non-finite state, prediction or reward)
+        score NaN in all three terms, which a CEM ranks below everything; the others get the
+        extrinsic value summed over the horizon (plus ``E_q[V(o_H)]`` with a
+        ``terminal_value``), the information gain summed over the horizon, and their weighted
+        sum.
+
+        Args:
+            rollout: a :class:`~torchrl_airl.modules.Rollout` with its ``reward``. Diverged
+                trajectories are zeroed in place in its tensors before they are scored.
+            terminal_value: ``V(o) -> [...]`` (a :class:`~torchrl_airl.modules.TerminalValue`)
+                evaluated at each member's last imagined state, in reward units. With a reward
+                prior (``prior_mean``) the extrinsic term is a KL, to which adding ``V`` is not
+                meaningful.
+            generator: random source of the ``"knn"`` estimator.
+            workspace: a dict the caller keeps between calls of one shape (a planner scoring
+                candidate batches), see :func:`information_gain`.
+
+        Returns:
+            :class:`FEEFTerms` of ``[P]`` tensors: ``value``, and its unweighted ``extrinsic``
+            and ``info_gain`` terms.
+        """
+        states, reward = rollout.states, rollout.reward
+        if reward is None:
+            raise ValueError("FEEF scores a rollout with rewards (WorldModel.imagine)")
+        if reward.shape != rollout.mean.shape[:-1]:
             raise ValueError(
                 f"reward must be [E, P, H] matching mean [E, P, H, D]; got {reward.shape} "
-                f"and {mean.shape}"
+                f"and {rollout.mean.shape}"
             )
-        extrinsic = self.extrinsic(reward, reward_var).sum(-1)
-        info_gain = self.info_gain(mean, var, generator, changing=changing).sum(-1)
-        return self.combine(extrinsic, info_gain), extrinsic, info_gain
+        diverged = diverged_trajectories(states, rollout.mean, rollout.var, reward)
+        if diverged is not None:
+            for x in (states, rollout.delta_mean, rollout.mean, rollout.log_var, reward):
+                x[:, diverged] = 0.0
+            rollout.var[:, diverged] = 1.0
+        # Each sum over the horizon runs along the axis the backend stores outermost, so every
+        # reduction adds contiguous rows (the packed backend keeps H outside P).
+        if reward.stride(1) < reward.stride(2):
+            extrinsic = self.extrinsic(reward.transpose(1, 2)).sum(0)
+        else:
+            extrinsic = self.extrinsic(reward).sum(-1)
+        if terminal_value is not None:
+            last = states[:, :, -1]  # [E, P, D]
+            value_h = terminal_value(last)
+            if value_h.shape != last.shape[:-1]:
+                raise ValueError(
+                    f"terminal value returned {value_h.shape}, expected {last.shape[:-1]}"
+                )
+            extrinsic = extrinsic + value_h.mean(0)
+        mean, var, log_var = rollout.mean, rollout.var, rollout.log_var
+        if mean.stride(-1) == 1:
+            info_gain = self.info_gain(
+                mean, var, generator, log_var, workspace, rollout.changing
+            ).sum(-1)
+        else:  # feature-major storage [E, D, H, P]: reduced as [E, H, P, D], contiguous rows
+            info_gain = self.info_gain(
+                mean.transpose(1, 2),
+                var.transpose(1, 2),
+                generator,
+                log_var.transpose(1, 2),
+                workspace,
+                rollout.changing,
+            ).sum(0)
+        terms = FEEFTerms(self.combine(extrinsic, info_gain), extrinsic, info_gain)
+        if diverged is None:
+            return terms
+        return FEEFTerms(*(t.masked_fill(diverged, float("nan")) for t in terms))
+
+
+class FEEFTerms(NamedTuple):
+    """The FEEF of ``P`` trajectories, each ``[P]``: the weighted sum and its two terms."""
+
+    value: Tensor
+    extrinsic: Tensor
+    info_gain: Tensor

@@ -5,6 +5,11 @@ The paper (METHOD, "Learning Policy"): a Gaussian over action sequences is refin
 first action of the plan is executed. Here the plan is warm-started from the previous decision's
 search mean shifted by one step, and reset on env reset.
 
+The planner binds the three parts: the :class:`~torchrl_airl.modules.WorldModel` imagines (on its
+packed copy, :class:`~torchrl_airl.modules.PackedWorldModel`), the :class:`~torchrl_airl.feef.FEEF`
+scores the rollout, and the :class:`~torchrl_airl.planners.CEMOptimizer` sees only
+``objective(actions) -> values``.
+
 Axis order: the env batch ``[*B]`` is flattened to ``B``; CEM works on ``actions [B, N, H, A]``;
 the world model sees ``P = B * N`` trajectories as ``[E, P, H, D]`` (env batch outer, candidates
 inner).
@@ -14,37 +19,49 @@ from __future__ import annotations
 
 import torch
 from tensordict import NestedKey, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
-from torchrl.modules.planners.common import MPCPlannerBase
+from torchrl.data import Bounded, Composite, Unbounded
 
-from torchrl_airl.cem import CEM_MOMENTUM, CEMOptimizer
-from torchrl_airl.imagination import (
+from torchrl_airl.checks import check_action_spec, check_finite
+from torchrl_airl.feef import FEEF, FEEFTerms
+from torchrl_airl.modules import (
     PRECISION_DTYPES,
     PRECISIONS,
-    PlanningModel,
+    PackedWorldModel,
+    WorldModel,
     resolve_precision,
 )
-from torchrl_airl.world_model import EnsembleModelEnv, _check_finite
+from torchrl_airl.planners.cem import CEM_MOMENTUM, CEMOptimizer
 
-__all__ = ["FEEFPlanner"]
+__all__ = ["FEEF_KEYS", "FEEFPlanner"]
 
 # Initial search std of a quarter of the action range: mbrl-lib's CEM starts with variance
 # (high - low)^2 / 16.
 INIT_STD_FRACTION_OF_RANGE = 0.25
+# The chosen plan's terms, written beside the action for logging.
+FEEF_KEYS = ("feef_value", "feef_extrinsic", "feef_info_gain")
 
 
-class FEEFPlanner(MPCPlannerBase):
+class FEEFPlanner(TensorDictModuleBase):
     """CEM planner maximising ``-F_pi = reward_scale * extrinsic + expl_scale * IG``.
 
-    A TorchRL policy: ``planner(td)`` reads ``observation`` ``[*B, D]`` and writes ``action``
-    ``[*B, A]`` within the action spec's bounds, plus the chosen plan's horizon-summed
-    ``feef_value``, ``feef_extrinsic`` and ``feef_info_gain`` (``[*B, 1]``, unweighted terms) for
-    logging. The search mean is warm-started from the previous decision shifted by one step; it
-    restarts from the centre of the bounds for env rows whose ``is_init`` flag is set (TorchRL's
-    :class:`~torchrl.envs.InitTracker`), when the batch shape changes, or after :meth:`reset`.
+    A TorchRL policy: ``planner(td)`` reads ``observation`` ``[*B, D]`` (and ``is_init`` where
+    present) and writes ``action`` ``[*B, A]`` within the action spec's bounds, plus the chosen
+    plan's horizon-summed ``feef_value``, ``feef_extrinsic`` and ``feef_info_gain`` (``[*B, 1]``,
+    unweighted terms) for logging; :attr:`spec` declares them. The search mean is warm-started
+    from the previous decision shifted by one step; it restarts from the centre of the bounds
+    for env rows whose ``is_init`` flag is set (TorchRL's :class:`~torchrl.envs.InitTracker`),
+    when the batch shape changes, or after :meth:`reset`.
 
     Args:
-        env: the :class:`~torchrl_airl.world_model.EnsembleModelEnv` binding model, reward and FEEF.
+        world_model: the :class:`~torchrl_airl.modules.WorldModel` (ensemble and reward).
+        feef: the :class:`~torchrl_airl.feef.FEEF` that scores its rollouts.
+        action_spec: a bounded spec ``[A]``; a batched env's ``[*B, A]`` spec is taken as its
+            ``[A]`` when every env has the same bounds.
+        terminal_value: optional ``V(o) -> [...]`` (a
+            :class:`~torchrl_airl.modules.TerminalValue`) added to the extrinsic value at each
+            member's last imagined state (:meth:`FEEF.forward <torchrl_airl.feef.FEEF.forward>`).
         planning_horizon: ``H``.
         optim_steps: CEM iterations.
         num_candidates: ``N``.
@@ -55,16 +72,17 @@ class FEEFPlanner(MPCPlannerBase):
         return_mean_elites: execute the final elite mean instead of the best sequence seen.
         noise_beta: colour of the CEM sampling noise along the horizon (0: i.i.d. steps; 2:
             red noise, whose candidates hold a direction, as in iCEM).
+        sample: imagine with the members' aleatoric noise (PETS); otherwise with their means.
         seed: seeds the planner's own ``torch.Generator`` (sampling and model noise); ``None``
             uses torch's global generator.
         precision: matmul precision of the candidates' evaluation, one of ``PRECISIONS``:
-            ``"bf16"`` evaluates them on a bfloat16 copy of the ensemble and reward-model
-            weights (:class:`~torchrl_airl.imagination.PlanningModel`; recursion, normalisation,
+            ``"bf16"`` imagines on a bfloat16 copy of the ensemble and reward-model weights
+            (:class:`~torchrl_airl.modules.PackedWorldModel`; recursion, normalisation,
             log-variance bounds and information gain stay fp32), ``"fp32"`` on an fp32 copy
-            (the values of :meth:`EnsembleModelEnv.imagine` up to summation order), ``"auto"``
-            (default) picks ``"bf16"`` where bf16 matmul is fast (AMX on CPU, bf16 CUDA
-            devices). The copy follows the model's weights automatically (version counters);
-            :meth:`sync_model` forces a refresh.
+            (the values of :meth:`WorldModel.imagine <torchrl_airl.modules.WorldModel.imagine>`
+            up to summation order), ``"auto"`` (default) picks ``"bf16"`` where bf16 matmul is
+            fast (AMX on CPU, bf16 CUDA devices). The copy follows the model's weights
+            automatically (version counters); :meth:`sync_model` forces a refresh.
         observation_key, action_key, is_init_key: tensordict keys.
 
     Example:
@@ -72,53 +90,78 @@ class FEEFPlanner(MPCPlannerBase):
         >>> from tensordict import TensorDict
         >>> from torchrl.data import Bounded
         >>> from torchrl_airl.feef import FEEF
-        >>> from torchrl_airl.world_model import EnsembleModelEnv, ProbabilisticEnsemble
-        >>> model = ProbabilisticEnsemble(2, 2, ensemble_size=3, hidden_size=16)
-        >>> reward_fn = lambda obs, action, next_obs: -(next_obs**2).sum(-1)  # known reward
-        >>> env = EnsembleModelEnv(model, reward_fn, action_spec=Bounded(-1.0, 1.0, shape=(2,)),
-        ...                        feef=FEEF(reward_scale=1.0, expl_scale=0.1))
-        >>> planner = FEEFPlanner(env, planning_horizon=4, optim_steps=2, num_candidates=16,
-        ...                       top_k=4, seed=0)
+        >>> from torchrl_airl.modules import ProbabilisticEnsemble, WorldModel
+        >>> def reward_fn(obs, action, next_obs):  # a known reward
+        ...     return -(next_obs**2).sum(-1)
+        >>> model = WorldModel(ProbabilisticEnsemble(2, 2, ensemble_size=3, hidden_size=16),
+        ...                    reward_fn)
+        >>> planner = FEEFPlanner(model, FEEF(expl_scale=0.1), Bounded(-1.0, 1.0, shape=(2,)),
+        ...                       planning_horizon=4, optim_steps=2, num_candidates=16, top_k=4,
+        ...                       seed=0)
         >>> out = planner(TensorDict({"observation": torch.ones(3, 2)}, batch_size=[3]))
         >>> out["action"].shape, out["feef_info_gain"].shape
         (torch.Size([3, 2]), torch.Size([3, 1]))
         >>> bool((out["action"].abs() <= 1).all())
         True
+        >>> planner.in_keys, planner.out_keys[0]
+        (['observation', 'is_init'], 'action')
     """
 
     def __init__(
         self,
-        env: EnsembleModelEnv,
+        world_model: WorldModel,
+        feef: FEEF,
+        action_spec: Bounded,
+        *,
+        terminal_value=None,
         planning_horizon: int = 15,
         optim_steps: int = 5,
         num_candidates: int = 400,
         top_k: int = 40,
-        *,
         momentum: float = CEM_MOMENTUM,
         min_std: float = 0.05,
         init_std: float = INIT_STD_FRACTION_OF_RANGE,
         return_mean_elites: bool = False,
         noise_beta: float = 0.0,
+        sample: bool = True,
         seed: int | None = None,
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
         is_init_key: NestedKey = "is_init",
         precision: str = "auto",
     ) -> None:
-        if not isinstance(env, EnsembleModelEnv):
-            raise ValueError(f"env must be an EnsembleModelEnv, got {type(env).__name__}")
+        if not isinstance(world_model, WorldModel):
+            raise ValueError(f"world_model must be a WorldModel, got {type(world_model).__name__}")
+        if not isinstance(feef, FEEF):
+            raise ValueError(f"feef must be a FEEF, got {type(feef).__name__}")
         if planning_horizon < 1:
             raise ValueError("planning_horizon must be >= 1")
-        super().__init__(env=env, action_key=action_key)
-        # The real env the collector steps has no per-member state: only the observation is read.
-        self.in_keys = [observation_key]
-        self.out_keys = [action_key, "feef_value", "feef_extrinsic", "feef_info_gain"]
+        if precision not in PRECISIONS:
+            raise ValueError(f"unknown precision {precision!r}; expected one of {PRECISIONS}")
+        feef.check_features(world_model.obs_dim)
+        action_spec = check_action_spec(action_spec, world_model.action_dim)
+        super().__init__()
+        # is_init is read where present (TorchRL's InitTracker); the rest of the tensordict of
+        # the real env the collector steps is not.
+        self.in_keys = [observation_key, is_init_key]
+        self.out_keys = [action_key, *FEEF_KEYS]
         self.observation_key, self.is_init_key = observation_key, is_init_key
+        self.world_model = world_model
+        self.feef = feef
+        self.terminal_value = terminal_value
+        self.sample = sample
         self.planning_horizon = planning_horizon
-        spec = env.action_spec
-        self.register_buffer("_low", spec.space.low.clone().reshape(-1))
-        self.register_buffer("_high", spec.space.high.clone().reshape(-1))
-        if not (torch.isfinite(self._low).all() and torch.isfinite(self._high).all()):
+        device = world_model.device
+        self.action_spec = action_spec.to(device)
+        self.spec = Composite(
+            {
+                action_key: self.action_spec,
+                **{k: Unbounded((1,), device=device) for k in FEEF_KEYS},
+            },
+        )
+        self.register_buffer("low", self.action_spec.space.low.clone().reshape(-1))
+        self.register_buffer("high", self.action_spec.space.high.clone().reshape(-1))
+        if not (torch.isfinite(self.low).all() and torch.isfinite(self.high).all()):
             raise ValueError("FEEFPlanner needs finite action bounds")
         self.init_std = init_std
         self.cem = CEMOptimizer(
@@ -126,32 +169,42 @@ class FEEFPlanner(MPCPlannerBase):
             num_candidates,
             top_k,
             momentum=momentum,
-            min_std=min_std * (self._high - self._low),
+            min_std=min_std,
             return_mean_elites=return_mean_elites,
             noise_beta=noise_beta,
         )
         self.generator: torch.Generator | None = None
         if seed is not None:
-            self.generator = torch.Generator(env.device).manual_seed(seed)
+            self.generator = torch.Generator(device).manual_seed(seed)
         self._mean: Tensor | None = None  # warm start, [B, H, A]
-        if precision not in PRECISIONS:
-            raise ValueError(f"unknown precision {precision!r}; expected one of {PRECISIONS}")
-        self.precision = resolve_precision(precision, env.device)
-        # fp32 too scores on a packed copy: folded biases, padded operands and reused buffers
-        # measured 14 % faster than the env's own imagine (docs/planner_speed.md, session 11).
-        self.planning_model = PlanningModel(env, PRECISION_DTYPES[self.precision])
-        self._imagine = self.planning_model.imagine
+        self._mean_batch_shape: torch.Size | None = None
+        self.precision = resolve_precision(precision, device)
+        # fp32 too imagines on a packed copy: folded biases, padded operands and reused buffers
+        # are faster than the reference rollout (benchmarks/planner.py,
+        # speedup_fp32_packing).
+        self.backend = PackedWorldModel(world_model, PRECISION_DTYPES[self.precision])
+        self._workspace: dict = {}  # the information gain's temporaries, kept between calls
 
     def sync_model(self) -> None:
         """Refresh the planning copy of the weights now (automatic after in-place updates)."""
-        self.planning_model.sync()
+        self.backend.sync()
 
     def reset(self) -> None:
         """Forget the warm start (call on env reset when no ``is_init`` flag is available)."""
         self._mean = None
 
+    def score(self, obs: Tensor, actions: Tensor) -> FEEFTerms:
+        """FEEF of action sequences ``actions [P, H, A]`` from ``obs [P, D]``: ``[P]`` terms."""
+        rollout = self.backend.imagine(obs, actions, sample=self.sample, generator=self.generator)
+        return self.feef(
+            rollout,
+            terminal_value=self.terminal_value,
+            generator=self.generator,
+            workspace=self._workspace,
+        )
+
     def _initial_mean(self, batch: int) -> Tensor:
-        centre = 0.5 * (self._low + self._high)
+        centre = 0.5 * (self.low + self.high)
         return centre.expand(batch, self.planning_horizon, -1).clone()
 
     def _warm_start(self, tensordict: TensorDictBase, batch_shape: torch.Size) -> Tensor:
@@ -167,13 +220,14 @@ class FEEFPlanner(MPCPlannerBase):
         return mean
 
     def planning(self, tensordict: TensorDictBase) -> Tensor:
+        """The first action ``[*B, A]`` of the plan for ``tensordict``'s observation."""
         obs = tensordict.get(self.observation_key, None)
         if obs is None:
             raise ValueError(f"FEEFPlanner needs {self.observation_key!r} in the tensordict")
-        dim = self.env.ensemble.obs_dim
+        dim = self.world_model.obs_dim
         if obs.dim() == 0 or obs.shape[-1] != dim:
             raise ValueError(f"{self.observation_key!r} must be [*B, {dim}], got {obs.shape}")
-        _check_finite(repr(self.observation_key), obs)
+        check_finite(repr(self.observation_key), obs)
         batch_shape = obs.shape[:-1]
         if batch_shape.numel() == 0:
             raise ValueError(f"{self.observation_key!r} has an empty batch: {tuple(obs.shape)}")
@@ -186,17 +240,15 @@ class FEEFPlanner(MPCPlannerBase):
         cache: list[tuple[Tensor, Tensor]] = []
 
         def objective(actions: Tensor) -> Tensor:  # [B, N, H, A] -> [B, N]
-            value, extrinsic, info_gain = self._imagine(
-                obs_rep, actions.reshape(batch * n, horizon, -1), generator=self.generator
-            )
-            cache.append((extrinsic.view(batch, n), info_gain.view(batch, n)))
-            return value.view(batch, n)
+            terms = self.score(obs_rep, actions.reshape(batch * n, horizon, -1))
+            cache.append((terms.extrinsic.view(batch, n), terms.info_gain.view(batch, n)))
+            return terms.value.view(batch, n)
 
         mean = self._warm_start(tensordict, batch_shape)
-        std = (self.init_std * (self._high - self._low)).expand_as(mean).clone()
+        std = (self.init_std * (self.high - self.low)).expand_as(mean).clone()
         with torch.no_grad():
             result = self.cem.optimize(
-                objective, mean, std, self._low, self._high, generator=self.generator
+                objective, mean, std, self.low, self.high, generator=self.generator
             )
             if (result.iteration >= 0).all():
                 rows = torch.arange(batch, device=obs.device)
@@ -204,7 +256,7 @@ class FEEFPlanner(MPCPlannerBase):
                 extrinsic, info_gain = (s[result.iteration, rows, result.index] for s in stacked)
                 value = result.value
             else:  # the elite mean was never scored: score it once
-                value, extrinsic, info_gain = self._imagine(obs, result.actions, self.generator)
+                value, extrinsic, info_gain = self.score(obs, result.actions)
                 if not torch.isfinite(value).all():
                     raise ValueError(
                         "every imagined rollout diverged (non-finite states) from "
@@ -228,6 +280,8 @@ class FEEFPlanner(MPCPlannerBase):
         if "params" in kwargs or "vmap" in kwargs:
             raise ValueError("FEEFPlanner does not support functional calls")
         action = self.action_spec.project(self.planning(tensordict))
-        terms = self._last_terms
-        values = (action, *(terms[key] for key in self.out_keys[1:]))
-        return self._write_to_tensordict(tensordict, values, tensordict_out)
+        out = tensordict if tensordict_out is None else tensordict_out
+        out.set(self.out_keys[0], action)
+        for key, name in zip(self.out_keys[1:], FEEF_KEYS, strict=True):
+            out.set(key, self._last_terms[name])
+        return out

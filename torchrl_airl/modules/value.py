@@ -25,13 +25,9 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from torchrl_airl.world_model import (
-    RunningNormalizer,
-    _check_finite,
-    _check_input_dims,
-    _check_last_dim,
-    _StackedMLP,
-)
+from torchrl_airl.checks import check_feature_indices, check_finite, check_last_dim
+from torchrl_airl.modules.layers import StackedMLP
+from torchrl_airl.modules.normalizers import RunningNormalizer
 
 __all__ = ["TerminalValue"]
 
@@ -77,10 +73,10 @@ class TerminalValue(nn.Module):
             raise ValueError(f"discount must be in [0, 1), got {discount}")
         self.obs_dim = obs_dim
         self.discount = float(discount)
-        self.input_dims = _check_input_dims(input_dims, obs_dim)
+        self.input_dims = check_feature_indices("input_dims", input_dims, obs_dim)
         width = obs_dim if self.input_dims is None else len(self.input_dims)
         kw = {"device": device, "dtype": dtype}
-        self.net = _StackedMLP(1, width, 1, hidden_size, num_hidden_layers, activation, **kw)
+        self.net = StackedMLP(1, width, 1, hidden_size, num_hidden_layers, activation, **kw)
         self.input_normalizer = RunningNormalizer(width, **kw)
         self.reward_normalizer = RunningNormalizer(1, **kw)
         self.reset_parameters()
@@ -95,12 +91,12 @@ class TerminalValue(nn.Module):
             self.net.biases[-1].zero_()
 
     def features(self, obs: Tensor) -> Tensor:
-        _check_last_dim("obs", obs, self.obs_dim)
+        check_last_dim("obs", obs, self.obs_dim)
         return obs if self.input_dims is None else obs[..., self.input_dims]
 
     @torch.no_grad()
     def update_normalizers(self, obs: Tensor, reward: Tensor | None = None) -> None:
-        _check_finite("obs", obs)
+        check_finite("obs", obs)
         self.input_normalizer.update(self.features(obs))
         if reward is not None:
             self.reward_normalizer.update(reward.reshape(-1, 1))
@@ -117,10 +113,9 @@ class TerminalValue(nn.Module):
         horizon = 1.0 / (1.0 - self.discount)
         return norm.mean[0] * horizon, norm.var[0].sqrt() * horizon
 
-    def forward(self, obs: Tensor, net: _StackedMLP | None = None) -> Tensor:
-        """``V(o)``; ``net`` evaluates another copy of the weights (the loss's target network)."""
+    def forward(self, obs: Tensor) -> Tensor:
+        """``V(o)``."""
         x = self.input_normalizer.normalize(self.features(obs))
         lead = x.shape[:-1]
-        net = self.net if net is None else net
         offset, scale = self.scale()
-        return offset + scale * net(x.reshape(1, -1, x.shape[-1])).reshape(lead)
+        return offset + scale * self.net(x.reshape(1, -1, x.shape[-1])).reshape(lead)

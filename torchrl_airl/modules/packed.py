@@ -1,25 +1,30 @@
-"""Planning-time imagination with a reduced-precision copy of the world model.
+"""The planner's backend of the one rollout: a packed, reduced-precision copy of the world model.
 
-:class:`PlanningModel` evaluates the FEEF of whole action sequences like
-:meth:`~torchrl_airl.world_model.EnsembleModelEnv.imagine`, but runs the matmuls of the ensemble
-and of a learned reward model on a packed copy of their weights in ``dtype`` (bfloat16 by default:
-on CPUs with AMX a bf16 matmul is ~6x faster than fp32). Everything where precision matters stays
-fp32: the state recursion, the input/target normalisation, the log-variance bounds, the aleatoric
-noise, the reward de-normalisation and the information gain (whose Gram determinant is float64).
+:class:`PackedWorldModel` imagines what :meth:`~torchrl_airl.modules.WorldModel.imagine` imagines
+(the same :class:`~torchrl_airl.modules.Rollout`, the same aleatoric noise for the same generator
+state), but runs the matmuls of the ensemble and of a learned reward model on a packed copy of
+their weights in ``dtype`` (bfloat16 where bf16 matmul is fast: on CPUs with AMX a bf16 matmul is
+~6x faster than fp32, ``benchmarks/planner.py``). Everything where precision matters stays fp32:
+the state recursion, the input/target normalisation, the log-variance bounds, the aleatoric
+noise and the reward de-normalisation.
 
 Packing folds each bias into its weight as an extra input row fed by a constant-1 feature that
 every hidden layer passes on (``relu(1) = elu(1) = 1``), so a layer is one ``bmm`` into a reused
 buffer plus one in-place activation; bf16 ReLU runs on the int16 view of the buffer
 (``clamp_min_(0)`` zeroes exactly the sign-bit-set values), ~5x faster than ``relu_`` in bf16 on
-this CPU.
+AMX (``benchmarks/planner.py``).
 
 The copy is refreshed automatically when any parameter or buffer of the ensemble or reward model
 has changed since the last packing (tensor version counters: optimiser steps, ``load_state_dict``
-and normaliser updates all bump them), or explicitly with :meth:`PlanningModel.sync`. Only writes
+and normaliser updates all bump them), or explicitly with :meth:`PackedWorldModel.sync`. Only writes
 that bypass version counters (``param.data[...] = ...``) need the explicit call.
 
-Axis order: inputs and outputs follow the package's ``[E, P, H, D]``; internally the rollout is
-time-major, ``[H, E, P, D]``, so that each step reads and writes contiguous blocks.
+Axis order: inputs and outputs follow the package's ``[E, P, H, D]``
+(:mod:`torchrl_airl.modules.rollout`); internally the states are time-major, ``[H, E, P, D]``, so
+that each step reads and writes contiguous blocks, and the predictive Gaussians feature-major,
+``[E, D, H, P]``, the layout in which the information gain reduces over members and features
+fastest. The returned rollout's tensors are views of blocks kept between calls: they hold until
+the next call.
 """
 
 from __future__ import annotations
@@ -28,18 +33,15 @@ import torch
 from torch import Tensor
 from torch.nn import functional as F
 
-from torchrl_airl.world_model import (
-    EnsembleModelEnv,
-    RewardModel,
-    _diverged_trajectories,
-    _mark_diverged,
-    _StackedMLP,
-)
+from torchrl_airl.modules.layers import StackedMLP
+from torchrl_airl.modules.rollout import Rollout
+from torchrl_airl.modules.world_model import WorldModel
 
 __all__ = [
     "PRECISIONS",
     "PRECISION_DTYPES",
-    "PlanningModel",
+    "PackedMLP",
+    "PackedWorldModel",
     "fast_bf16_available",
     "resolve_precision",
 ]
@@ -47,13 +49,13 @@ __all__ = [
 PRECISIONS = ("auto", "bf16", "fp32")
 PRECISION_DTYPES = {"bf16": torch.bfloat16, "fp32": torch.float32}
 # Rows per reward-model pass: a [4096, 201] bf16 block is the same 1.6 MB as the fp32 [2048, 200]
-# block that measured best for the fp32 path (REWARD_CHUNK_ROWS in world_model). The fp32 copy
-# uses it too: 1024 to 4096 rows measured within 1 % of each other there.
+# block that measured best for the fp32 path (modules.reward.REWARD_CHUNK_ROWS). The fp32 copy
+# uses it too: 1024 to 4096 rows measured within 1 % of each other (benchmarks/planner.py).
 REWARD_CHUNK_ROWS_BF16 = 4096
 # Activations with act(1) == 1 pass the constant-1 bias feature on unchanged.
 _ONE_PRESERVING = ("relu", "elu")
-# Feature padding of the packed weights (see _PackedMLP): a multiple of oneDNN's 16-wide AMX
-# bf16 tile rows; 32 measured no better on this CPU.
+# Feature padding of the packed weights (see PackedMLP): a multiple of oneDNN's 16-wide AMX
+# bf16 tile rows; 32 measured no better (benchmarks/planner.py).
 FEATURE_ALIGN = 16
 _INT_VIEW = {torch.bfloat16: torch.int16, torch.float16: torch.int16, torch.float32: torch.int32}
 
@@ -93,20 +95,22 @@ def _round_up(n: int, multiple: int) -> int:
     return -(-n // multiple) * multiple
 
 
-class _PackedMLP:
-    """A :class:`_StackedMLP` as ``[E, in + 1, out (+1)]`` weights of ``dtype``, biases folded in.
+class PackedMLP:
+    """A :class:`~torchrl_airl.modules.StackedMLP` as ``[E, in + 1, out (+1)]`` ``dtype`` weights.
+
+    Each layer's bias is folded into its weight.
 
     The input carries a constant 1 right after its features; each hidden layer's extra output
     unit copies it (weight 1 from the constant, 0 from the rest) so the next layer finds it again.
     With an activation that does not preserve 1 (silu, tanh), biases are kept apart
     (``baddbmm``). Inputs and hidden layers are zero-padded to a multiple of ``align`` features:
     oneDNN's AMX kernels run 13- and 201-wide operands in partial tiles (a [400, 224] x [224, 224]
-    bmm measured as fast as [400, 201] x [201, 201] here, and K = 23 -> 32 cut the reward model's
+    bmm measured as fast as [400, 201] x [201, 201] on AMX, and K = 23 -> 32 cut the reward model's
     first layer by a quarter). Padded units have zero weights in and out, so the values are those
     of the unpadded network exactly.
     """
 
-    def __init__(self, net: _StackedMLP, dtype: torch.dtype, align: int = 1) -> None:
+    def __init__(self, net: StackedMLP, dtype: torch.dtype, align: int = 1) -> None:
         self.dtype = dtype
         self.align = align
         self.members = net.weights[0].shape[0]
@@ -117,7 +121,7 @@ class _PackedMLP:
         self.pack(net)
 
     @torch.no_grad()
-    def pack(self, net: _StackedMLP) -> None:
+    def pack(self, net: StackedMLP) -> None:
         layers = len(net.weights)
         self.weights, self.biases = [], []
         rows = self.input_width
@@ -184,52 +188,58 @@ def _model_tensors(module) -> list[Tensor]:
     return [*module.parameters(), *module.buffers()]
 
 
-class PlanningModel:
-    """FEEF of action sequences on a ``dtype`` copy of an :class:`EnsembleModelEnv`'s networks.
+class PackedWorldModel:
+    """A :class:`~torchrl_airl.modules.WorldModel` imagining on a ``dtype`` copy of its networks.
 
-    Same contract as :meth:`EnsembleModelEnv.imagine` (``obs [P, D], actions [P, H, A]`` ->
-    ``value, extrinsic, info_gain``, each ``[P]``) and, given the same generator state, the same
-    aleatoric noise, so the two differ only by the matmuls' rounding. A known ``reward_fn`` (not a
-    :class:`RewardModel`) is called in fp32 on the fp32 imagined states.
+    Same contract as :meth:`WorldModel.imagine <torchrl_airl.modules.WorldModel.imagine>`
+    (``obs [P, D], actions [P, H, A]`` -> :class:`~torchrl_airl.modules.Rollout`) and, given the
+    same generator state, the same aleatoric noise, so the two differ only by the matmuls'
+    rounding. A known ``reward_fn`` (not a :class:`~torchrl_airl.modules.RewardModel`) is
+    called in fp32 on the fp32 imagined states.
 
     Args:
-        env: the model env whose ensemble, reward and FEEF are used.
+        world_model: the ensemble and reward to copy.
         dtype: matmul dtype, ``torch.bfloat16`` or ``torch.float32``.
         align: pad inputs and hidden layers to a multiple of this many features (zero weights:
             the values do not change, only the matmuls' tiling); 1 packs them unpadded.
 
     Example:
         >>> import torch
-        >>> from torchrl.data import Bounded
-        >>> from torchrl_airl.world_model import ProbabilisticEnsemble
-        >>> env = EnsembleModelEnv(ProbabilisticEnsemble(3, 2, ensemble_size=4, hidden_size=16),
-        ...                        RewardModel(3, 2, hidden_size=16),
-        ...                        action_spec=Bounded(-1.0, 1.0, shape=(2,)), sample=False)
-        >>> fast = PlanningModel(env, torch.bfloat16)
+        >>> from torchrl_airl.modules import ProbabilisticEnsemble, RewardModel
+        >>> model = WorldModel(ProbabilisticEnsemble(3, 2, ensemble_size=4, hidden_size=16),
+        ...                    RewardModel(3, 2, hidden_size=16))
+        >>> fast = PackedWorldModel(model, torch.bfloat16)
         >>> obs, actions = torch.randn(8, 3), torch.rand(8, 5, 2) * 2 - 1
-        >>> value, extrinsic, info_gain = fast.imagine(obs, actions)
-        >>> reference = env.imagine(obs, actions)[0]
-        >>> bool(((value - reference).abs() <= 0.05 * reference.abs() + 0.05).all())
+        >>> reward = fast.imagine(obs, actions, sample=False).reward  # [E, P, H]
+        >>> with torch.no_grad():
+        ...     reference = model.imagine(obs, actions, sample=False).reward
+        >>> bool(((reward - reference).abs() <= 0.05 * reference.abs() + 0.05).all())
         True
         >>> with torch.no_grad():  # a fit changes the weights: the copy follows on the next call
-        ...     _ = env.ensemble.net.weights[0].mul_(2.0)
+        ...     _ = model.ensemble.net.weights[0].mul_(2.0)
         >>> fast.is_stale()
         True
     """
 
     def __init__(
-        self, env: EnsembleModelEnv, dtype: torch.dtype = torch.bfloat16, align: int = FEATURE_ALIGN
+        self,
+        world_model: WorldModel,
+        dtype: torch.dtype = torch.bfloat16,
+        align: int = FEATURE_ALIGN,
     ) -> None:
-        self.env = env
+        if not isinstance(world_model, WorldModel):
+            raise ValueError(f"world_model must be a WorldModel, got {type(world_model).__name__}")
+        self.world_model = world_model
         self.dtype = dtype
         self.align = align
-        self.reward_is_model = isinstance(env.reward, RewardModel)
+        self.reward_is_model = world_model.learned_reward
         self._key: tuple | None = None
         self._buffers: dict[tuple, list[Tensor]] = {}
         self.sync()
 
     def _version_key(self) -> tuple:
-        tensors = _model_tensors(self.env.ensemble) + _model_tensors(self.env.reward)
+        model = self.world_model
+        tensors = _model_tensors(model.ensemble) + _model_tensors(model.reward)
         return tuple((id(t), t._version) for t in tensors)
 
     def is_stale(self) -> bool:
@@ -239,9 +249,9 @@ class PlanningModel:
     @torch.no_grad()
     def sync(self) -> None:
         """Re-pack the ``dtype`` weights from the fp32 ensemble and reward model."""
-        self.dynamics = _PackedMLP(self.env.ensemble.net, self.dtype, self.align)
+        self.dynamics = PackedMLP(self.world_model.ensemble.net, self.dtype, self.align)
         self.reward_net = (
-            _PackedMLP(self.env.reward.net, self.dtype, self.align)
+            PackedMLP(self.world_model.reward.net, self.dtype, self.align)
             if self.reward_is_model
             else None
         )
@@ -255,16 +265,21 @@ class PlanningModel:
 
     @torch.no_grad()
     def imagine(
-        self, obs: Tensor, actions: Tensor, generator: torch.Generator | None = None
-    ) -> tuple[Tensor, Tensor, Tensor]:
-        """FEEF of whole action sequences, ``obs [P, D], actions [P, H, A]`` -> three ``[P]``."""
+        self,
+        obs: Tensor,
+        actions: Tensor,
+        *,
+        sample: bool = True,
+        generator: torch.Generator | None = None,
+    ) -> Rollout:
+        """The rollout of ``obs [P, D]`` (or ``[E, P, D]``) under ``actions [P, H, A]``, no grad."""
         if self.is_stale():
             self.sync()
-        ensemble = self.env.ensemble
+        ensemble = self.world_model.ensemble
         if actions.dim() != 3:
             raise ValueError(f"actions must be [P, H, A], got shape {actions.shape}")
-        ensemble._check_inputs(obs, actions)
-        state0 = ensemble._members_first(obs)  # [E, P, D]
+        ensemble.check_inputs(obs, actions)
+        state0 = ensemble.expand_members(obs)  # [E, P, D]
         members, trajectories, dim = state0.shape
         _, horizon, adim = actions.shape
         if actions.shape[0] != trajectories:
@@ -301,9 +316,9 @@ class PlanningModel:
         )
         states[0] = state0
         noise = None
-        if self.env.sample:
-            # Drawn as EnsembleModelEnv.imagine draws it, so a shared generator state gives the
-            # same noise in both paths; pre-scaled by the target scale once for all steps.
+        if sample:
+            # Drawn as ProbabilisticEnsemble.imagine draws it, so a shared generator state gives
+            # the same noise in both backends; pre-scaled by the target scale once for all steps.
             noise = torch.randn((horizon, 1, trajectories, dim), generator=generator, device=device)
             noise.mul_(t_scale)
         max_lv, min_lv = ensemble.max_logvar, ensemble.min_logvar
@@ -323,38 +338,30 @@ class PlanningModel:
             if noise is not None:
                 nxt.addcmul_(lv_t.mul(0.5).exp_(), noise[t])
             ensemble.derive_(nxt)
-        # Diverged action sequences (non-finite states) score NaN, as in EnsembleModelEnv.
-        diverged = _diverged_trajectories((states, 2), (raw, 2))
-        if diverged is not None:
-            states[:, :, diverged], raw[:, :, diverged], logvar[..., diverged] = 0.0, 0.0, 0.0
-        # Each member's predictive mean of o_t+1 in target-std units, o_t / s + delta_n, without
-        # the members' common offset m / s: every estimator is translation invariant.
-        pred_mean_t = pred_mean.permute(2, 0, 3, 1)
+        # Each member's predictive mean of (o_t+1 - m) / s, o_t / s + delta_n.
+        pred_mean_t = pred_mean.permute(2, 0, 3, 1)  # [H, E, P, D] view
         torch.div(states[:-1], t_std, out=pred_mean_t).add_(raw[..., :dim])
-        reward = self._reward(states, actions).transpose(0, 1)  # [E, H, P]
-        # FEEF.forward's sum over the horizon, here over axis 0 of the [H, P] terms.
-        feef = self.env.feef
-        extrinsic = feef.extrinsic(reward).sum(0)
-        if self.env.terminal_value is not None:  # fp32: E * P rows, a few percent of the cost
-            extrinsic = extrinsic + self.env.value_at_horizon(states[-1])
         torch.exp(logvar, out=var)
-        info_gain = feef.info_gain(
-            pred_mean_t.transpose(0, 1),
-            var.permute(0, 2, 3, 1),
-            generator,
-            log_var=logvar_t.transpose(0, 1),
-            workspace=self._scratch("info-gain", dict),
+        reward = self._reward(states, actions)  # [H, E, P]
+        # Views in the rollout's axis order: [H(+1), E, P, D] -> [E, P, H(+1), D] and
+        # [E, D, H, P] -> [E, P, H, D].
+        return Rollout(
+            states=states.permute(1, 2, 0, 3),
+            delta_mean=raw[..., :dim].permute(1, 2, 0, 3),
+            log_var=logvar.permute(0, 3, 2, 1),
+            mean=pred_mean.permute(0, 3, 2, 1),
+            var=var.permute(0, 3, 2, 1),
+            reward=reward.permute(1, 2, 0),
             changing=ensemble.changing_features,
-        ).sum(0)
-        return _mark_diverged(diverged, feef.combine(extrinsic, info_gain), extrinsic, info_gain)
+        )
 
     def _reward(self, states: Tensor, actions: Tensor) -> Tensor:
         """Reward ``[H, E, P]`` of the imagined transitions in ``states [H+1, E, P, D]``."""
         horizon, members, trajectories, _ = states[1:].shape
         act = actions.transpose(0, 1).unsqueeze(1).expand(-1, members, -1, -1)  # [H, E, P, A]
         if not self.reward_is_model:
-            return self.env.reward_of(states[:-1], act, states[1:])
-        model, net = self.env.reward, self.reward_net
+            return self.world_model.reward_of(states[:-1], act, states[1:])
+        model, net = self.world_model.reward, self.reward_net
         if model.input_dims is not None:
             states = states[..., model.input_dims]
         norm = model.input_normalizer
@@ -367,7 +374,7 @@ class PlanningModel:
         # as a compute plus a converting copy per block, and a fresh block (torch.cat) paid its
         # page faults on every call.
         inputs = self._scratch(
-            ("rew-fp32", rows),
+            ("rew-fp32", horizon, members, trajectories),
             lambda: [torch.empty(horizon, members, trajectories, net.in_features, device=device)],
         )[0]
         parts = {"obs": states[:-1], "action": act, "next_obs": states[1:]}
@@ -389,5 +396,5 @@ class PlanningModel:
         return reward.view(horizon, members, trajectories)
 
     def imagine_flops(self, num_trajectories: int, horizon: int) -> int:
-        """Matmul FLOPs of the *model* (as :meth:`EnsembleModelEnv.imagine_flops` counts them)."""
-        return self.env.imagine_flops(num_trajectories, horizon)
+        """Matmul FLOPs of the *model* (as :meth:`WorldModel.imagine_flops` counts them)."""
+        return self.world_model.imagine_flops(num_trajectories, horizon)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from torchrl_airl.noise import check_beta, colored_noise
+from torchrl_airl.planners.noise import check_beta, colored_noise
 
 __all__ = ["CEMOptimizer", "CEMResult"]
 
@@ -47,19 +47,23 @@ class CEMOptimizer:
 
     Each iteration samples ``mean + std * eps`` clipped to ``[low, high]`` (so no candidate
     leaves the bounds), scores them with ``objective``, and moves ``mean, std`` towards the
-    ``num_elites`` best: ``mean <- momentum * mean + (1 - momentum) * elite_mean``, and likewise
-    ``std``, floored at ``min_std``. With ``noise_beta > 0`` the sampling noise is coloured along
-    the horizon (iCEM, Pinneri et al. 2020; :func:`torchrl_airl.noise.colored_noise`): each
-    candidate's deviation from the mean keeps its sign for several steps. With ``keep_mean`` the
+    ``top_k`` best (the elites): ``mean <- momentum * mean + (1 - momentum) * elite_mean``, and
+    likewise ``std``, floored at ``min_std * (high - low)``. With ``noise_beta > 0`` the sampling
+    noise is coloured along the horizon (iCEM, Pinneri et al. 2020;
+    :func:`torchrl_airl.planners.noise.colored_noise`): each candidate's deviation from the mean keeps its sign for several steps. With ``keep_mean`` the
     current mean is candidate 0, so a warm start is never discarded unevaluated. The best
     candidate seen is returned.
 
+    The settings are named as TorchRL's :class:`~torchrl.modules.CEMPlanner` names them, from
+    the recipes' config to here.
+
     Args:
-        num_iterations: CEM iterations.
+        optim_steps: CEM iterations.
         num_candidates: ``N``, samples per iteration.
-        num_elites: elites per update, ``1 <= num_elites <= N``.
+        top_k: elites per update, ``1 <= top_k <= N``.
         momentum: weight of the previous distribution in each update.
-        min_std: floor on the search std (in action units; a float or an ``[A]`` tensor).
+        min_std: floor on the search std, as a fraction of the action range ``high - low`` (a
+            float or an ``[A]`` tensor), as :class:`~torchrl_airl.planners.FEEFPlanner` takes it.
         keep_mean: evaluate the current mean as candidate 0.
         noise_beta: exponent of the sampling noise's power spectrum along the horizon (0: i.i.d.
             steps, Botev et al.'s CEM; 2: red noise).
@@ -68,7 +72,7 @@ class CEMOptimizer:
         >>> import torch
         >>> target = torch.tensor([0.3, -0.5])
         >>> objective = lambda a: -((a - target) ** 2).sum((-1, -2))  # [B, N, H, A] -> [B, N]
-        >>> cem = CEMOptimizer(num_iterations=8, num_candidates=128, num_elites=16, min_std=1e-3)
+        >>> cem = CEMOptimizer(optim_steps=8, num_candidates=128, top_k=16, min_std=5e-4)
         >>> low, high = -torch.ones(2), torch.ones(2)
         >>> g = torch.Generator().manual_seed(0)
         >>> res = cem.optimize(objective, torch.zeros(1, 4, 2), 0.5 * torch.ones(1, 4, 2),
@@ -79,9 +83,9 @@ class CEMOptimizer:
 
     def __init__(
         self,
-        num_iterations: int = 5,
+        optim_steps: int = 5,
         num_candidates: int = 400,
-        num_elites: int = 40,
+        top_k: int = 40,
         *,
         momentum: float = CEM_MOMENTUM,
         min_std: float | Tensor = 0.05,
@@ -89,17 +93,17 @@ class CEMOptimizer:
         return_mean_elites: bool = False,
         noise_beta: float = 0.0,
     ) -> None:
-        if num_iterations < 1:
-            raise ValueError("num_iterations must be >= 1")
-        if not 1 <= num_elites <= num_candidates:
-            raise ValueError(f"need 1 <= num_elites ({num_elites}) <= N ({num_candidates})")
+        if optim_steps < 1:
+            raise ValueError("optim_steps must be >= 1")
+        if not 1 <= top_k <= num_candidates:
+            raise ValueError(f"need 1 <= top_k ({top_k}) <= num_candidates ({num_candidates})")
         if not 0.0 <= momentum < 1.0:
             raise ValueError(f"momentum must be in [0, 1), got {momentum}")
         if (torch.as_tensor(min_std) < 0).any():
             raise ValueError("min_std must be >= 0")
-        self.num_iterations = num_iterations
+        self.optim_steps = optim_steps
         self.num_candidates = num_candidates
-        self.num_elites = num_elites
+        self.top_k = top_k
         self.momentum = momentum
         self.min_std = min_std
         self.keep_mean = keep_mean
@@ -123,13 +127,13 @@ class CEMOptimizer:
         n = self.num_candidates
         mean = torch.minimum(torch.maximum(mean, low), high)
         std = std.clone()
-        min_std = torch.as_tensor(self.min_std, device=mean.device, dtype=mean.dtype)
+        min_std = self.min_std * (high - low)
         best_value = mean.new_full((batch,), -float("inf"))
         best_actions = mean.clone()
         best_iter = torch.full((batch,), -1, dtype=torch.long, device=mean.device)
         best_index = torch.zeros(batch, dtype=torch.long, device=mean.device)
         rows = torch.arange(batch, device=mean.device)
-        for it in range(self.num_iterations):
+        for it in range(self.optim_steps):
             kw = {"generator": generator, "device": mean.device, "dtype": mean.dtype}
             if self.noise_beta == 0:
                 eps = torch.randn((batch, n, horizon, adim), **kw)
@@ -145,16 +149,14 @@ class CEMOptimizer:
                 raise ValueError(f"objective returned {values.shape}, expected {(batch, n)}")
             # A diverged imagined rollout must never be an elite.
             values = torch.nan_to_num(values, nan=-float("inf"))
-            top_values, top_idx = values.topk(self.num_elites, dim=1)
+            top_values, top_idx = values.topk(self.top_k, dim=1)
             elites = actions[rows.unsqueeze(1), top_idx]  # [B, K, H, A]
             improved = top_values[:, 0] > best_value
             best_value = torch.where(improved, top_values[:, 0], best_value)
             best_actions[improved] = elites[improved, 0]
             best_iter[improved] = it
             best_index[improved] = top_idx[improved, 0]
-            elite_std = (
-                elites.std(1, unbiased=False) if self.num_elites > 1 else torch.zeros_like(std)
-            )
+            elite_std = elites.std(1, unbiased=False) if self.top_k > 1 else torch.zeros_like(std)
             mean = self.momentum * mean + (1 - self.momentum) * elites.mean(1)
             std = torch.maximum(self.momentum * std + (1 - self.momentum) * elite_std, min_std)
         if self.return_mean_elites:

@@ -1,0 +1,75 @@
+"""The imagined rollout: one contract for every backend that imagines, and for the loss.
+
+Axis order, everywhere in this package: ``[E, P, H, D]`` -- ensemble members, trajectories
+(``P = B * N``: env batch outer, CEM candidates inner), horizon steps, features. A single step
+drops ``H``: ``[E, P, D]``. A backend may store its blocks in another memory order (the packed
+planning copy keeps the predictive Gaussians feature-major, ``[E, D, H, P]``); what it returns
+are views in this axis order.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+__all__ = ["Rollout", "diverged_trajectories"]
+
+
+class Rollout(NamedTuple):
+    """``H`` imagined steps of ``P`` trajectories by each of ``E`` members.
+
+    Member ``e`` predicts the normalised change ``(o_t+1 - o_t - m) / s`` as
+    ``N(delta_mean_e, exp(log_var_e))``, with ``m, s`` the mean and std of the changes the model
+    was fitted on.
+
+    Attributes:
+        states: ``[E, P, H+1, D]`` imagined states in observation units; ``states[:, :, 0]`` is
+            the start.
+        delta_mean: ``[E, P, H, D]`` the members' mean of the normalised change at each step.
+        log_var: ``[E, P, H, D]`` its (bounded) log-variance.
+        mean: ``[E, P, H, D]`` the members' predictive mean of ``(o_t+1 - m) / s``, that is
+            ``o_t / s + delta_mean``: the next state in units of the change's std, the scale
+            in which the information gain is computed.
+        var: ``[E, P, H, D]`` ``exp(log_var)``, the predictive variance in the same units.
+        reward: ``[E, P, H]`` the reward of each imagined transition, ``None`` for a rollout of
+            the dynamics alone.
+        changing: ``[D]`` bool, the features whose change varied in the model's data (the
+            others are imagined as a constant change, and carry no information gain); ``None``
+            for all.
+    """
+
+    states: Tensor
+    delta_mean: Tensor
+    log_var: Tensor
+    mean: Tensor
+    var: Tensor
+    reward: Tensor | None = None
+    changing: Tensor | None = None
+
+
+def diverged_trajectories(*tensors: Tensor | None) -> Tensor | None:
+    """``[P]`` bool, the trajectories with a non-finite entry in any ``[E, P, ...]`` tensor.
+
+    ``None`` when every entry is finite, the common case. One sum per tensor: a sum over a
+    trajectory is non-finite iff an entry is (or the entries are near the float range, which
+    are as broken).
+
+    Example:
+        >>> import torch
+        >>> states = torch.zeros(2, 3, 4)
+        >>> diverged_trajectories(states) is None
+        True
+        >>> states[1, 2, 0] = float("nan")
+        >>> diverged_trajectories(states).tolist()
+        [False, False, True]
+    """
+    bad = None
+    for x in tensors:
+        if x is None:
+            continue
+        other = [d for d in range(x.dim()) if d != 1]
+        finite = torch.isfinite(x.sum(other))
+        bad = ~finite if bad is None else bad | ~finite
+    return bad if bad is not None and bool(bad.any()) else None
