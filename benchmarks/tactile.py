@@ -13,18 +13,14 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import sys
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from tactile_fakes import marker_grid, render_markers, shear_field  # noqa: E402
-
-from torchrl_airl.tactile import TactileFeatureExtractor, depth_moments  # noqa: E402
+from torchrl_airl.tactile import TactileFeatureExtractor, depth_moments
+from torchrl_airl.tactile.synthetic import marker_grid, render_markers, shear_field
 
 
 def rate(fn, items_per_call: int, seconds: float) -> float:

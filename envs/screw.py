@@ -1,4 +1,8 @@
-"""ScrewNut: a simulated surrogate of the paper's physical screwing task."""
+"""ScrewNut: a simulated surrogate of the paper's physical screwing task.
+
+The task's constants (pitch range, descent and rotation per step, episode length, the gel's slip
+limit) are ``torchrl_airl.hardware.screw_task``'s, shared with the real screwing env.
+"""
 
 from __future__ import annotations
 
@@ -8,30 +12,27 @@ import pybullet as p
 from gymnasium import spaces
 from scipy.spatial.transform import Rotation
 
+from torchrl_airl.hardware.screw_task import (
+    DESCENT_PER_STEP_MM,
+    EPISODE_STEPS,
+    GEL_SHEAR_STIFFNESS_N_PER_MM,
+    PITCH_RANGE_MM,
+    ROTATION_SCALE_RAD,
+    SLIP_FORCE_N,
+    SUCCESS_SHEAR_FRACTION,
+    SUCCESS_WINDOW,
+    THREAD_LENGTH_MM,
+)
 from torchrl_airl.tactile import TactileFeatureExtractor
 
 from .camera import third_person_image
 from .push import _finite, _parse_image_size, _validate_action, _validate_modes
 from .tactile_sensor import GEL_THICKNESS_M, make_tactile_sensor
 
-# Paper, "Simulator and Physical Setting": each turn lowers the nut by one pitch, 1.5-2 mm,
-# unknown to the robot.
-PITCH_RANGE_MM = (1.5, 2.0)
-# Fixed descent of the tool per step, and the largest rotation increment per step (action 1).
-# The rotation that matches the descent, 2 pi 0.1 / pitch = 0.31-0.42 rad, is then an action
-# of 0.52-0.70: inside the range, but not at its edge, so it has to be found.
-DESCENT_PER_STEP_MM = 0.1
-ROTATION_SCALE_RAD = 0.6
-THREAD_LENGTH_MM = 6.0  # nut travel from first engagement to seated: 60 steps at the ideal rate
-EPISODE_STEPS = 80
-# Gel in shear: a linear spring between the tool and the gripped nut along the descent axis
-# that slips once its force exceeds the grip's friction limit (stick-slip).
-GEL_SHEAR_STIFFNESS_N_PER_MM = 1.0
-SLIP_FORCE_N = 0.5
+# EPISODE_STEPS: the registered id's step limit (tactile_airl_envs' __init__).
+__all__ = ["EPISODE_STEPS", "ScrewNutEnv"]
+
 GRIP_INDENTATION_M = 0.001  # the nut's flat sinks 1 mm into the gel while gripped
-# Success: seated, with a mean |shear| over the last steps below this fraction of the slip limit.
-SUCCESS_SHEAR_FRACTION = 0.4
-SUCCESS_WINDOW = 10
 # M10 nut (ISO 4032): 16 mm across flats, 8.4 mm thick; bolt shank 10 mm.
 NUT_ACROSS_FLATS_M = 0.016
 NUT_HEIGHT_M = 0.0084

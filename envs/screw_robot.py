@@ -5,7 +5,7 @@ robot's state (descent, angle, seated, success) comes from
 :class:`~tactile_airl_envs.screw.ScrewNutEnv`, stepped with the same rotation increments; the
 tactile frames come from whatever :class:`~torchrl_airl.hardware.GelSightSource` the env is given
 (a recording, in the tests). The library never imports this package; this module imports the
-library's protocol types only.
+library's protocol types and task constants only.
 
 Example:
     >>> robot = SimulatedScrewRobot(seed=0)
@@ -25,8 +25,9 @@ import time
 import numpy as np
 
 from torchrl_airl.hardware import RobotState
+from torchrl_airl.hardware.screw_task import ROTATION_SCALE_RAD
 
-from .screw import ROTATION_SCALE_RAD, ScrewNutEnv
+from .screw import ScrewNutEnv
 
 __all__ = ["SimulatedScrewRobot"]
 

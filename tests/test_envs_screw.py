@@ -1,4 +1,4 @@
-"""Tests of the ScrewNut surrogate (issue 3)."""
+"""Tests of the ScrewNut surrogate."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import tactile_airl_envs  # noqa: F401  (registers the ids)
-from tactile_airl_envs.screw import DESCENT_PER_STEP_MM, ROTATION_SCALE_RAD
+from torchrl_airl.hardware.screw_task import DESCENT_PER_STEP_MM, ROTATION_SCALE_RAD
 from torchrl_airl.tactile import track_markers
 from torchrl_airl.wrappers import TactileFeaturesObservation
 

@@ -1,4 +1,4 @@
-"""The simulated tasks through TorchRL with the TactileFeatures transform (issue 3 acceptance)."""
+"""The simulated tasks through TorchRL with the TactileFeatures transform."""
 
 import pytest
 import torch

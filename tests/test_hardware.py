@@ -1,4 +1,4 @@
-"""The hardware path, run here with a recording for the sensor and ScrewNut for the robot."""
+"""The hardware path, run with a recording for the sensor and ScrewNut for the robot."""
 
 from __future__ import annotations
 
@@ -26,6 +26,7 @@ from torchrl_airl.hardware import (
     SensorWarning,
     make_real_screw_env,
 )
+from torchrl_airl.tactile import TruncatedVideoWarning
 
 tactile_airl_envs = pytest.importorskip("tactile_airl_envs.screw_robot")
 SimulatedScrewRobot = tactile_airl_envs.SimulatedScrewRobot
@@ -39,7 +40,7 @@ def open_fds() -> int:
 
 
 def child_processes() -> set[int]:
-    """Live children of this process. Compare before and after: earlier tests in the same session
+    """Live children of this process. Compare before and after: earlier tests in the same pytest run
     may leave long-lived helpers (multiprocessing's resource tracker after a ParallelEnv)."""
     me, children = os.getpid(), set()
     for entry in os.listdir("/proc"):
@@ -100,7 +101,7 @@ def test_a_truncated_file_warns_at_its_end_with_both_frame_counts(tmp_path):
     with GelSightSource(truncated) as source:
         for _ in range(22):
             source.read()
-        with pytest.warns(SensorWarning, match="truncated.avi: the file ended after 22 frames, "):
+        with pytest.warns(TruncatedVideoWarning, match="truncated.avi: decoded 22 frames, .* 219"):
             with pytest.raises(SensorError, match="end of .* after 22 frames"):
                 source.read()
 

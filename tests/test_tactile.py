@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 import torch
-from tactile_fakes import contact_depth, marker_grid, render_markers, shear_field
 
 from torchrl_airl.tactile import (
     ALL_FEATURES,
@@ -17,6 +16,7 @@ from torchrl_airl.tactile import (
     track_markers,
     video_features,
 )
+from torchrl_airl.tactile.synthetic import contact_depth, marker_grid, render_markers, shear_field
 
 
 def blob(height=64, width=64, centre=(20.0, 30.0), radius=6.0, depth=1.5):

@@ -16,8 +16,8 @@ from torchrl_airl.tactile import (
     FEATURE_NAMES,
     FLOW_BIN_WIDTH_PX,
     TactileFeatureExtractor,
-    _validate_features,
     depth_moments,
+    validate_features,
 )
 
 __all__ = ["ActionRepeat", "TactileFeatures"]
@@ -175,7 +175,7 @@ class TactileFeatures(Transform):
         bin_width: float = FLOW_BIN_WIDTH_PX,
         min_sigma: float = 0.0,
     ):
-        self.features = _validate_features(features)
+        self.features = validate_features(features)
         self.needs_depth = any(f in DEPTH_FEATURES for f in self.features)
         self.needs_flow = len(self.features) > sum(f in DEPTH_FEATURES for f in self.features)
         in_keys = ([depth_key] if self.needs_depth else []) + ([rgb_key] if self.needs_flow else [])
