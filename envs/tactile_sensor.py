@@ -26,8 +26,8 @@ import pybullet as p
 PAD_SIZE_M = 0.022
 GEL_THICKNESS_M = 0.003
 # A pinhole camera this far behind the gel surface with a 22 mm field there is close to
-# orthographic: over the 3 mm of gel the scale changes by 3 %. PyBullet's TinyRenderer ignored a
-# hand-made orthographic matrix in a probe on this machine, hence the distant pinhole.
+# orthographic: over the 3 mm of gel the scale changes by 3 %. PyBullet's TinyRenderer ignores a
+# hand-made orthographic projection matrix, hence the distant pinhole.
 CAMERA_DISTANCE_M = 0.1
 # Marker grid: 8 x 8 dots whatever the image size (8 px apart at 64 x 64, inside the 6-10 px that
 # pyramidal Lucas-Kanade tracks reliably with its default 21 px window).
@@ -51,10 +51,10 @@ LIGHT_COLOURS = np.eye(3)  # red, green and blue LEDs
 
 
 # Renderer clients kept for reuse, with their bodies, keyed by the shapes they hold. Creating a
-# mesh visual shape costs ~0.7 MB that PyBullet 3.2.7 never frees, neither at resetSimulation
-# nor at disconnect (measured: 50 sensors created and closed grew RSS by 36 MB). A closed sensor
-# therefore parks its client here, objects and all, and the next sensor with the same shapes
-# takes it over: 200 make/close cycles then create one client.
+# mesh visual shape costs memory that PyBullet 3.2.7 never frees, neither at resetSimulation nor
+# at disconnect. A closed sensor therefore parks its client in this pool, objects and all, and the
+# next sensor with the same shapes takes it over: 200 make/close cycles then create one client
+# and grow RSS by less than 30 MB (tests/test_envs_push.py::test_make_close_does_not_leak).
 _IDLE: dict[tuple, list[tuple[int, dict[str, int]]]] = {}
 _MAX_IDLE_PER_KEY = 4
 _PARKED = ((10.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))  # far out of the camera's view
@@ -356,10 +356,10 @@ def _stable_program_cache(renderer) -> None:
 
     ``ShaderProgramCache.get_program`` keys its programs by ``OpenGL.contextdata.getContext()``,
     which under OSMesa is a fresh pointer object each call: every render missed the cache, compiled
-    its programs again and kept them (measured: 6 MB per frame, 3.6 GB after 600 frames, and
-    28 instead of 8 ms per frame on one core). This wraps the cache of this one renderer so that
-    a program is looked up by the context's address; nothing outside the TACTO backend's own
-    renderer is changed.
+    its programs again and kept them, 6 MB per frame
+    (tests/test_envs_tacto.py::test_many_frames_do_not_grow_memory). This wraps the cache of this
+    one renderer so that a program is looked up by the context's address; nothing outside the
+    TACTO backend's own renderer is changed.
     """
     import OpenGL.contextdata
 

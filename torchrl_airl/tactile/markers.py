@@ -31,8 +31,9 @@ __all__ = [
 # simulated 64x64 and the real 240x320 sizes.
 LK_WIN_SIZE = (15, 15)
 # A pyramid level halves the image; once the dot spacing shrinks below about this many pixels the
-# regular grid aliases and markers lock onto their neighbours (measured: a 12 px grid tracked with
-# 3 levels jumped by whole spacings, with 1 level stayed exact).
+# regular grid aliases and markers lock onto their neighbours: on the 12 px grid of
+# tests/test_tactile.py::TestMarkerTracking, rigid shifts tracked with 3 levels jump by whole
+# spacings, with 1 level they stay within 0.01 px.
 LK_MIN_SPACING_PX = 6.0
 LK_MAX_LEVEL = 3
 LK_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
