@@ -1,33 +1,46 @@
-"""The paper's comparison: seeds x methods x tasks x reward types, run or collected, then reported.
+r"""The paper's comparison: seeds x methods x tasks x reward types, run or collected, then reported.
 
-    # run what is missing (resuming killed runs), two at a time, then report
-    python recipes/compare.py --run --jobs 2 --tasks PushBall --reward-types dense sparse \
-        --methods airl sac --seeds 0 1 2
-    # only collect finished runs under runs/ and rewrite docs/results.{md,json} and the plots
+    # run what is missing (resuming killed runs) on this machine, two runs at a time, then report
+    python recipes/compare.py --run --launcher joblib --jobs 2 --tasks PushBall \
+        --reward-types dense sparse --methods airl sac --seeds 0 1 2
+    # the same grid on a SLURM cluster (pip install -e '.[slurm]'), one job per run
+    python recipes/compare.py --run --launcher slurm --tasks PushBall \
+        --reward-types dense sparse --methods airl sac --seeds 0 1 2 \
+        --extra hydra.launcher.partition=cpu
+    # only collect the finished runs under runs/ and report them in runs/report/
     python recipes/compare.py --tasks PushBall --reward-types dense sparse --methods airl sac
+    # the same, rewriting the shipped docs/results.{md,json} and docs/img/results_*.png
+    python recipes/compare.py --write-docs --tasks PushBall --methods airl sac
 
-Methods: ``airl`` (the recipe's defaults), ``airl-noig`` (expl_scale 0: no information gain),
-``airl-notactile`` (state only), ``airl-s5`` (session 5's defaults: plain CEM, one-step
-model loss), ``airl-value`` (with a terminal value), ``sac`` (TorchRL's
-SAC), ``airl-shear`` and ``sac-shear`` (ScrewNut with the gel's signed shear). Success is the
-object in the goal region at the episode's end; curves are smoothed over a sliding window of 10
-episodes as in the paper; ``episodes_to_80`` is the number of episodes
+``--run`` starts one Hydra multirun per method and task through a Hydra launcher (``joblib``:
+processes on this machine; ``slurm``: the submitit launcher, an array job per multirun), sweeping
+the seeds and reward types whose runs are missing or unfinished (``seed=0,1,2
+env.kwargs.reward_type=dense,sparse``); each run resumes its folder (``resume=true``), so a
+killed sweep started again continues where it stopped and finished runs are not started again.
+Run folders are ``<runs>/<recipe>/<Task>-<reward><tag>/seed<N>`` (``logger.run_dir``); the
+launcher's own files and each multirun's output (``sweep.log``) are under
+``<runs>/multirun/<method>/<Task>/``.
+
+Success is the object in the goal region at the episode's end; curves are smoothed over a
+sliding window of 10 episodes as in the paper; ``episodes_to_80`` is the number of episodes
 until the 10-episode success rate first reaches 80 % (null where it never does). Entries of an
-existing ``results.json`` that this call does not find runs for (outside its grid, or whose
-runs are on another machine) are kept as they were, with their curves where it holds them, a
-method's seeds all kept or all replaced; ``--no-keep`` drops them. Figures: per task and
-reward type, ``results_<task>_<reward>.png`` compares the learners (``HEADLINE``: AIRL and
-SAC with their defaults), ``results_<task>_<reward>_all.png`` has every method reported.
+existing ``results.json`` in the output folder that this call does not find runs for (outside
+its grid, or whose runs are on another machine) are kept as they were, with their curves where
+it holds them, a method's seeds all kept or all replaced; ``--no-keep`` drops them. Figures: per
+task and reward type, ``results_<task>_<reward>.png`` compares the learners (``HEADLINE``: AIRL
+and SAC with their defaults), ``results_<task>_<reward>_all.png`` has every method reported.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import importlib.util
 import json
 import os
 import platform
 import re
+import shlex
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -40,21 +53,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import git_commit, sliding_mean  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"  # where --write-docs writes the report
 WINDOW = 10  # paper: sliding window of 10 episodes
 SUCCESS_LEVEL = 0.8
-SPARSE_LEVEL = 0.6  # issue 5's bar for PushBall with sparse reward
+SPARSE_LEVEL = 0.6  # the second level reported (`episodes to 60%`), the one for sparse reward
 
-# method -> (recipe, hydra overrides, run-folder tag)
-# Session 9 made the mirrored transitions a default (world_model.reflect.probability=0.5). The
-# variants run before it keep session 6's defaults, and say so with NO_REFLECTION, so that their
-# commands still reproduce their runs; the two ablations were rerun with the current defaults in
-# session 10 (their session-6 runs are the "-s6" methods).
+# method -> (recipe, hydra overrides, run-folder tag). The "-s5" and "-s6" methods are the
+# recipe's earlier defaults, kept so that their runs can be reproduced and reported.
 NO_REFLECTION = "world_model.reflect.probability=0"
 NO_IG = "planner.expl_scale=0"
 NO_TACTILE = ["env.tactile_features=[]", "planner.info_gain_dims=[6,7,8,9,10,11]"]
 METHODS = {
     "airl": ("airl", [], ""),
-    # The defaults of sessions 6 to 8: the world model fitted on the transitions as they are.
+    # The world model fitted on the transitions as they are (no mirrored copies).
     "airl-s6": ("airl", [NO_REFLECTION], "-s6"),
     # The ablations: no information gain (extrinsic value only); no tactile features (without
     # them the relative position moves to indices 10-11).
@@ -62,7 +73,7 @@ METHODS = {
     "airl-notactile": ("airl", NO_TACTILE, "-notactile"),
     "airl-noig-s6": ("airl", [NO_REFLECTION, NO_IG], "-noig-s6"),
     "airl-notactile-s6": ("airl", [NO_REFLECTION, *NO_TACTILE], "-notactile-s6"),
-    # The defaults of session 5: plain CEM (i.i.d. candidate steps) and a one-step model loss.
+    # Plain CEM (i.i.d. candidate steps) and a one-step model loss.
     "airl-s5": (
         "airl",
         [
@@ -77,15 +88,14 @@ METHODS = {
     "airl-pool": ("airl", [NO_REFLECTION, "env.tactile_pool=max"], "-pool"),
     # Pooled touch, with the information gain over the object and the object-minus-tool features
     # only (not the touch, indices 10-12): pooled touch varies more and drew the sparse planner
-    # to touching for its own sake (results_discussion.md, session 7).
+    # to touching for its own sake (results_discussion.md).
     "airl-pool-objig": (
         "airl",
         [NO_REFLECTION, "env.tactile_pool=max", "planner.info_gain_dims=[6,7,8,9,13,14]"],
         "-pool-objig",
     ),
     # Members that do not read absolute positions (pad and object plane x, y; indices 0, 1, 6,
-    # 7): a push learnt near the centre then holds at the sides (session 2's try predates the
-    # fixes of sessions 5 and 6).
+    # 7), so that a push learnt near the centre would hold at the sides.
     "airl-transinv": (
         "airl",
         [NO_REFLECTION, "world_model.input_dims=[2,3,4,5,8,9,10,11,12,13,14]"],
@@ -100,6 +110,23 @@ METHODS = {
     "airl-shear": ("airl", [], "-shear"),
     "sac-shear": ("sac", [], "-shear"),
 }
+# One line per method for --help (a test checks that every method has one).
+DESCRIPTIONS = {
+    "airl": "the AIRL recipe's defaults (recipes/airl/config.yaml)",
+    "airl-s6": "airl without mirrored transitions (reflect.probability=0)",
+    "airl-noig": "airl without information gain: extrinsic value only",
+    "airl-notactile": "airl without tactile features, state only; PushBall only",
+    "airl-noig-s6": "airl-noig without mirrored transitions",
+    "airl-notactile-s6": "airl-notactile without mirrored transitions; PushBall only",
+    "airl-s5": "airl-s6 with white-noise CEM and a one-step model loss",
+    "airl-pool": "airl-s6 with the touch max-pooled over the repeated steps",
+    "airl-pool-objig": "airl-pool, info gain on object features only; PushBall only",
+    "airl-transinv": "airl-s6, dynamics blind to absolute positions; PushBall only",
+    "airl-value": "airl-s6 with a terminal value V(o_H) in the extrinsic term",
+    "sac": "SAC with the recipe's defaults (recipes/sac/config.yaml)",
+    "airl-shear": "airl with the gel's signed shear as a feature; ScrewNut only",
+    "sac-shear": "sac with the gel's signed shear as a feature; ScrewNut only",
+}
 # The paper's comparison, the first figure of each task: both learners with their current
 # defaults, on ScrewNut also with the signed shear.
 HEADLINE = ("airl", "sac", "airl-shear", "sac-shear")
@@ -108,6 +135,7 @@ HEADLINE = ("airl", "sac", "airl-shear", "sac-shear")
 # the box's yaw; ScrewNut's state is another) for PushBall. Elsewhere a task's own overrides,
 # which come after a method's, would also undo them (a test checks that none does).
 TASKS = ("PushBall", "PushBox", "ScrewNut")
+REWARD_TYPES = ("dense", "sparse")
 PUSHBALL_ONLY = ("PushBall",)
 METHOD_TASKS = {
     "airl-shear": ("ScrewNut",),
@@ -117,6 +145,23 @@ METHOD_TASKS = {
     "airl-pool-objig": PUSHBALL_ONLY,
     "airl-transinv": PUSHBALL_ONLY,
 }
+# --launcher -> (its Hydra override, the launcher key that --jobs sets, the plugin's module, how
+# to install it). "slurm" is the recipes' own hydra/launcher/slurm.yaml (submitit_slurm).
+LAUNCHERS = {
+    "joblib": (
+        "hydra/launcher=joblib",
+        "n_jobs",
+        "hydra_plugins.hydra_joblib_launcher",
+        "pip install -e .",
+    ),
+    "slurm": (
+        "hydra/launcher=slurm",
+        "array_parallelism",
+        "hydra_plugins.hydra_submitit_launcher",
+        "pip install -e '.[slurm]'",
+    ),
+}
+JOBLIB_JOBS = 2  # --jobs with the joblib launcher when not given: runs at once on this machine
 
 
 def defined_for(method: str, task: str) -> bool:
@@ -162,33 +207,164 @@ TASK_OVERRIDES = {
 }
 
 
-def run_dir(runs: Path, method: str, task: str, reward_type: str, seed: int) -> Path:
+def run_dir(runs: Path, method: str, task: str, reward_type: str, seed: int | str) -> Path:
     recipe, _, tag = METHODS[method]
     return runs / recipe / f"{task}-{reward_type}{tag}" / f"seed{seed}"
 
 
-def command(method, task, reward_type, seed, episodes, runs: Path, extra) -> list[str]:
-    recipe, overrides, _ = METHODS[method]
+def sweep_dir(runs: Path, method: str, task: str) -> Path:
+    """Where a multirun of ``method`` on ``task`` keeps the launcher's files and its output."""
+    return runs / "multirun" / method / task
+
+
+def recipe_command(recipe: str) -> list[str]:
+    """The interpreter and the entry point of a recipe."""
+    return [sys.executable, "-m", f"recipes.{recipe}.train"]
+
+
+def overrides(method: str, task: str) -> list[str]:
+    """The Hydra overrides that make ``method`` on ``task``: the method's, then the task's."""
+    recipe, method_overrides, _ = METHODS[method]
     if not defined_for(method, task):
         raise ValueError(
             f"method {method!r} is defined for {METHOD_TASKS[method]} only, not {task}"
         )
-    out = run_dir(runs, method, task, reward_type, seed)
+    task_overrides = TASK_OVERRIDES.get(task, {})
     return [
-        sys.executable,
-        str(ROOT / "recipes" / recipe / "train.py"),
+        *method_overrides,
+        *task_overrides.get("env", []),
+        *(task_overrides.get("airl", []) if recipe == "airl" else []),
+        *(task_overrides.get(method, []) if method != recipe else []),
+    ]
+
+
+def command(method, task, reward_type, seed, episodes, runs: Path, extra) -> list[str]:
+    """One run's command line (the one results.json reports for the method)."""
+    recipe = METHODS[method][0]
+    method_overrides = overrides(method, task)
+    return [
+        *recipe_command(recipe),
         f"env.name={task}",
         f"env.kwargs.reward_type={reward_type}",
         f"seed={seed}",
         f"collector.episodes={episodes}",
-        f"logger.run_dir={out}",
+        f"logger.run_dir={run_dir(runs, method, task, reward_type, seed)}",
         "resume=true",
-        *overrides,
-        *TASK_OVERRIDES.get(task, {}).get("env", []),
-        *(TASK_OVERRIDES.get(task, {}).get("airl", []) if recipe == "airl" else []),
-        *(TASK_OVERRIDES.get(task, {}).get(method, []) if method != recipe else []),
+        *method_overrides,
         *extra,
     ]
+
+
+def quoted(path: Path) -> str:
+    """``path`` as a quoted Hydra override value (interpolations inside it still resolve)."""
+    text = str(path)
+    if '"' in text or "\\" in text:
+        raise ValueError(f'a path for a Hydra override cannot hold " or \\: {text}')
+    return f'"{text}"'
+
+
+def multirun_command(
+    method: str,
+    task: str,
+    reward_types,
+    seeds,
+    episodes: int,
+    runs: Path,
+    extra,
+    launcher: str = "joblib",
+    jobs: int | None = None,
+) -> list[str]:
+    """A Hydra multirun of ``method`` on ``task`` over ``seeds`` x ``reward_types``.
+
+    Each job's ``logger.run_dir`` is ``run_dir(runs, method, task, reward_type, seed)``, built by
+    Hydra from the job's own ``seed`` and ``env.kwargs.reward_type``. ``jobs`` caps the runs at
+    once (joblib's ``n_jobs``, SLURM's ``array_parallelism``; None: the launcher's setting).
+    """
+    recipe = METHODS[method][0]
+    launch_override, jobs_key, _, _ = LAUNCHERS[launcher]
+    method_overrides = overrides(method, task)
+    folder = run_dir(runs, method, task, "${env.kwargs.reward_type}", "${seed}")
+    return [
+        *recipe_command(recipe),
+        "--multirun",
+        f"env.name={task}",
+        "env.kwargs.reward_type=" + ",".join(reward_types),
+        "seed=" + ",".join(str(s) for s in seeds),
+        f"collector.episodes={episodes}",
+        f"logger.run_dir={quoted(folder)}",
+        "resume=true",
+        *method_overrides,
+        launch_override,
+        *([f"hydra.launcher.{jobs_key}={jobs}"] if jobs is not None else []),
+        f"hydra.sweep.dir={quoted(sweep_dir(runs, method, task))}",
+        "hydra.sweep.subdir=${env.kwargs.reward_type}-seed${seed}",
+        *extra,
+    ]
+
+
+def unfinished(grid, runs: Path) -> list[tuple]:
+    """The (method, task, reward type, seed) of ``grid`` whose run is missing or unfinished."""
+    out = []
+    for key in grid:
+        info = read_run(run_dir(runs, *key))
+        if info is None or not info["finished"]:
+            out.append(key)
+    return out
+
+
+def sweeps(keys) -> list[tuple[str, str, list[str], list[int]]]:
+    """``(method, task, reward_types, seeds)`` multiruns that run exactly ``keys``.
+
+    One per method and task where the same seeds are wanted for each reward type; reward types
+    that want other seeds (some of their runs finished) get a multirun of their own.
+    """
+    wanted: dict = {}  # (method, task) -> reward type -> seeds
+    for m, t, r, s in keys:
+        wanted.setdefault((m, t), {}).setdefault(r, []).append(s)
+    out = []
+    for (m, t), by_reward in wanted.items():
+        by_seeds: dict = {}  # seeds -> reward types
+        for r, seeds in by_reward.items():
+            by_seeds.setdefault(tuple(seeds), []).append(r)
+        out += [(m, t, rewards, list(seeds)) for seeds, rewards in by_seeds.items()]
+    return out
+
+
+def launcher_missing(launcher: str) -> str | None:
+    """Why ``launcher`` cannot run here (its Hydra plugin is not installed), or None."""
+    _, _, module, install = LAUNCHERS[launcher]
+    if importlib.util.find_spec(module) is None:
+        return f"--launcher {launcher} needs the Hydra plugin {module}: {install}"
+    return None
+
+
+def run_sweeps(lines: dict, launcher: str, runs: Path) -> list[str]:
+    """Start the multiruns ``lines`` (``(method, task) -> [command line]``); return the failed.
+
+    One (method, task) at a time with joblib, whose ``n_jobs`` already fills the machine; all at
+    once with SLURM, where each multirun only submits its array job and waits for it. The
+    multiruns of one (method, task) share its sweep folder and run one after another. Each
+    one's output is appended to ``sweep.log`` in its sweep folder.
+    """
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+    def launch(group) -> list[str]:
+        failed = []
+        for line in lines[group]:
+            log = sweep_dir(runs, *group) / "sweep.log"
+            log.parent.mkdir(parents=True, exist_ok=True)
+            print(f"{shlex.join(line)}\n  output: {log}", flush=True)
+            with log.open("a") as f:
+                rc = subprocess.run(
+                    line, env=env, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT, check=False
+                ).returncode
+            if rc != 0:
+                failed.append(f"{' '.join(group)}: exit status {rc}, see {log}")
+        return failed
+
+    workers = 1 if launcher == "joblib" else max(len(lines), 1)
+    with ThreadPoolExecutor(workers) as pool:
+        return [f for failed in pool.map(launch, lines) for f in failed]
 
 
 def read_run(path: Path) -> dict | None:
@@ -272,27 +448,156 @@ def plot(task: str, reward_type: str, curves: dict, out: Path) -> None:
     plt.close(fig)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tasks", nargs="+", default=["PushBall"], choices=TASKS)
-    parser.add_argument("--reward-types", nargs="+", default=["dense", "sparse"])
-    parser.add_argument("--methods", nargs="+", default=["airl", "sac"], choices=list(METHODS))
-    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--episodes-airl", type=int, default=100)
-    parser.add_argument("--episodes-sac", type=int, default=1000)
-    parser.add_argument("--run", action="store_true", help="run (or resume) the missing runs first")
-    parser.add_argument("--jobs", type=int, default=2, help="runs side by side, one thread each")
-    parser.add_argument("--runs", type=Path, default=ROOT / "runs")
-    parser.add_argument("--docs", type=Path, default=ROOT / "docs")
-    parser.add_argument("--extra", nargs="*", default=[], help="hydra overrides for every run")
-    parser.add_argument(
+def build_parser() -> argparse.ArgumentParser:
+    methods = "\n".join(f"  {m:<18} {DESCRIPTIONS[m]}" for m in METHODS)
+    parser = argparse.ArgumentParser(
+        prog="recipes/compare.py",
+        description=__doc__,
+        epilog=f"methods (--methods):\n{methods}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    grid = parser.add_argument_group("the grid (seeds x methods x tasks x reward types)")
+    grid.add_argument(
+        "--tasks",
+        nargs="+",
+        default=["PushBall"],
+        choices=TASKS,
+        help="tasks (env.name); a method defined for some tasks only is left out of the others "
+        "(default: %(default)s)",
+    )
+    grid.add_argument(
+        "--reward-types",
+        nargs="+",
+        default=list(REWARD_TYPES),
+        choices=REWARD_TYPES,
+        help="reward types (env.kwargs.reward_type) (default: %(default)s)",
+    )
+    grid.add_argument(
+        "--methods",
+        nargs="+",
+        default=["airl", "sac"],
+        choices=list(METHODS),
+        metavar="METHOD",
+        help="methods, listed below (default: %(default)s)",
+    )
+    grid.add_argument(
+        "--seeds", nargs="+", type=int, default=[0, 1, 2], help="seeds (default: %(default)s)"
+    )
+    grid.add_argument(
+        "--episodes-airl",
+        type=int,
+        default=100,
+        help="collector.episodes of the runs of the AIRL methods (default: %(default)s)",
+    )
+    grid.add_argument(
+        "--episodes-sac",
+        type=int,
+        default=1000,
+        help="collector.episodes of the runs of the SAC methods (default: %(default)s)",
+    )
+    grid.add_argument(
+        "--extra",
+        nargs="*",
+        default=[],
+        metavar="OVERRIDE",
+        help="Hydra overrides for every run, after the method's and the task's; hydra.launcher.* "
+        "ones set the launcher (hydra.launcher.partition=NAME for SLURM)",
+    )
+    grid.add_argument(
+        "--runs",
+        type=Path,
+        default=ROOT / "runs",
+        help="the folder of the run folders (default: runs/ of the repository)",
+    )
+    running = parser.add_argument_group("running")
+    running.add_argument(
+        "--run",
+        action="store_true",
+        help="first run the grid's missing and unfinished runs (resuming those that started), "
+        "one Hydra multirun per method and task, then report",
+    )
+    running.add_argument(
+        "--launcher",
+        choices=list(LAUNCHERS),
+        default="joblib",
+        help="the Hydra launcher of --run: joblib runs processes on this machine; slurm submits "
+        "an array job per multirun through submitit (pip install -e '.[slurm]'; its settings: "
+        "recipes/<recipe>/hydra/launcher/slurm.yaml) (default: %(default)s)",
+    )
+    running.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help=f"runs at once: joblib's n_jobs (default {JOBLIB_JOBS}, one torch thread each), "
+        "SLURM's array_parallelism (default: slurm.yaml's)",
+    )
+    running.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="with --run: print the multirun command lines and run nothing",
+    )
+    report = parser.add_argument_group("the report (results.md, results.json, img/results_*.png)")
+    report.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="the folder the report is written to (default: <runs>/report)",
+    )
+    report.add_argument(
+        "--write-docs",
+        action="store_true",
+        help="write the report into docs/, replacing the shipped results.md, results.json and "
+        "figures, instead of --out",
+    )
+    report.add_argument(
         "--keep",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="keep results.json entries whose runs are not under --runs",
+        help="keep the entries of the output folder's results.json whose runs are not under "
+        "--runs; --no-keep drops them (default: keep)",
     )
-    args = parser.parse_args()
+    return parser
 
+
+def episodes_of(method: str, args) -> int:
+    return args.episodes_sac if METHODS[method][0] == "sac" else args.episodes_airl
+
+
+def run_grid(args, grid, runs: Path) -> list[str]:
+    """``--run``: the multiruns of the grid's unfinished runs, printed or run; the failed ones."""
+    jobs = args.jobs
+    if jobs is None and args.launcher == "joblib":
+        jobs = JOBLIB_JOBS
+    lines: dict = {}  # (method, task) -> multirun command lines
+    for m, t, rewards, seeds in sweeps(unfinished(grid, runs)):
+        lines.setdefault((m, t), []).append(
+            multirun_command(
+                m, t, rewards, seeds, episodes_of(m, args), runs, args.extra, args.launcher, jobs
+            )
+        )
+    if not lines:
+        print("every run of the grid has finished: nothing to run")
+        return []
+    if args.dry_run:
+        for line in (line for group in lines.values() for line in group):
+            print(shlex.join(line))
+        return []
+    problem = launcher_missing(args.launcher)
+    if problem is not None:
+        raise SystemExit(problem)
+    return run_sweeps(lines, args.launcher, runs)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.write_docs and args.out is not None:
+        parser.error("--write-docs writes to docs/: give it or --out, not both")
+    if args.dry_run and not args.run:
+        parser.error("--dry-run prints what --run would start: give --run too")
+    if args.jobs is not None and args.jobs < 1:
+        parser.error(f"--jobs {args.jobs}: must be at least 1")
+    runs = args.runs.resolve()
     grid = [
         (m, t, r, s)
         for t in args.tasks
@@ -301,32 +606,23 @@ def main() -> None:
         for s in args.seeds
         if defined_for(m, t)
     ]
-    commands = {}
-    for m, t, r, s in grid:
-        episodes = args.episodes_sac if METHODS[m][0] == "sac" else args.episodes_airl
-        commands[(m, t, r, s)] = command(m, t, r, s, episodes, args.runs, args.extra)
-    if args.run:
-        env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    failed = run_grid(args, grid, runs) if args.run else []
+    if args.dry_run:
+        return
+    out = DOCS if args.write_docs else (args.out or runs / "report")
+    report(args, runs, out)
+    if failed:
+        raise SystemExit("multiruns that failed:\n" + "\n".join(failed))
 
-        def launch(key):
-            info = read_run(run_dir(args.runs, *key))
-            if info is not None and info["finished"]:
-                return
-            log = run_dir(args.runs, *key).parent / f"{run_dir(args.runs, *key).name}.log"
-            log.parent.mkdir(parents=True, exist_ok=True)
-            with log.open("a") as f:
-                subprocess.run(
-                    commands[key], env=env, stdout=f, stderr=subprocess.STDOUT, check=False
-                )
 
-        with ThreadPoolExecutor(args.jobs) as pool:
-            list(pool.map(launch, grid))
-
+def report(args, runs_root: Path, out: Path) -> None:
+    """Write ``results.md``, ``results.json`` and ``img/results_*.png`` of the grid into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
     results: dict = {}
     previous = {}
-    if args.keep and (args.docs / "results.json").exists():
-        previous = json.loads((args.docs / "results.json").read_text())["results"]
-    (args.docs / "img").mkdir(parents=True, exist_ok=True)
+    if args.keep and (out / "results.json").exists():
+        previous = json.loads((out / "results.json").read_text())["results"]
+    (out / "img").mkdir(parents=True, exist_ok=True)
     lines = [
         "# Results",
         "",
@@ -336,13 +632,14 @@ def main() -> None:
         "ended before commit d2b9727: the one checked out when they ended).",
         "Success: the object in the goal region at the episode's end. `episodes to 80%`: episodes",
         f"until the {WINDOW}-episode success rate first reaches 80% (- where it never does);",
-        "`min to 80%`: the run's wall time until then (runs shared the 2 cores, two to five",
-        "at a time: results_discussion.md says which);",
-        "`episodes to 60%`: as `episodes to 80%` at 60% (the bar for sparse reward).",
-        "The one-seed runs that set the AIRL defaults: [tuning.md](tuning.md).",
+        "`min to 80%`: the run's wall time until then (it grows with the number of runs",
+        "that shared the machine);",
+        "`episodes to 60%`: as `episodes to 80%` at 60% (the level for sparse reward).",
         "",
     ]
-    if (args.docs / "results_discussion.md").exists():
+    if (out / "tuning.md").exists():
+        lines += ["The one-seed runs that set the AIRL defaults: [tuning.md](tuning.md).", ""]
+    if (out / "results_discussion.md").exists():
         lines += ["What these runs show, and what they do not: "]
         lines += ["[results_discussion.md](results_discussion.md).", ""]
     # This call's grid, plus whatever the previous report holds beyond it (kept as it was).
@@ -358,7 +655,7 @@ def main() -> None:
             for m in methods:
                 runs = []
                 if m in args.methods and t in args.tasks and r in args.reward_types:
-                    runs = [(s, read_run(run_dir(args.runs, m, t, r, s))) for s in args.seeds]
+                    runs = [(s, read_run(run_dir(runs_root, m, t, r, s))) for s in args.seeds]
                     runs = [(s, info) for s, info in runs if info is not None]
                 if runs:
                     found[m] = runs
@@ -398,7 +695,7 @@ def main() -> None:
                     entry["command"] = " ".join(
                         "python" if c == sys.executable else str(c).replace(f"{ROOT}/", "")
                         for c in command(
-                            m, t, r, runs[0][0], infos[0]["episodes"], args.runs, args.extra
+                            m, t, r, runs[0][0], infos[0]["episodes"], runs_root, args.extra
                         )
                     )
                 if m in curves:  # per episode, so a later report can plot runs it lacks
@@ -422,17 +719,17 @@ def main() -> None:
                 lines.append("| " + " | ".join(cells) + " |")
             name, caption = f"results_{t}_{r}.png", f"{t} {r}"
             headline = {m: c for m, c in curves.items() if m in HEADLINE}
-            if len(curves) < len(found) and (args.docs / "img" / name).exists():
+            if len(curves) < len(found) and (out / "img" / name).exists():
                 # Kept entries without curves: their earlier plot stays, beside a new one.
                 lines += ["", f"![{t} {r}](img/{name})"]
                 name = f"results_{t}_{r}_{'_'.join(curves)}.png"
             elif headline and len(headline) < len(curves):
                 # The comparison alone first, then every method (ten curves hide the two).
-                plot(t, r, headline, args.docs / "img" / name)
+                plot(t, r, headline, out / "img" / name)
                 lines += ["", f"![{t} {r}](img/{name})"]
                 name, caption = f"results_{t}_{r}_all.png", f"{t} {r}, every method"
             if curves:
-                plot(t, r, curves, args.docs / "img" / name)
+                plot(t, r, curves, out / "img" / name)
                 lines += ["", f"![{caption}](img/{name})"]
             lines.append("")
             for m in found:
@@ -443,9 +740,9 @@ def main() -> None:
     # Lists of numbers on one line each: the per-episode curves would otherwise take a line
     # per episode.
     text = NUMBER_LIST.sub(lambda m: "[" + re.sub(r",\s*", ", ", m.group(1)) + "]", text)
-    (args.docs / "results.json").write_text(text)
-    (args.docs / "results.md").write_text("\n".join(lines) + "\n")
-    print(f"wrote {args.docs / 'results.md'} and {args.docs / 'results.json'}")
+    (out / "results.json").write_text(text)
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out / 'results.md'} and {out / 'results.json'}")
 
 
 if __name__ == "__main__":

@@ -1,27 +1,35 @@
-"""recipes/compare.py reads runs and reports episodes to 80 % success as the paper counts them."""
+"""recipes/compare.py: the sweeps it starts, and the report of episodes to 80 % success as the
+paper counts them."""
 
 import csv
 import json
-import subprocess
-import sys
+import shlex
 from pathlib import Path
 
 import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from omegaconf import OmegaConf
+
+from recipes import compare
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
-import compare  # noqa: E402
 
 
-def write_run(path: Path, successes: list[int]) -> None:
-    path.mkdir(parents=True)
+def write_run(path: Path, successes: list[int], finished: bool = True) -> None:
+    path.mkdir(parents=True, exist_ok=True)
     with (path / "episodes.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=["episode", "return", "success", "wall_s"])
         writer.writeheader()
         for i, s in enumerate(successes):
             writer.writerow({"episode": i, "return": 10.0 * s - 5, "success": s, "wall_s": i})
-    (path / "summary.json").write_text(json.dumps({"commit": "abc"}))
+    if finished:
+        (path / "summary.json").write_text(json.dumps({"commit": "abc"}))
     (path / "config.yaml").write_text("seed: 0\n")
+
+
+def report(runs: Path, out: Path, *args: str) -> None:
+    compare.main(["--runs", str(runs), "--out", str(out), *args])
 
 
 def test_episodes_to_80_is_the_first_full_window_at_80_percent(tmp_path):
@@ -43,61 +51,217 @@ def test_a_run_that_never_gets_there_reports_null(tmp_path):
 
 
 def test_report_nests_results_by_task_reward_and_method(tmp_path):
-    runs, docs = tmp_path / "runs", tmp_path / "docs"
+    runs, out = tmp_path / "runs", tmp_path / "out"
     for seed in (0, 1):
         write_run(compare.run_dir(runs, "airl", "PushBall", "dense", seed), [1] * 12)
-    cmd = [sys.executable, str(ROOT / "recipes" / "compare.py"), "--runs", str(runs)]
-    cmd += ["--docs", str(docs), "--reward-types", "dense", "--methods", "airl", "sac"]
-    cmd += ["--seeds", "0", "1"]
-    subprocess.run(cmd, check=True, capture_output=True, timeout=120)
-    results = json.loads((docs / "results.json").read_text())["results"]
+    report(runs, out, "--reward-types", "dense", "--methods", "airl", "sac", "--seeds", "0", "1")
+    results = json.loads((out / "results.json").read_text())["results"]
     airl = results["PushBall"]["dense"]["airl"]
     assert airl["episodes_to_80"] == [10, 10] and airl["seeds"] == [0, 1]
     assert "sac" not in results["PushBall"]["dense"]  # no run, no entry
-    assert (docs / "img" / "results_PushBall_dense.png").exists()
-    assert "| airl | 2 |" in (docs / "results.md").read_text()
+    assert (out / "img" / "results_PushBall_dense.png").exists()
+    assert "| airl | 2 |" in (out / "results.md").read_text()
 
 
 def test_the_first_figure_compares_the_learners_and_the_second_has_every_method(tmp_path):
-    runs, docs = tmp_path / "runs", tmp_path / "docs"
+    runs, out = tmp_path / "runs", tmp_path / "out"
     for method in ("airl", "airl-noig", "sac"):
         write_run(compare.run_dir(runs, method, "PushBall", "dense", 0), [0, 1] * 6)
-    cmd = [sys.executable, str(ROOT / "recipes" / "compare.py"), "--runs", str(runs)]
-    cmd += ["--docs", str(docs), "--reward-types", "dense", "--seeds", "0"]
-    subprocess.run([*cmd, "--methods", "airl", "airl-noig", "sac"], check=True, capture_output=True)
-    text = (docs / "results.md").read_text()
+    grid = ["--reward-types", "dense", "--seeds", "0"]
+    report(runs, out, *grid, "--methods", "airl", "airl-noig", "sac")
+    text = (out / "results.md").read_text()
     first, every = "(img/results_PushBall_dense.png)", "(img/results_PushBall_dense_all.png)"
     assert first in text and every in text and text.index(first) < text.index(every)
-    assert (docs / "img" / "results_PushBall_dense_all.png").exists()
+    assert (out / "img" / "results_PushBall_dense_all.png").exists()
     # Only the comparison's methods: one figure.
-    subprocess.run([*cmd, "--methods", "airl", "sac", "--no-keep"], check=True, capture_output=True)
-    assert "_all.png" not in (docs / "results.md").read_text()
+    report(runs, out, *grid, "--methods", "airl", "sac", "--no-keep")
+    assert "_all.png" not in (out / "results.md").read_text()
 
 
 def test_entries_whose_runs_are_elsewhere_are_kept_with_their_curves(tmp_path):
-    runs, docs = tmp_path / "runs", tmp_path / "docs"
-    cmd = [sys.executable, str(ROOT / "recipes" / "compare.py"), "--runs", str(runs)]
-    cmd += ["--docs", str(docs), "--reward-types", "dense", "--methods", "airl", "sac"]
-    cmd += ["--seeds", "0"]
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    grid = ["--reward-types", "dense", "--methods", "airl", "sac", "--seeds", "0"]
     write_run(compare.run_dir(runs, "sac", "PushBall", "dense", 0), [0] * 5 + [1] * 10)
-    subprocess.run(cmd, check=True, capture_output=True, timeout=120)
+    report(runs, out, *grid)
     # Another machine: only the AIRL run is here; the SAC entry and its curve come from the
     # results.json written before.
     (runs / "sac").rename(tmp_path / "elsewhere")
     write_run(compare.run_dir(runs, "airl", "PushBall", "dense", 0), [1] * 12)
-    subprocess.run(cmd, check=True, capture_output=True, timeout=120)
-    results = json.loads((docs / "results.json").read_text())["results"]["PushBall"]["dense"]
+    report(runs, out, *grid)
+    results = json.loads((out / "results.json").read_text())["results"]["PushBall"]["dense"]
     assert results["sac"]["episodes_to_80"] == [13] and results["airl"]["episodes_to_80"] == [10]
     assert results["sac"]["curves"][0]["success"] == [0] * 5 + [1] * 10
-    assert "| sac | 1 |" in (docs / "results.md").read_text()
+    assert "| sac | 1 |" in (out / "results.md").read_text()
     # A call about another task keeps this one's entries too.
-    other = [c if c != "PushBall" else "PushBox" for c in cmd] + ["--tasks", "PushBox"]
-    subprocess.run(other, check=True, capture_output=True, timeout=120)
-    kept = json.loads((docs / "results.json").read_text())["results"]["PushBall"]["dense"]
+    report(runs, out, *grid, "--tasks", "PushBox")
+    kept = json.loads((out / "results.json").read_text())["results"]["PushBall"]["dense"]
     assert kept["airl"]["episodes_to_80"] == [10] and kept["sac"]["episodes_to_80"] == [13]
-    subprocess.run([*cmd, "--no-keep"], check=True, capture_output=True, timeout=120)
-    results = json.loads((docs / "results.json").read_text())["results"]["PushBall"]["dense"]
+    report(runs, out, *grid, "--no-keep")
+    results = json.loads((out / "results.json").read_text())["results"]["PushBall"]["dense"]
     assert "sac" not in results
+
+
+def test_the_report_goes_to_docs_only_with_write_docs(tmp_path, monkeypatch):
+    docs, runs = tmp_path / "docs", tmp_path / "runs"
+    monkeypatch.setattr(compare, "DOCS", docs)
+    write_run(compare.run_dir(runs, "airl", "PushBall", "dense", 0), [1] * 12)
+    grid = ["--runs", str(runs), "--reward-types", "dense", "--methods", "airl", "--seeds", "0"]
+    compare.main(grid)
+    assert not docs.exists()
+    assert (runs / "report" / "results.md").exists()
+    assert (runs / "report" / "results.json").exists()
+    assert (runs / "report" / "img" / "results_PushBall_dense.png").exists()
+    compare.main([*grid, "--write-docs"])
+    assert sorted(p.name for p in docs.iterdir()) == ["img", "results.json", "results.md"]
+    with pytest.raises(SystemExit):
+        compare.main([*grid, "--write-docs", "--out", str(tmp_path / "out")])
+
+
+def test_the_default_report_folder_is_under_runs_not_docs():
+    assert compare.build_parser().get_default("out") is None  # main(): <runs>/report
+    assert compare.build_parser().get_default("write_docs") is False
+
+
+def test_help_explains_every_flag_and_names_every_method(capsys):
+    parser = compare.build_parser()
+    for action in parser._actions:
+        assert action.help, f"{action.option_strings} has no help"
+    with pytest.raises(SystemExit):
+        compare.main(["--help"])
+    text = capsys.readouterr().out
+    assert set(compare.DESCRIPTIONS) == set(compare.METHODS)
+    for method, description in compare.DESCRIPTIONS.items():
+        assert f"  {method:<18} {description}\n" in text
+    for launcher in compare.LAUNCHERS:
+        assert launcher in text
+
+
+def job(line: list[str], **sweep: str) -> list[str]:
+    """One job of a multirun command line: its overrides, each sweep replaced by one value."""
+    overrides = OverridesParser.create().parse_overrides(line[line.index("--multirun") + 1 :])
+    assert {o.key_or_group for o in overrides if o.is_sweep_override()} == set(sweep)
+    return [
+        f"{o.key_or_group}={sweep[o.key_or_group]}" if o.is_sweep_override() else o.input_line
+        for o in overrides
+    ]
+
+
+def compose_job(recipe: str, overrides: list[str]):
+    with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "recipes" / recipe)):
+        return compose("config", overrides=overrides, return_hydra_config=True)
+
+
+def test_a_joblib_sweep_is_one_multirun_over_seeds_and_reward_types(tmp_path):
+    line = compare.multirun_command(
+        "airl-s5",
+        "PushBox",
+        ["dense", "sparse"],
+        [0, 1, 2],
+        7,
+        tmp_path,
+        ["eval.every=0"],
+        launcher="joblib",
+        jobs=3,
+    )
+    overrides = OverridesParser.create().parse_overrides(line[line.index("--multirun") + 1 :])
+    sweeps = {
+        o.key_or_group: list(o.sweep_string_iterator()) for o in overrides if o.is_sweep_override()
+    }
+    assert sweeps == {"seed": ["0", "1", "2"], "env.kwargs.reward_type": ["dense", "sparse"]}
+    assert "hydra/launcher=joblib" in line and "hydra.launcher.n_jobs=3" in line
+    assert line[-1] == "eval.every=0"  # --extra comes last, and so holds
+    # Each job composes in the recipe's config, into the run folder the report reads.
+    cfg = compose_job("airl", job(line, seed="1", **{"env.kwargs.reward_type": "sparse"}))
+    assert cfg.logger.run_dir == str(compare.run_dir(tmp_path, "airl-s5", "PushBox", "sparse", 1))
+    assert cfg.seed == 1 and cfg.env.kwargs.reward_type == "sparse" and cfg.resume
+    assert cfg.collector.episodes == 7 and cfg.planner.noise_beta == 0
+    assert cfg.hydra.launcher._target_.endswith("JoblibLauncher") and cfg.hydra.launcher.n_jobs == 3
+    assert cfg.hydra.sweep.dir == str(compare.sweep_dir(tmp_path, "airl-s5", "PushBox"))
+    assert cfg.hydra.sweep.subdir == "sparse-seed1"
+
+
+def test_a_slurm_sweep_is_the_same_multirun_with_the_submitit_launcher(tmp_path):
+    local = compare.multirun_command("sac", "PushBall", ["dense"], [0, 1], 5, tmp_path, [])
+    line = compare.multirun_command(
+        "sac",
+        "PushBall",
+        ["dense"],
+        [0, 1],
+        5,
+        tmp_path,
+        ["hydra.launcher.partition=cpu"],
+        launcher="slurm",
+        jobs=8,
+    )
+    assert "hydra/launcher=slurm" in line and "hydra.launcher.array_parallelism=8" in line
+    swapped = {"hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "hydra/launcher=slurm"}
+    swapped |= {"hydra.launcher.array_parallelism=8", "hydra.launcher.partition=cpu"}
+    assert [a for a in local if a not in swapped] == [a for a in line if a not in swapped]
+    unset = compare.multirun_command("sac", "PushBall", ["dense"], [0], 5, tmp_path, [], "slurm")
+    assert not any("array_parallelism" in a for a in unset)  # slurm.yaml's then holds
+    for recipe in ("airl", "sac"):
+        text = (ROOT / "recipes" / recipe / "hydra" / "launcher" / "slurm.yaml").read_text()
+        assert "- submitit_slurm" in text
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    cfg = compose_job("sac", job(line, seed="1"))
+    assert cfg.hydra.launcher.partition == "cpu" and cfg.hydra.launcher.array_parallelism == 8
+    assert cfg.logger.run_dir == str(compare.run_dir(tmp_path, "sac", "PushBall", "dense", 1))
+
+
+def test_run_starts_only_the_unfinished_runs(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    write_run(compare.run_dir(runs, "sac", "PushBall", "dense", 0), [0] * 3)
+    write_run(compare.run_dir(runs, "sac", "PushBall", "dense", 1), [0] * 3, finished=False)
+    grid = ["--runs", str(runs), "--methods", "sac", "airl", "--seeds", "0", "1"]
+    compare.main([*grid, "--run", "--dry-run", "--episodes-sac", "4"])
+    lines = [shlex.split(s) for s in capsys.readouterr().out.splitlines() if "--multirun" in s]
+
+    def value(line, key):
+        return next(a.split("=", 1)[1] for a in line if a.startswith(f"{key}="))
+
+    sweeps = [
+        (Path(value(a, "hydra.sweep.dir").strip('"')).parent.name, value(a, "seed"))
+        + (value(a, "env.kwargs.reward_type"),)
+        for a in lines
+    ]
+    assert sweeps == [
+        # seed 0 dense finished: dense needs seed 1 only (resumed), sparse both
+        ("sac", "1", "dense"),
+        ("sac", "0,1", "sparse"),
+        ("airl", "0,1", "dense,sparse"),
+    ]
+    assert all("resume=true" in a for a in lines)
+    assert not (runs / "report").exists()  # a dry run reports nothing either
+    for r, s in [("dense", 1), ("sparse", 0), ("sparse", 1)]:
+        write_run(compare.run_dir(runs, "sac", "PushBall", r, s), [0] * 3)
+    compare.main(
+        ["--runs", str(runs), "--methods", "sac", "--seeds", "0", "1", "--run", "--dry-run"]
+    )
+    assert "nothing to run" in capsys.readouterr().out
+
+
+def test_a_launcher_without_its_plugin_is_named_before_anything_runs(tmp_path, monkeypatch):
+    runs = tmp_path / "runs"
+    missing = ("hydra/launcher=slurm", "array_parallelism", "no_such_plugin", "pip install X")
+    monkeypatch.setitem(compare.LAUNCHERS, "slurm", missing)
+    with pytest.raises(SystemExit, match="no_such_plugin: pip install X"):
+        compare.main(["--runs", str(runs), "--methods", "sac", "--run", "--launcher", "slurm"])
+    assert not runs.exists()
+
+
+@pytest.mark.slow  # about 50 s: two SAC runs of one episode, side by side
+def test_a_joblib_sweep_runs_and_is_reported(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    grid = ["--runs", str(runs), "--methods", "sac", "--reward-types", "dense", "--seeds", "0", "1"]
+    compare.main([*grid, "--run", "--launcher", "joblib", "--jobs", "2", "--episodes-sac", "1"])
+    results = json.loads((runs / "report" / "results.json").read_text())["results"]
+    sac = results["PushBall"]["dense"]["sac"]
+    assert sac["seeds"] == [0, 1] and sac["episodes"] == [1, 1] and sac["finished"] == [True, True]
+    assert (compare.sweep_dir(runs, "sac", "PushBall") / "sweep.log").exists()
+    assert (compare.sweep_dir(runs, "sac", "PushBall") / "dense-seed1" / ".hydra").is_dir()
+    capsys.readouterr()
+    compare.main([*grid, "--run", "--dry-run"])
+    assert "nothing to run" in capsys.readouterr().out
 
 
 def test_the_shear_methods_add_the_signed_shear_on_screwnut_only(tmp_path):
@@ -121,8 +285,8 @@ def test_no_task_override_undoes_an_override_of_the_method(method, tmp_path):
             with pytest.raises(ValueError, match="defined for"):
                 compare.command(method, task, "dense", 0, 5, tmp_path, [])
             continue
-        line = compare.command(method, task, "dense", 0, 5, tmp_path, [])
-        holds = dict(arg.split("=", 1) for arg in line[2:])
+        line = compare.overrides(method, task)
+        holds = dict(arg.split("=", 1) for arg in line)
         for override in overrides:
             key, value = override.split("=", 1)
             assert holds[key] == value, f"{method} on {task}: {key}={holds[key]}, not {value}"
@@ -138,8 +302,6 @@ def test_the_ablations_that_name_pushball_indices_are_refused_elsewhere(tmp_path
 @pytest.mark.parametrize("task", ["PushBall", "PushBox", "ScrewNut"])
 @pytest.mark.parametrize("recipe", ["airl", "sac"])
 def test_a_recipe_run_with_only_the_task_named_is_the_method_reported_for_it(recipe, task):
-    from omegaconf import OmegaConf
-
     defaults = OmegaConf.load(ROOT / "recipes" / recipe / "config.yaml")
     defaults.pop("hydra", None)  # Hydra's own settings resolve only inside a Hydra app
     defaults.env.name = task
@@ -149,3 +311,19 @@ def test_a_recipe_run_with_only_the_task_named_is_the_method_reported_for_it(rec
     assert OmegaConf.to_container(reported, resolve=True) == OmegaConf.to_container(
         defaults, resolve=True
     )
+
+
+def test_every_method_sets_only_keys_its_recipe_has_on_every_task_it_is_defined_for(tmp_path):
+    # Each method's multirun on each of its tasks is a valid command line for its recipe: the
+    # recipe's config (composed once) has every key it sets, as Hydra would check.
+    for recipe in ("airl", "sac"):
+        config = compose_job(recipe, [])
+        OmegaConf.set_struct(config, True)
+        for method in (m for m, (r, _, _) in compare.METHODS.items() if r == recipe):
+            for task in filter(lambda t: compare.defined_for(method, t), compare.TASKS):
+                line = compare.multirun_command(method, task, ["dense"], [0, 1], 3, tmp_path, [])
+                cfg = config.copy()
+                for o in OverridesParser.create().parse_overrides(job(line, seed="0")):
+                    if not o.key_or_group.startswith("hydra"):
+                        OmegaConf.update(cfg, o.key_or_group, o.value(), merge=False)
+                assert cfg.env.name == task and cfg.collector.episodes == 3
