@@ -1,6 +1,6 @@
 """Latency of one FEEFPlanner decision, its share of the matmul peak, and TorchRL's CEMPlanner.
 
-Prints ONE JSON object. Stated default (issue 4): E=5 members, 3 hidden layers of 200, a 2x200
+Prints ONE JSON object. Stated default: E=5 members, 3 hidden layers of 200, a 2x200
 reward model, 400 candidates, horizon 15, 5 CEM iterations, 40 elites, "gaussian" information
 gain, a 10-D observation and 2-D action (the push task's state in the prototype), one env, one
 torch thread on CPU.
@@ -13,12 +13,13 @@ shared machine hits all of them) and each number is the median over rounds:
   normalisation, log-variance bounds and information gain in fp32); ``precision`` says which.
 - ``latency_ms_fp32``: the same planner with ``precision="fp32"`` (candidates scored on the
   fp32 packed copy, every op fp32).
-- ``latency_ms_fp32_env_imagine``: the fp32 planner scoring its candidates with
-  ``EnsembleModelEnv.imagine`` instead (what ``"fp32"`` ran until session 11), and
-  ``speedup_fp32_packing`` its ratio to ``latency_ms_fp32``.
-- ``stock_cem_latency_ms``: ``torchrl.modules.CEMPlanner`` over the same ``EnsembleModelEnv``
-  (fp32, stepped one horizon step at a time through ``_step``), same horizon, candidates,
-  iterations and elites; ``speedup_vs_stock`` and ``speedup_fp32_vs_stock`` the ratios.
+- ``latency_ms_fp32_reference_rollout``: the fp32 planner imagining with the reference rollout,
+  ``WorldModel.imagine``, instead of the packed copy, and ``speedup_fp32_packing`` its ratio to
+  ``latency_ms_fp32``.
+- ``stock_cem_latency_ms``: ``torchrl.modules.CEMPlanner`` over an ``EnsembleModelEnv`` of the
+  same model (fp32, stepped one horizon step at a time through ``_step``), same horizon,
+  candidates, iterations and elites; ``speedup_vs_stock`` and ``speedup_fp32_vs_stock`` the
+  ratios.
 - ``model_gflop``: matmul FLOPs of the ensemble and reward model in one decision, 2 per MAC of the
   model's own layers (the bias rows that the packed bf16 weights add are not counted).
 - ``matmul_peak_gflops_per_s``: best square ``torch.matmul`` FLOP/s per dtype (fp32 and bf16,
@@ -48,10 +49,11 @@ from tensordict import TensorDict
 from torchrl.data import Bounded
 from torchrl.modules import CEMPlanner
 
+from torchrl_airl.envs import EnsembleModelEnv
 from torchrl_airl.feef import FEEF
-from torchrl_airl.imagination import PRECISIONS, REWARD_CHUNK_ROWS_BF16
+from torchrl_airl.modules import PRECISIONS, ProbabilisticEnsemble, RewardModel, WorldModel
+from torchrl_airl.modules.packed import REWARD_CHUNK_ROWS_BF16
 from torchrl_airl.planners import FEEFPlanner
-from torchrl_airl.world_model import EnsembleModelEnv, ProbabilisticEnsemble, RewardModel
 
 
 def _sync(device: torch.device) -> None:
@@ -87,10 +89,10 @@ def matmul_peak(device: torch.device, repeats: int, dtype=torch.float32) -> tupl
 
 
 def _matmul_only(model, candidates: int, horizon: int, iterations: int, device: torch.device):
-    """One decision's packed matmuls of ``model`` (a ``PlanningModel``) and nothing else."""
+    """One decision's packed matmuls of ``model`` (a ``PackedWorldModel``) and nothing else."""
     model.sync()
     dyn, rew = model.dynamics, model.reward_net
-    x = dyn.input_buffer(model.env.ensemble.ensemble_size, candidates, device=device)
+    x = dyn.input_buffer(model.world_model.ensemble_size, candidates, device=device)
     dyn_out = dyn.buffers(candidates, device)
     rows = horizon * x.shape[0] * candidates
     chunks = [min(REWARD_CHUNK_ROWS_BF16, rows - s) for s in range(0, rows, REWARD_CHUNK_ROWS_BF16)]
@@ -116,17 +118,17 @@ def main() -> None:
     parser.add_argument("--ensemble-size", type=int, default=5)
     parser.add_argument("--hidden-size", type=int, default=200)
     parser.add_argument("--hidden-layers", type=int, default=3)
-    parser.add_argument("--candidates", type=int, default=400)
-    parser.add_argument("--horizon", type=int, default=15)
-    parser.add_argument("--iterations", type=int, default=5)
-    parser.add_argument("--elites", type=int, default=40)
+    parser.add_argument("--num-candidates", type=int, default=400)
+    parser.add_argument("--planning-horizon", type=int, default=15)
+    parser.add_argument("--optim-steps", type=int, default=5)
+    parser.add_argument("--top-k", type=int, default=40)
     parser.add_argument("--obs-dim", type=int, default=10)
     parser.add_argument("--action-dim", type=int, default=2)
     parser.add_argument("--activation", default="relu")
     parser.add_argument("--estimator", default="gaussian")
     # The AIRL recipe measures the information gain on nine features (planner.info_gain_dims);
-    # its planner: --obs-dim 15 --candidates 300 --horizon 10 --elites 30 --noise-beta 2
-    # --info-gain-dims 6 7 8 9 10 11 12 13 14.
+    # its planner: --obs-dim 15 --num-candidates 300 --planning-horizon 10 --top-k 30
+    # --noise-beta 2 --info-gain-dims 6 7 8 9 10 11 12 13 14.
     parser.add_argument("--info-gain-dims", type=int, nargs="*", default=None)
     parser.add_argument("--skip-stock", action="store_true")
     # The AIRL recipe's red-noise candidates (planner.noise_beta); TorchRL's CEMPlanner is white.
@@ -157,35 +159,40 @@ def main() -> None:
         estimator=args.estimator,
         info_gain_dims=args.info_gain_dims,
     )
-    env = EnsembleModelEnv(ensemble, reward, action_spec=spec, feef=feef)
+    model = WorldModel(ensemble, reward)
+    env = EnsembleModelEnv(model, feef, action_spec=spec)
 
     def make_planner(precision: str) -> FEEFPlanner:
         return FEEFPlanner(
-            env,
-            planning_horizon=args.horizon,
-            optim_steps=args.iterations,
-            num_candidates=args.candidates,
-            top_k=args.elites,
+            model,
+            feef,
+            spec,
+            planning_horizon=args.planning_horizon,
+            optim_steps=args.optim_steps,
+            num_candidates=args.num_candidates,
+            top_k=args.top_k,
             noise_beta=args.noise_beta,
             seed=0,
             precision=precision,
         )
 
     planner, planner_fp32 = make_planner(args.precision), make_planner("fp32")
-    planner_env_imagine = make_planner("fp32")
-    planner_env_imagine._imagine = env.imagine  # the unpacked fp32 path, for the packing's gain
-    stock = CEMPlanner(env, args.horizon, args.iterations, args.candidates, args.elites)
+    planner_reference = make_planner("fp32")
+    planner_reference.backend = model  # the reference rollout, for the packing's gain
+    stock = CEMPlanner(
+        env, args.planning_horizon, args.optim_steps, args.num_candidates, args.top_k
+    )
     td = TensorDict({"observation": torch.randn(args.obs_dim, device=device)}, [], device=device)
     start_td = env.reset(td.clone())
     contenders = {
         "ours": lambda: planner(td.clone()),
         "fp32": lambda: planner_fp32(td.clone()),
-        "fp32_env_imagine": lambda: planner_env_imagine(td.clone()),
+        "fp32_reference_rollout": lambda: planner_reference(td.clone()),
     }
     if not args.skip_stock:
         contenders["stock"] = lambda: stock(start_td.clone())
     contenders["matmul_only"] = _matmul_only(
-        planner.planning_model, args.candidates, args.horizon, args.iterations, device
+        planner.backend, args.num_candidates, args.planning_horizon, args.optim_steps, device
     )
     # Interleaved rounds: the 2-core machine is shared, so a slow spell hits every contender
     # instead of one; each number is the median over rounds.
@@ -200,7 +207,7 @@ def main() -> None:
                 times[name] += _time(fn, device, 1, warmup=0)
     latency = statistics.median(times["ours"])
     latency_fp32 = statistics.median(times["fp32"])
-    flops = args.iterations * env.imagine_flops(args.candidates, args.horizon)
+    flops = args.optim_steps * model.imagine_flops(args.num_candidates, args.planning_horizon)
     peaks = {
         "fp32": matmul_peak(device, args.repeats, torch.float32),
         "bf16": matmul_peak(device, args.repeats, torch.bfloat16),
@@ -218,8 +225,9 @@ def main() -> None:
         "matmul_peak_size": {k: v[1] for k, v in peaks.items()},
         "fraction_of_peak": flops / latency / peak,
         "fraction_of_peak_fp32": flops / latency_fp32 / peaks["fp32"][0],
-        "latency_ms_fp32_env_imagine": 1e3 * statistics.median(times["fp32_env_imagine"]),
-        "speedup_fp32_packing": statistics.median(times["fp32_env_imagine"]) / latency_fp32,
+        "latency_ms_fp32_reference_rollout": 1e3
+        * statistics.median(times["fp32_reference_rollout"]),
+        "speedup_fp32_packing": statistics.median(times["fp32_reference_rollout"]) / latency_fp32,
     }
     matmul_only = statistics.median(times["matmul_only"])
     result["matmul_only_ms"] = 1e3 * matmul_only
@@ -235,11 +243,11 @@ def main() -> None:
         "ensemble_size": args.ensemble_size,
         "hidden": [args.hidden_size] * args.hidden_layers,
         "reward_model_hidden": [200, 200],
-        "candidates": args.candidates,
-        "horizon": args.horizon,
+        "candidates": args.num_candidates,
+        "horizon": args.planning_horizon,
         "noise_beta": args.noise_beta,
-        "iterations": args.iterations,
-        "elites": args.elites,
+        "iterations": args.optim_steps,
+        "elites": args.top_k,
         "obs_dim": args.obs_dim,
         "action_dim": args.action_dim,
         "activation": args.activation,

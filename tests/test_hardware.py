@@ -438,10 +438,11 @@ def test_short_airl_episode_on_the_hardware_path():
     from torchrl.envs.utils import check_env_specs
 
     from torchrl_airl.feef import FEEF
-    from torchrl_airl.objectives import WorldModelLoss, fit_world_model
+    from torchrl_airl.modules import ProbabilisticEnsemble, RewardModel, WorldModel
+    from torchrl_airl.objectives import WorldModelLoss
     from torchrl_airl.planners import FEEFPlanner
+    from torchrl_airl.trainers import fit_world_model
     from torchrl_airl.transforms import TactileFeatures
-    from torchrl_airl.world_model import EnsembleModelEnv, ProbabilisticEnsemble, RewardModel
 
     torch.manual_seed(0)
     env = TransformedEnv(
@@ -466,14 +467,10 @@ def test_short_airl_episode_on_the_hardware_path():
         generator=torch.Generator().manual_seed(0),
     )
     assert fit["steps"] > 0
-    model_env = EnsembleModelEnv(
-        model,
-        reward_model,
-        action_spec=env.action_spec,
-        feef=FEEF(reward_scale=1.0, expl_scale=0.1),
-    )
     planner = FEEFPlanner(
-        model_env,
+        WorldModel(model, reward_model),
+        FEEF(reward_scale=1.0, expl_scale=0.1),
+        env.action_spec,
         planning_horizon=3,
         optim_steps=2,
         num_candidates=16,

@@ -11,8 +11,8 @@ from torchrl.data import Bounded
 from torchrl.envs import InitTracker, TransformedEnv
 
 from torchrl_airl.feef import FEEF
+from torchrl_airl.modules import ProbabilisticEnsemble, WorldModel
 from torchrl_airl.planners import FEEFPlanner
-from torchrl_airl.world_model import EnsembleModelEnv, ProbabilisticEnsemble
 
 
 def known_model(members: int = 3) -> ProbabilisticEnsemble:
@@ -40,19 +40,24 @@ class QuadraticReward:
         return -((next_obs - self.goal) ** 2).sum(-1)
 
 
-def make_planner(reward_fn, env_kwargs: dict | None = None, **kwargs) -> FEEFPlanner:
-    """A planner on the exact ``known_model``; ``env_kwargs`` override the model env's."""
-    env = EnsembleModelEnv(
-        known_model(),
-        reward_fn,
-        action_spec=Bounded(-1.0, 1.0, shape=(2,)),
-        **{"feef": FEEF(reward_scale=1.0, expl_scale=1.0), "sample": False, **(env_kwargs or {})},
-    )
+def make_planner(reward_fn, feef: FEEF | None = None, **kwargs) -> FEEFPlanner:
+    """A planner on the exact ``known_model``, imagining with the members' means."""
     defaults = dict(
-        planning_horizon=5, optim_steps=8, num_candidates=200, top_k=20, min_std=0.005, seed=0
+        planning_horizon=5,
+        optim_steps=8,
+        num_candidates=200,
+        top_k=20,
+        min_std=0.005,
+        seed=0,
+        sample=False,
     )
     defaults.update(kwargs)
-    return FEEFPlanner(env, **defaults)
+    return FEEFPlanner(
+        WorldModel(known_model(), reward_fn),
+        feef if feef is not None else FEEF(reward_scale=1.0, expl_scale=1.0),
+        Bounded(-1.0, 1.0, shape=(2,)),
+        **defaults,
+    )
 
 
 def test_known_model_is_exact():
@@ -137,18 +142,16 @@ def test_bad_observations_raise():
     with pytest.raises(ValueError, match="must be"):
         planner(TensorDict({"observation": torch.zeros(3)}, []))
     with pytest.raises(ValueError, match="Bounded"):
-        EnsembleModelEnv(known_model(), QuadraticReward((0, 0)), action_spec=None)
+        FEEFPlanner(WorldModel(known_model(), QuadraticReward((0, 0))), FEEF(), None)
 
 
 def test_planner_is_a_collector_policy():
     env = TransformedEnv(PointMassEnv(), InitTracker(), auto_unwrap=False)
     planner = FEEFPlanner(
-        EnsembleModelEnv(
-            known_model(),
-            lambda o, a, n: -((n - 1.0) ** 2).sum(-1),
-            action_spec=env.action_spec,
-            sample=False,
-        ),
+        WorldModel(known_model(), lambda o, a, n: -((n - 1.0) ** 2).sum(-1)),
+        FEEF(),
+        env.action_spec,
+        sample=False,
         planning_horizon=3,
         optim_steps=2,
         num_candidates=32,
@@ -191,15 +194,13 @@ def diverging_model(threshold: float | None) -> ProbabilisticEnsemble:
 def test_action_sequences_on_which_the_model_diverges_are_never_chosen(precision):
     # The goal lies where the model blows up (a1 > 0.5): the plan stops short of it instead of
     # crashing on the NaN of those candidates.
-    env = EnsembleModelEnv(
-        diverging_model(0.5),
-        QuadraticReward((2.0, 0.0)),
-        action_spec=Bounded(-1.0, 1.0, shape=(2,)),
-        feef=FEEF(expl_scale=0.01),
-        sample=False,
-    )
+    model = WorldModel(diverging_model(0.5), QuadraticReward((2.0, 0.0)))
+    feef = FEEF(expl_scale=0.01)
     planner = FEEFPlanner(
-        env,
+        model,
+        feef,
+        Bounded(-1.0, 1.0, shape=(2,)),
+        sample=False,
         planning_horizon=3,
         optim_steps=6,
         num_candidates=200,
@@ -210,21 +211,26 @@ def test_action_sequences_on_which_the_model_diverges_are_never_chosen(precision
     # Scored one by one: the diverged sequences get NaN, the others their usual value.
     a1 = torch.tensor([0.0, 0.4, 0.6, 1.0])
     actions = torch.stack([a1, torch.zeros(4)], -1).unsqueeze(1).expand(4, 3, 2).contiguous()
-    for imagine in (planner.planning_model.imagine, env.imagine):
-        for term in imagine(torch.zeros(4, 2), actions):  # value, extrinsic, info_gain
-            assert torch.isfinite(term[:2]).all() and torch.isnan(term[2:]).all()
+    with torch.no_grad():
+        for imagine in (planner.backend.imagine, model.imagine):
+            rollout = imagine(torch.zeros(4, 2), actions, sample=False)
+            for term in feef(rollout):  # value, extrinsic, info_gain
+                assert torch.isfinite(term[:2]).all() and torch.isnan(term[2:]).all()
     out = planner(TensorDict({"observation": torch.zeros(2)}, []))
     assert torch.isfinite(out["feef_value"]).all()
     assert 0.3 < out["action"][0].item() <= 0.5
 
 
 def test_a_model_that_diverges_everywhere_is_named():
-    env = EnsembleModelEnv(
-        diverging_model(None),
-        QuadraticReward((0.0, 0.0)),
-        action_spec=Bounded(-1.0, 1.0, shape=(2,)),
+    planner = FEEFPlanner(
+        WorldModel(diverging_model(None), QuadraticReward((0.0, 0.0))),
+        FEEF(),
+        Bounded(-1.0, 1.0, shape=(2,)),
         sample=False,
+        planning_horizon=3,
+        optim_steps=2,
+        num_candidates=16,
+        top_k=4,
     )
-    planner = FEEFPlanner(env, planning_horizon=3, optim_steps=2, num_candidates=16, top_k=4)
     with pytest.raises(ValueError, match="diverged"):
         planner(TensorDict({"observation": torch.zeros(2)}, []))

@@ -6,16 +6,20 @@ import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded, LazyTensorStorage, ReplayBuffer
+from torchrl.envs.utils import check_env_specs
 from torchrl.modules import CEMPlanner
 
+from torchrl_airl.envs import EnsembleModelEnv
 from torchrl_airl.feef import FEEF
-from torchrl_airl.objectives import WorldModelLoss, fit_world_model
-from torchrl_airl.world_model import (
+from torchrl_airl.modules import (
     DerivedFeatures,
-    EnsembleModelEnv,
+    PackedWorldModel,
     ProbabilisticEnsemble,
     RewardModel,
+    WorldModel,
 )
+from torchrl_airl.objectives import WorldModelLoss
+from torchrl_airl.trainers import fit_world_model, window_starts
 
 # A known linear-Gaussian system o' = A o + B a + eps, eps ~ N(0, diag(NOISE_STD^2)).
 A = torch.tensor([[0.9, 0.1], [-0.1, 0.95]])
@@ -87,15 +91,14 @@ def test_ensemble_recovers_linear_gaussian_system(fitted):
 
 
 def test_rollout_windows_never_cross_an_episode_end():
-    from torchrl_airl.objectives import _window_starts
 
     data = linear_gaussian_episodes(episodes=2, length=3)  # transitions 0-2 and 3-5
     keys = WorldModelLoss(ProbabilisticEnsemble(2, 1)).tensor_keys
     usable = torch.ones(6, dtype=torch.bool)
-    assert _window_starts(data, 3, keys, usable).tolist() == [0, 3]
-    assert _window_starts(data, 2, keys, usable).tolist() == [0, 1, 3, 4]
+    assert window_starts(data, 3, keys, usable).tolist() == [0, 3]
+    assert window_starts(data, 2, keys, usable).tolist() == [0, 1, 3, 4]
     usable[4] = False  # held out: no window may contain it
-    assert _window_starts(data, 2, keys, usable).tolist() == [0, 1]
+    assert window_starts(data, 2, keys, usable).tolist() == [0, 1]
 
 
 def test_a_model_trained_on_its_own_rollouts_still_recovers_the_linear_map():
@@ -181,7 +184,7 @@ def test_normalisers_travel_in_the_state_dict(fitted):
 def test_logvar_is_soft_bounded():
     model = ProbabilisticEnsemble(2, 1, ensemble_size=2, hidden_size=8)
     raw = torch.linspace(-100, 100, 11).reshape(1, 11, 1).expand(2, 11, 2)
-    bounded = model._bound_logvar(raw)
+    bounded = model.bound_logvar(raw)
     # Soft bounds: the lower softplus can overshoot the upper limit by log(1 + e^-(max-min)).
     assert (bounded <= model.max_logvar + 1e-3).all() and (bounded >= model.min_logvar).all()
 
@@ -266,10 +269,16 @@ def test_models_and_planner_pickle_for_multiprocess_collectors():
     from torchrl_airl.planners import FEEFPlanner
 
     model = ProbabilisticEnsemble(2, 1, ensemble_size=2, hidden_size=8, activation="silu")
-    env = EnsembleModelEnv(
-        model, RewardModel(2, 1, hidden_size=8), action_spec=Bounded(-1.0, 1.0, (1,))
+    world_model = WorldModel(model, RewardModel(2, 1, hidden_size=8))
+    planner = FEEFPlanner(
+        world_model,
+        FEEF(),
+        Bounded(-1.0, 1.0, (1,)),
+        planning_horizon=2,
+        optim_steps=1,
+        num_candidates=4,
+        top_k=2,
     )
-    planner = FEEFPlanner(env, planning_horizon=2, optim_steps=1, num_candidates=4, top_k=2)
     copy = pickle.loads(pickle.dumps(model))
     x, a = torch.randn(3, 2), torch.randn(3, 1)
     torch.testing.assert_close(copy(x, a), model(x, a))
@@ -277,27 +286,28 @@ def test_models_and_planner_pickle_for_multiprocess_collectors():
 
 
 def test_model_env_takes_a_batched_envs_action_spec_and_builds_no_graph():
-    model = ProbabilisticEnsemble(2, 1, ensemble_size=2, hidden_size=8)
-    env = EnsembleModelEnv(
-        model, RewardModel(2, 1, hidden_size=8), action_spec=Bounded(-1.0, 2.0, shape=(3, 1))
+    model = WorldModel(
+        ProbabilisticEnsemble(2, 1, ensemble_size=2, hidden_size=8),
+        RewardModel(2, 1, hidden_size=8),
     )
+    env = EnsembleModelEnv(model, action_spec=Bounded(-1.0, 2.0, shape=(3, 1)))
     assert env.action_spec.shape == (1,) and env.action_spec.space.high.item() == 2.0
-    value, extrinsic, _ = env.imagine(torch.zeros(4, 2), torch.zeros(4, 3, 1))
-    assert not value.requires_grad and not extrinsic.requires_grad
+    stepped = env.step(
+        env.reset(TensorDict({"observation": torch.zeros(4, 2)}, [4])).set(
+            "action", torch.zeros(4, 1)
+        )
+    )
+    assert not stepped["next", "reward"].requires_grad
+    assert not stepped["next", "observation"].requires_grad
     uneven = Bounded(torch.tensor([[-1.0], [-2.0]]), torch.ones(2, 1), shape=(2, 1))
     with pytest.raises(ValueError, match="bounds that differ"):
-        EnsembleModelEnv(model, RewardModel(2, 1, hidden_size=8), action_spec=uneven)
+        EnsembleModelEnv(model, action_spec=uneven)
     with pytest.raises(ValueError, match="empty batch"):
-        EnsembleModelEnv(
-            model, RewardModel(2, 1, hidden_size=8), action_spec=Bounded(-1.0, 1.0, (0, 1))
-        )
+        EnsembleModelEnv(model, action_spec=Bounded(-1.0, 1.0, (0, 1)))
     with pytest.raises(ValueError, match="info_gain_dims.*beyond"):
-        EnsembleModelEnv(
-            model,
-            RewardModel(2, 1, hidden_size=8),
-            action_spec=Bounded(-1.0, 1.0, (1,)),
-            feef=FEEF(info_gain_dims=[0, 5]),
-        )
+        EnsembleModelEnv(model, FEEF(info_gain_dims=[0, 5]), action_spec=Bounded(-1.0, 1.0, (1,)))
+    with pytest.raises(ValueError, match="Bounded"):
+        EnsembleModelEnv(model, action_spec=None)
 
 
 def test_fit_stops_early_and_reinit_resets_weights():
@@ -315,13 +325,13 @@ def test_fit_stops_early_and_reinit_resets_weights():
 
 
 def test_stock_cem_planner_plans_on_ensemble_model_env():
-    model = ProbabilisticEnsemble(2, 1, ensemble_size=3, hidden_size=16)
-    env = EnsembleModelEnv(
-        model,
+    model = WorldModel(
+        ProbabilisticEnsemble(2, 1, ensemble_size=3, hidden_size=16),
         lambda obs, action, next_obs: -(next_obs**2).sum(-1),
-        action_spec=Bounded(-1.0, 1.0, shape=(1,)),
-        feef=FEEF(reward_scale=1.0, expl_scale=0.5),
-        sample=False,
+    )
+    feef = FEEF(reward_scale=1.0, expl_scale=0.5)
+    env = EnsembleModelEnv(
+        model, feef, action_spec=Bounded(-1.0, 1.0, shape=(1,)), sample=False
     )
     start = env.reset(TensorDict({"observation": torch.ones(4, 2)}, [4]))
     planner = CEMPlanner(env, planning_horizon=3, optim_steps=2, num_candidates=16, top_k=4)
@@ -330,11 +340,39 @@ def test_stock_cem_planner_plans_on_ensemble_model_env():
     rollout = env.rollout(3, planner, auto_reset=False, tensordict=start.clone())
     assert rollout["next", "ensemble_observation"].shape == (4, 3, 3, 2)
 
-    # One env step's reward is the FEEF of that one-step plan, as imagine computes it.
+    # One env step's reward is the FEEF of that one-step rollout.
     step_action = torch.full((4, 1), 0.5)
     stepped = env.step(start.clone().set("action", step_action))
-    value, _, _ = env.imagine(start["observation"], step_action.unsqueeze(1))
+    with torch.no_grad():
+        value = feef(model.imagine(start["observation"], step_action.unsqueeze(1), sample=False))[0]
     torch.testing.assert_close(stepped["next", "reward"][:, 0], value)
+
+
+def test_model_env_passes_torchrls_spec_check_and_draws_its_start_states():
+    model = WorldModel(
+        ProbabilisticEnsemble(3, 2, ensemble_size=4, hidden_size=8),
+        RewardModel(3, 2, hidden_size=8),
+    )
+    starts = torch.randn(20, 3)
+    env = EnsembleModelEnv(model, action_spec=Bounded(-1.0, 1.0, (2,)), start_states=starts)
+    check_env_specs(env)
+    env.set_seed(0)
+    first = env.reset()["observation"]
+    assert (first == starts).all(-1).any(), "a reset draws one of the given start states"
+    env.set_seed(0)
+    torch.testing.assert_close(env.reset()["observation"], first)
+
+    def draw(batch_size, generator):
+        return torch.full((*batch_size, 3), 7.0)
+
+    drawn = EnsembleModelEnv(model, action_spec=Bounded(-1.0, 1.0, (2,)), start_states=draw)
+    check_env_specs(drawn)
+    assert (drawn.reset()["observation"] == 7.0).all()
+    bare = EnsembleModelEnv(model, action_spec=Bounded(-1.0, 1.0, (2,)))
+    with pytest.raises(ValueError, match="start_states"):
+        bare.reset()
+    with pytest.raises(ValueError, match="start_states must be"):
+        EnsembleModelEnv(model, action_spec=Bounded(-1.0, 1.0, (2,)), start_states=torch.ones(3))
 
 
 def test_ensemble_rejects_bad_input():
@@ -345,6 +383,8 @@ def test_ensemble_rejects_bad_input():
         model(torch.zeros(3, 4), torch.zeros(3, 1))
     with pytest.raises(ValueError, match="actions must be"):
         model.imagine(torch.zeros(3, 2), torch.zeros(3, 1))
+    with pytest.raises(ValueError, match="per member"):  # 3-D is [E, P, F], never guessed
+        model(torch.zeros(3, 4, 2), torch.zeros(3, 4, 1))
     with pytest.raises(ValueError, match="obs contains inf"):
         model(torch.full((3, 2), float("-inf")), torch.zeros(3, 1))
     with pytest.raises(ValueError, match="obs is torch.float64"):
@@ -507,8 +547,6 @@ def test_fit_can_end_on_the_last_weights_instead_of_the_best_held_out_snapshot()
 def test_a_feature_that_never_changed_adds_no_information_gain(precision):
     # The touch before any contact: feature 2's change was 0 in every transition, so every
     # member imagines it unchanged, whatever its (untrained, disagreeing) output for it says.
-    from torchrl_airl.imagination import PlanningModel
-
     torch.manual_seed(0)
     ensemble = ProbabilisticEnsemble(3, 1, ensemble_size=5, hidden_size=16)
     obs = torch.randn(500, 3)
@@ -519,17 +557,14 @@ def test_a_feature_that_never_changed_adds_no_information_gain(precision):
     start, actions = obs[:8], torch.rand(8, 4, 1) * 2 - 1
 
     def info_gain(feef):
-        env = EnsembleModelEnv(
-            ensemble,
-            lambda o, a, n: n[..., 0],
-            action_spec=Bounded(-1.0, 1.0, shape=(1,)),
-            feef=feef,
-            sample=False,
-        )
+        model = WorldModel(ensemble, lambda o, a, n: n[..., 0])
         if precision == "model env":
-            return env.imagine(start, actions)[2]
-        dtype = torch.float32 if precision == "fp32 copy" else torch.bfloat16
-        return PlanningModel(env, dtype).imagine(start, actions)[2]
+            imagine = model.imagine
+        else:
+            dtype = torch.float32 if precision == "fp32 copy" else torch.bfloat16
+            imagine = PackedWorldModel(model, dtype).imagine
+        with torch.no_grad():
+            return feef(imagine(start, actions, sample=False)).info_gain
 
     everything, moving = info_gain(FEEF()), info_gain(FEEF(info_gain_dims=[0, 1]))
     torch.testing.assert_close(everything, moving)
