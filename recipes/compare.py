@@ -49,8 +49,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import git_commit, sliding_mean  # noqa: E402
+from recipes.common.plots import sliding_mean
+from recipes.common.run import git_commit
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"  # where --write-docs writes the report

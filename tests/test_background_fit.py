@@ -1,14 +1,11 @@
 """The AIRL recipe's BackgroundFit: the planner's copy changes only when a fit is joined."""
 
-import sys
 import threading
-from pathlib import Path
 
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes" / "airl"))
-from utils import BackgroundFit  # noqa: E402
+from recipes.airl.builders import BackgroundFit
 
 
 def test_the_copy_follows_the_live_module_only_at_join():

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -22,9 +23,9 @@ TINY_AIRL = [
     "world_model.hidden_size=32",
     "world_model.reward_hidden_size=32",
     "world_model.max_steps=20",
-    "planner.horizon=3",
-    "planner.candidates=16",
-    "planner.iterations=2",
+    "planner.planning_horizon=3",
+    "planner.num_candidates=16",
+    "planner.optim_steps=2",
     "planner.top_k=4",
     "checkpoint.every=1",
     "logger.plot=false",
@@ -40,9 +41,18 @@ TINY_SAC = [
 ]
 
 
+def module(name: str, *args: str) -> list[str]:
+    """``python -m recipes.<name> args``; PYTHONPATH names the repository root (see ``ENV``)."""
+    return [sys.executable, "-m", f"recipes.{name}", *args]
+
+
+# Subprocesses start in a temporary folder, so that nothing they write lands in the repository.
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+
+
 def run(method: str, run_dir: Path, *overrides: str, wait: bool = True):
-    cmd = [sys.executable, str(ROOT / "recipes" / method / "train.py"), f"logger.run_dir={run_dir}"]
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = module(f"{method}.train", f"logger.run_dir={run_dir}")
+    env = ENV
     proc = subprocess.Popen(
         [*cmd, *overrides],
         cwd=run_dir.parent,
@@ -64,7 +74,7 @@ def episodes(run_dir: Path) -> list[dict]:
 
 
 def stored_transitions(run_dir: Path):
-    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(BUFFER_SIZE))
     buffer.loads(run_dir / state["buffer_dir"])
     return buffer[:]
@@ -109,7 +119,8 @@ def test_a_resumed_sac_run_continues_as_an_uninterrupted_one(tmp_path):
 def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     run_dir = tmp_path / "airl"
     value = ["value.enabled=true", "value.hidden_size=16", "value.steps=5"]
-    run("airl", run_dir, "collector.episodes=3", "eval.every=3", *TINY_AIRL, *value)
+    # The default eval.every evaluates once, at the end, with a video.
+    run("airl", run_dir, "collector.episodes=3", *TINY_AIRL, *value)
     rows = episodes(run_dir)
     assert [int(r["episode"]) for r in rows] == [0, 1, 2]
     assert rows[-1]["eval/return"] != ""
@@ -120,7 +131,9 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
 
     # The diagnosis of its world model reads the same folder.
     out = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "airl" / "diagnose.py"), str(run_dir)],
+        module("airl.diagnose", str(run_dir)),
+        cwd=tmp_path,
+        env=ENV,
         capture_output=True,
         text=True,
         timeout=120,
@@ -136,9 +149,11 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
 
     # Replayed in order: the model fitted on episodes 0-1 is scored on episode 2, unseen.
     out = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "airl" / "prequential.py"), str(run_dir)]
+        module("airl.prequential", str(run_dir))
         + ["--set", "world_model.refit_every=1", "world_model.refit_steps=5"]
         + ["world_model.reflect.probability=0.5"],
+        cwd=tmp_path,
+        env=ENV,
         capture_output=True,
         text=True,
         timeout=120,
@@ -154,16 +169,17 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
 
     # Success by start position: the starts read back in metres, where tool and object share
     # one lateral y0 ~ U(-0.4, 0.4) (state indices 1 and 7).
-    sys.path.insert(0, str(ROOT / "recipes" / "airl"))
-    from starts import start_positions
+    from recipes.airl.starts import start_positions
 
     first, success = start_positions(run_dir)
     assert first.shape == (3, 15) and success.tolist() == [int(r["success"]) for r in rows]
     torch.testing.assert_close(first[:, 1], first[:, 7], atol=1e-4, rtol=0)
     assert first[:, 7].abs().max() <= 0.4 and first[:, 7].std() > 0.01
     out = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "airl" / "starts.py"), str(run_dir)]
+        module("airl.starts", str(run_dir))
         + ["--after", "0", "--edges", "0", "0.2", "0.41", "--plot", str(tmp_path / "starts.png")],
+        cwd=tmp_path,
+        env=ENV,
         capture_output=True,
         text=True,
         timeout=120,
@@ -197,7 +213,7 @@ def test_a_run_killed_mid_episode_resumes_without_losing_stored_transitions(
     time.sleep(0.3)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    killed_at = torch.load(run_dir / "checkpoint.pt", weights_only=False)["episode"]
+    killed_at = torch.load(run_dir / "checkpoint.pt", weights_only=True)["episode"]
     assert 3 <= killed_at < total
     before = stored_transitions(run_dir)
 
@@ -213,7 +229,7 @@ def test_a_run_killed_mid_episode_resumes_without_losing_stored_transitions(
     # episode after the first planned one, which had no fit to wait for.
     value_logged = [r["losses/value"] != "" for r in episodes(uninterrupted)[2:]]
     assert value_logged == ([True] * 3 if not fit_while_acting else [True, False, True])
-    assert "value_optimizer" in torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    assert "value_optimizer" in torch.load(run_dir / "checkpoint.pt", weights_only=True)
     # Every checkpointed transition is still there, and the resumed episodes added theirs.
     after = stored_transitions(run_dir)
     per_episode = len(before) // killed_at
@@ -247,9 +263,9 @@ def test_a_folder_that_holds_a_run_is_never_started_over_or_resumed_with_other_s
 
 
 def test_a_resume_compares_what_the_run_reads_and_lists_what_its_config_lacks():
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from common import config_changes
     from omegaconf import OmegaConf
+
+    from recipes.common.run import config_changes
 
     saved = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml")
     saved.pop("hydra", None)
@@ -283,9 +299,9 @@ def test_out_of_range_settings_are_refused_by_name_before_the_run_starts(tmp_pat
 def test_the_state_only_ablation_builds_an_env_without_tactile_features():
     # recipes/compare.py's "airl-notactile": the observation is the state plus the relative
     # position, with no tactile entry left to exclude.
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from common import make_env
     from omegaconf import OmegaConf
+
+    from recipes.common.envs import make_env
 
     cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml").env
     cfg.tactile_features = []
@@ -298,15 +314,16 @@ def test_the_state_only_ablation_builds_an_env_without_tactile_features():
 
 
 def test_naming_the_task_picks_its_observation_layout():
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from common import make_env
     from omegaconf import OmegaConf
+
+    from recipes.common.envs import make_env, relative_position_features
 
     root = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml")
     root.env.name = "ScrewNut"  # (descent, angle), five touch features, no object-tool pair
     env = make_env(root.env, seed=0)
     try:
         assert env.rollout(2)["next", "observation"].shape == (2, 2 + 5)
+        assert relative_position_features(env) is None
     finally:
         env.close()
     assert root.planner.info_gain_dims is None and root.world_model.reward_input_dims is None
@@ -314,10 +331,9 @@ def test_naming_the_task_picks_its_observation_layout():
 
 def test_the_contact_threshold_reaches_the_tactile_transform():
     # env.tactile_min_sigma, for a real sensor's drifting depth proxy (docs/hardware.md).
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from common import make_env
     from omegaconf import OmegaConf
 
+    from recipes.common.envs import make_env
     from torchrl_airl.transforms import TactileFeatures
 
     cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml").env
@@ -334,16 +350,16 @@ def test_the_contact_threshold_reaches_the_tactile_transform():
 @pytest.mark.parametrize("tactile_features", [None, []])
 def test_the_relative_position_is_an_exact_map_of_the_normalised_observation(tactile_features):
     # What the AIRL recipe's imagined rollouts set the object-minus-tool features from.
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from common import make_env, relative_position_features
     from omegaconf import OmegaConf
+
+    from recipes.common.envs import make_env, relative_position_features
 
     cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml").env
     if tactile_features is not None:
         cfg.tactile_features = tactile_features
     env = make_env(cfg, seed=0)
     try:
-        derived = relative_position_features(env, cfg.relative_position)
+        derived = relative_position_features(env)
         obs = env.rollout(10)["next", "observation"]
     finally:
         env.close()
@@ -351,14 +367,13 @@ def test_the_relative_position_is_an_exact_map_of_the_normalised_observation(tac
     torch.testing.assert_close(
         obs[:, derived.index], obs @ derived.weight.T + derived.bias, atol=1e-5, rtol=1e-5
     )
-    assert relative_position_features(env, None) is None
 
 
 def test_moved_transitions_make_up_the_configured_fraction_of_the_minibatches():
-    sys.path.insert(0, str(ROOT / "recipes" / "airl"))
     from omegaconf import OmegaConf
     from tensordict import TensorDict
-    from utils import moved_sample_weights
+
+    from recipes.airl.builders import moved_sample_weights
 
     cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml")
     cfg.world_model.oversample_moved.fraction = 0.25
@@ -381,9 +396,9 @@ def test_moved_transitions_make_up_the_configured_fraction_of_the_minibatches():
 def test_pooled_touch_sees_a_push_that_the_decision_instants_miss():
     # env.tactile_pool=max: the same episode (state) with the deepest indentation of each
     # decision's four steps instead of the last step's.
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from common import make_env
     from omegaconf import OmegaConf
+
+    from recipes.common.envs import make_env
 
     cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml").env
     push = torch.tensor([1.0, 0.0, 0.0])  # full forward: the pad runs into the ball
@@ -408,9 +423,9 @@ def test_pooled_touch_sees_a_push_that_the_decision_instants_miss():
 def test_an_episode_that_ends_early_is_scored_without_the_next_episodes_steps():
     # A collector batch of one episode's length runs on past a termination (the ball fell off
     # the slope) into a reset: those steps are stored, but they are not the episode's.
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from common import episode_outcome
     from tensordict import TensorDict
+
+    from recipes.common.evaluation import episode_outcome
 
     def batch(done_at):
         done = torch.zeros(5, 1, dtype=torch.bool)
@@ -437,10 +452,8 @@ def test_the_reflection_maps_an_episode_start_to_its_mirror_image(env_name):
     import numpy as np
     from omegaconf import OmegaConf
 
+    from recipes.common.envs import make_env, observation_reflection
     from torchrl_airl.tactile import depth_moments
-
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from common import make_env, observation_reflection
 
     cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml").env
     cfg.name = env_name
@@ -449,7 +462,7 @@ def test_the_reflection_maps_an_episode_start_to_its_mirror_image(env_name):
     env = make_env(cfg, 0, torch.zeros(dim), torch.ones(dim))
     reflection = observation_reflection(cfg, env, probability=0.5)
     env.close()
-    if env_name == "PushBall":  # what session 9's runs used (docs/tuning.md)
+    if env_name == "PushBall":  # pinned: the lateral state entries, mu_x, the relative y
         assert reflection.obs_dims == [1, 2, 4, 5, 7, 9, 10, 14]
         assert reflection.obs_centres.tolist() == [0, 0, 0, 0, 0, 0, 0.5, 0]
     assert reflection.action_dims == [1, 2] and reflection.probability == 0.5
@@ -483,11 +496,183 @@ def test_the_reflection_maps_an_episode_start_to_its_mirror_image(env_name):
 def test_tasks_without_a_mirror_symmetry_get_no_reflection():
     from omegaconf import OmegaConf
 
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from common import make_env, observation_reflection
+    from recipes.common.envs import make_env, observation_reflection
 
     cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml").env
     cfg.name, cfg.relative_position = "ScrewNut", None
     env = make_env(cfg, 0, torch.zeros(14), torch.ones(14))
     assert observation_reflection(cfg, env, probability=0.5) is None
     env.close()
+
+
+def recipe_config(method: str, *overrides: str):
+    """The recipe's config as Hydra composes it for ``python -m recipes.<method>.train``."""
+    from hydra import compose, initialize_config_module
+
+    with initialize_config_module(f"recipes.{method}", version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+@pytest.mark.parametrize("method", ["airl", "sac"])
+def test_each_tasks_keywords_are_in_the_config_with_their_defaults(method):
+    import inspect
+
+    import gymnasium as gym
+    from gymnasium.envs.registration import load_env_creator
+
+    from recipes.common.checks import task_kwargs, task_kwargs_problems
+
+    cfg = recipe_config(method)
+    listed = dict(cfg.env.kwargs)
+    for name in ("PushBall", "PushBox", "ScrewNut"):
+        creator = load_env_creator(gym.spec(f"TactileAIRL/{name}-v0").entry_point)
+        for key, p in inspect.signature(creator).parameters.items():
+            if key != "render_mode":
+                default = list(p.default) if isinstance(p.default, tuple) else p.default
+                assert listed[key] == default, (name, key)
+    # A plain override of a task's own keyword; another task's keywords stay out of its env.
+    cfg = recipe_config(method, "env.kwargs.slope_deg=14")
+    assert task_kwargs(cfg.env)["slope_deg"] == 14 and task_kwargs_problems(cfg.env) == []
+    cfg = recipe_config(method, "env.name=ScrewNut")
+    assert "slope_deg" not in task_kwargs(cfg.env) and task_kwargs_problems(cfg.env) == []
+    cfg = recipe_config(method, "env.name=ScrewNut", "env.kwargs.slope_deg=14")
+    (problem,) = task_kwargs_problems(cfg.env)
+    assert problem.startswith("env.kwargs.slope_deg=14: not a keyword of TactileAIRL/ScrewNut-v0")
+    assert "pitch_range_mm" in problem
+
+
+def test_bad_task_keywords_are_named_before_anything_is_built_and_leave_no_folder(tmp_path):
+    run_dir = tmp_path / "airl"
+    out = failed_run("airl", run_dir, "env.kwargs.reward_type=spars", "env.kwargs.slope_deg=30")
+    assert "env.kwargs.reward_type='spars': must be one of ['dense', 'sparse']" in out
+    assert "env.kwargs.slope_deg=30: must be a number of degrees in [2.0, 20.0]" in out
+    assert "Traceback" not in out
+    assert not run_dir.exists()  # Hydra's output folder went with the refusal
+
+
+def test_a_run_with_only_random_episodes_says_so():
+    from recipes.common.checks import warn_if_all_random
+
+    for method, key, count in (
+        ("airl", "collector.seed_episodes", 5),
+        ("sac", "collector.init_random_episodes", 10),
+    ):
+        cfg = recipe_config(method, f"collector.episodes={count}")
+        with pytest.warns(UserWarning, match=rf"collector.episodes={count} <= {key}={count}"):
+            warn_if_all_random(cfg, key, "learner")
+        cfg = recipe_config(method, f"collector.episodes={count + 1}")
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            warn_if_all_random(cfg, key, "learner")
+
+
+def test_a_second_holder_of_a_run_folder_is_refused_naming_the_first(tmp_path):
+    from recipes.common.run import RunLock
+
+    run_dir = tmp_path / "run"
+    first = RunLock(run_dir)
+    with pytest.raises(SystemExit, match=rf"in use by process {os.getpid()}\b"):
+        RunLock(run_dir)
+    first.release()
+    RunLock(run_dir).release()  # free again
+    # Another process holding it.
+    script = (
+        "import sys; from pathlib import Path; from recipes.common.run import RunLock; "
+        f"lock = RunLock(Path({str(run_dir)!r})); print('held', flush=True); sys.stdin.read()"
+    )
+    holder = subprocess.Popen(
+        [sys.executable, "-c", script],
+        env=ENV,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(SystemExit, match=rf"in use by process {holder.pid}\b"):
+            RunLock(run_dir)
+    finally:
+        holder.communicate("")
+    RunLock(run_dir).release()
+
+
+def test_a_resume_started_while_the_run_runs_is_refused(tmp_path):
+    from recipes.common.run import RunLock
+
+    run_dir = tmp_path / "sac"
+    run("sac", run_dir, "collector.episodes=1", *TINY_SAC)
+    lock = RunLock(run_dir)  # as a running process holds it
+    try:
+        out = failed_run("sac", run_dir, "collector.episodes=2", "resume=true", *TINY_SAC)
+    finally:
+        lock.release()
+    assert f"in use by process {os.getpid()}" in out
+    assert [int(r["episode"]) for r in episodes(run_dir)] == [0]
+
+
+@pytest.mark.parametrize("backend", ["csv", "tensorboard"])
+def test_a_logger_backend_writes_into_the_run_folder_itself(tmp_path, backend):
+    from omegaconf import OmegaConf
+
+    from recipes.common.log import EpisodeLog
+
+    run_dir = tmp_path / "seed0"
+    run_dir.mkdir()
+    cfg = OmegaConf.create({"logger": {"backend": backend}})
+    log = EpisodeLog(run_dir, cfg, ["return"])
+    log.log({"episode": 0, "return": 1.5})
+    log.backend.experiment.flush() if backend == "tensorboard" else None
+    assert not (run_dir / "seed0").exists()
+    if backend == "csv":
+        assert (run_dir / "scalars" / "return.csv").read_text().strip() == "0,1.5"
+    else:
+        assert list(run_dir.glob("events.out.tfevents.*"))
+
+
+def test_the_learning_curve_marks_the_random_episodes_and_shows_the_evaluations(tmp_path):
+    from recipes.common.plots import learning_curve_figure, plot_learning_curve
+
+    fields = ["episode", "return", "success", "eval/return", "eval/success"]
+    with (tmp_path / "episodes.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields, restval="")
+        writer.writeheader()
+        for k in range(7):
+            evaluated = {"eval/return": 2.0 * k, "eval/success": 1} if k in (3, 6) else {}
+            writer.writerow({"episode": k, "return": float(k), "success": k % 2, **evaluated})
+    fig = learning_curve_figure(tmp_path, random_episodes=2)
+    returns, success = fig.axes
+    ticks = success.get_xticks()
+    assert len(ticks) > 1 and all(float(t).is_integer() for t in ticks)
+    for ax in fig.axes:
+        vertical = [ln for ln in ax.get_lines() if list(ln.get_xdata()) == [1.5, 1.5]]
+        assert len(vertical) == 1  # the last random episode is 1, the first planned 2
+    (evaluation,) = [ln for ln in returns.get_lines() if ln.get_label() == "evaluation"]
+    assert list(evaluation.get_xdata()) == [3, 6] and list(evaluation.get_ydata()) == [6.0, 12.0]
+    assert plot_learning_curve(tmp_path, random_episodes=2).stat().st_size > 1000
+
+
+def test_a_checkpoint_cannot_run_code(tmp_path):
+    import pickle
+
+    from recipes.common.run import load_checkpoint
+
+    class Payload:
+        def __reduce__(self):
+            return (print, ("ran",))
+
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(10))
+    buffer.extend(TensorDict({"observation": torch.zeros(3, 2)}, [3]))
+    buffer.dumps(tmp_path / "buffer_00001")
+    torch.save(
+        {"episode": 1, "buffer_dir": "buffer_00001", "x": Payload()}, tmp_path / "checkpoint.pt"
+    )
+    with pytest.raises(pickle.UnpicklingError):
+        load_checkpoint(tmp_path, buffer)
+    torch.save({"episode": 1, "buffer_dir": "buffer_00001"}, tmp_path / "checkpoint.pt")
+    assert load_checkpoint(tmp_path, buffer)["episode"] == 1  # tensors and containers load
+    (tmp_path / "buffer_00001" / "prefetch.pkl").write_bytes(pickle.dumps(Payload()))
+    with pytest.raises(SystemExit, match="holds pickled objects.*prefetch.pkl"):
+        load_checkpoint(tmp_path, buffer)
+    torch.save({"episode": 1, "buffer_dir": "../elsewhere"}, tmp_path / "checkpoint.pt")
+    with pytest.raises(SystemExit, match="outside its run folder"):
+        load_checkpoint(tmp_path, buffer)

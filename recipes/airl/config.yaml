@@ -1,8 +1,9 @@
 # Tactile-AIRL: an ensemble world model fitted between episodes, and a CEM planner that maximises
 # -FEEF = reward_scale * extrinsic value + expl_scale * information gain (docs/method.md).
 # Defaults start from the authors' published TactilePushBall settings (action repeat 2, horizon
-# 20, 500 candidates, 10 iterations, top 20, expl_scale 0.01, models reset each episode); the
-# values changed, for this 2-core CPU or after the runs in docs/tuning.md, say so.
+# 20, 500 candidates, 10 iterations, top 20, expl_scale 0.01, models reset each episode); each
+# value changed from them says why (docs/tuning.md holds the runs).
+# Run from the repository root: python -m recipes.airl.train [key=value ...]
 seed: 0
 tag: ""
 
@@ -32,10 +33,20 @@ tasks:
 env:
   name: PushBall              # PushBall, PushBox or ScrewNut
   id: TactileAIRL/${env.name}-v0
+  # Every task's constructor keywords with their defaults (envs/push.py, envs/screw.py): the task
+  # of env.name gets its own; another task's keyword must keep its default (it is refused else).
   kwargs:
-    reward_type: dense
+    reward_type: dense        # dense or sparse (every task)
+    image_size: 64            # tactile image side in pixels, or [height, width] (every task)
+    tactile_backend: pybullet # pybullet or tacto (push tasks; ScrewNut: pybullet only)
+    goal_reward: 1.0          # bonus in the goal region / for the seating (every task)
+    slope_deg: 10.0           # push tasks: the slope's incline, degrees in [2, 20]
+    object_mass: 0.1          # push tasks: kg
+    distance_weight: 1.0      # push tasks: weight of the dense reward's distance term
+    pitch_range_mm: [1.5, 2.0]  # ScrewNut: the thread pitch, drawn per episode in this range
+    shear_weight: 1.0         # ScrewNut: weight of the dense reward's shear penalty
   # Authors: 2. 4 halves the decisions (and the planning cost) per episode, and a horizon of 10
-  # decisions then sees 40 of the 80 steps (docs/tuning.md).
+  # decisions then sees 40 of the 80 steps (docs/tuning.md, the sweep).
   action_repeat: 4
   # The paper's simulated push tasks use mu and Sigma; its screwing task the flow entropies too.
   tactile_features: ${tasks.${env.name}.tactile_features}
@@ -52,7 +63,6 @@ env:
 collector:
   episodes: 100
   seed_episodes: 5            # random episodes before planning starts
-  device: cpu
 
 world_model:
   ensemble_size: 5
@@ -62,7 +72,7 @@ world_model:
   input_dims: null            # observation features the dynamics members read (null: all)
   # Imagined rollouts set the object-minus-tool features (env.relative_position) from the
   # predicted positions after each step instead of propagating their own change and noise,
-  # which drifted ~1 cm per step from the positions they stand for (torchrl_airl DerivedFeatures).
+  # which drifted ~1 cm per step from the positions they stand for (modules.DerivedFeatures).
   derive_relative_position: true
   reward_hidden_size: 200
   reward_hidden_layers: 2
@@ -70,11 +80,13 @@ world_model:
   # so that it cannot credit the tool for moving alongside the object in the few episodes it has.
   reward_input_dims: ${tasks.${env.name}.reward_input_dims}
   # What the reward network reads of (o_t, a_t, o_t+1). [next_obs] fits a cleaner region bonus
-  # but did not plan better with a fixed dynamics model (docs/tuning.md, session 3).
+  # but did not plan better with a fixed dynamics model (docs/tuning.md, "planner evaluations
+  # with a fixed world model").
   reward_inputs: [obs, action, next_obs]
   # Authors: re-initialised and refitted every episode, each fit ending on its best held-out
-  # snapshot. That snapshot is an early, underfitted one here (it predicted about half of the
-  # ball's motion on contact, docs/tuning.md): the models keep training across episodes instead,
+  # snapshot. That snapshot is an early, underfitted one on PushBall (it predicted about half of
+  # the ball's motion on contact, docs/tuning.md, "the world model predicted about half of every
+  # push"): the models keep training across episodes instead,
   # a fixed number of steps per episode, and keep their last weights.
   reset_each_episode: false
   # >0: every that many fits, re-initialise and train refit_steps from scratch (the fits between
@@ -92,17 +104,19 @@ world_model:
   # The task's mirror symmetry (torchrl_airl.symmetry), where the env declares one (the push
   # tasks, about their centre line y = 0): each training window is reflected with this
   # probability (0: off), so that a push seen on one side is learnt for the other too. It
-  # nearly doubled the success of starts far to the side (docs/tuning.md, session 9).
+  # nearly doubled the success of starts far to the side (docs/tuning.md, "the world model
+  # fitted on mirrored pushes too").
   reflect:
     probability: 0.5
   nll_beta: 0.5               # beta-NLL: fit the rare contact transitions instead of calling them noise
   # Train on 4-step windows of the model's own predictions: one-step fits imagined a push that
-  # falls behind the real ball until the tool passes through it (docs/tuning.md, session 6).
+  # falls behind the real ball until the tool passes through it (docs/tuning.md, "red-noise CEM
+  # candidates and a 4-step model loss").
   rollout_steps: 4
   lr: 1.0e-3
   batch_size: 256
   max_epochs: 1000
-  max_steps: 150              # gradient steps per episode (4-step windows: ~4 s on one thread)
+  max_steps: 150              # gradient steps per episode (their time: time/fit_s)
   holdout_fraction: 0.1       # held out for the logged validation NLL
   patience: 1000              # no early stop: max_steps ends each fit
   # Fit in a thread while the planner acts on a copy of the previous fit (one fit behind): the
@@ -110,17 +124,20 @@ world_model:
   fit_while_acting: false
 
 planner:
-  # Authors: horizon 20, 500 candidates, 10 iterations, top 20: about 2 s per decision here (80 s
-  # per episode). These take about 0.09 s (bf16 on this CPU, one core, session 11) and improved
-  # on smaller settings in short runs (docs/results.md).
-  horizon: 10                 # decisions: 40 env steps with action repeat 4
-  candidates: 300
-  iterations: 5
-  top_k: 30
-  momentum: 0.1
-  min_std: 0.05
+  # Authors: horizon 20, 500 candidates, 10 iterations, top 20: about 7 times the model
+  # evaluations of these per decision (candidates x horizon x CEM steps), 13 times per episode
+  # with their action repeat of 2. benchmarks/planner.py measures either (these: --planning-
+  # horizon 10 --num-candidates 300 --optim-steps 5 --top-k 30); these improved on smaller
+  # settings in short runs (docs/tuning.md, the sweep).
+  planning_horizon: 10        # decisions: 40 env steps with action repeat 4
+  num_candidates: 300         # action sequences scored per CEM step
+  optim_steps: 5              # CEM steps per decision
+  top_k: 30                   # elites that refit the sampling distribution
+  momentum: 0.1               # weight of the previous distribution in each refit
+  min_std: 0.05               # floor of the sampling std, a fraction of the action range
   # Candidates' deviations coloured along the horizon (iCEM's red noise): they hold a push for
-  # several decisions, which i.i.d. steps of std 0.5 rarely do (0: plain CEM; session 6).
+  # several decisions, which i.i.d. steps of std 0.5 rarely do (0: plain CEM; docs/tuning.md,
+  # "red-noise CEM candidates and a 4-step model loss").
   noise_beta: 2.0
   reward_scale: 1.0
   expl_scale: 0.01            # authors; 0 is the "no information gain" ablation
@@ -132,7 +149,7 @@ planner:
   # GPUs), else fp32 (docs/method.md, "Planning precision").
   precision: auto
 
-# Terminal value V(o) at the horizon's end (torchrl_airl.value), fitted by expectile TD on the
+# Terminal value V(o) at the horizon's end (torchrl_airl.modules.TerminalValue), fitted by expectile TD on the
 # buffer after each world-model fit: extrinsic = imagined rewards + E[V(o_H)]. Off by default.
 value:
   enabled: false
@@ -150,9 +167,11 @@ replay_buffer:
   size: 100000                # transitions; 100 episodes are 4k
 
 eval:
-  every: 0                    # episodes between evaluation episodes (0: never)
+  # Episodes between evaluation episodes (0: never). The default evaluates once, at the end of
+  # the run, with a video: one planned episode more than the run's.
+  every: ${collector.episodes}
   episodes: 1
-  video: true
+  video: true                 # the first evaluation episode to videos/eval_<episode>.mp4
 
 checkpoint:
   every: 5
@@ -165,7 +184,7 @@ logger:
   plot: true                  # learning-curve PNG in the run folder at the end
 
 resume: false
-threads: 1                    # measured: 1 torch thread beats 2 at these sizes
+threads: 1                    # torch threads; run seeds side by side rather than one on two
 
 hydra:
   run:

@@ -1,5 +1,7 @@
-# `make demo`: a short Tactile-AIRL run on PushBall with dense reward that finishes in under
-# 15 minutes on 2 CPU cores, then prints and plots its learning curve.
+# `make demo`: a short Tactile-AIRL run on PushBall with dense reward (its time on a fresh clone
+# is in the README's quick start), then its learning curve printed and plotted, and one
+# evaluation episode at the end saved as a video (the recipe's default eval.every).
+#   python -m recipes.airl.train --config-name demo
 defaults:
   - config
   - _self_
@@ -13,6 +15,3 @@ collector:
 
 logger:
   run_dir: runs/demo/airl-${env.name}-${env.kwargs.reward_type}
-
-eval:
-  every: 60                   # one evaluation episode at the end, saved as a video

@@ -1,8 +1,8 @@
 """How well does a run's world model predict pushes? One JSON object from a run folder.
 
-    python recipes/airl/diagnose.py runs/airl/PushBall-dense/seed0
+    python -m recipes.airl.diagnose runs/airl/PushBall-dense/seed0
     # refit a fresh model on the run's replay buffer with other settings, then the same report
-    python recipes/airl/diagnose.py RUN --refit world_model.max_steps=1500 world_model.patience=1000
+    python -m recipes.airl.diagnose RUN --refit world_model.max_steps=1500 world_model.patience=1000
 
 Two measures, both in metres of the object's plane x (push tasks):
 
@@ -26,26 +26,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
 from torchrl.objectives.value.functional import reward2go
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import episode_frames  # noqa: E402
-from utils import (  # noqa: E402
+from recipes.airl.builders import (
     fit_settings,
     load_run,
-    make_env,
     make_loss_module,
     make_value_loss,
     make_world_model,
 )
-
-from torchrl_airl.objectives import fit_world_model  # noqa: E402
+from recipes.common.envs import episode_frames, make_env
+from torchrl_airl.trainers import fit_world_model
 
 PUSHED_M = 0.02  # object displacement per decision that counts as pushed
 OBJECT_X = 6  # state index of the object's plane x in the push tasks
@@ -108,7 +103,7 @@ def main() -> None:
         start = td["observation"]
         states = ensemble.imagine(
             start.unsqueeze(0), action.expand(1, args.horizon, -1), sample=False
-        )[0]
+        ).states
         imagined_x.append((states[:, 0, -1] * scale + loc)[:, OBJECT_X].mean().item())
         for _ in range(args.horizon):
             td["action"] = action
@@ -127,7 +122,7 @@ def main() -> None:
 
 
 def value_calibration(cfg, env, state, data, episodes: int) -> dict:
-    value_loss = make_value_loss(cfg, env)
+    value_loss, _ = make_value_loss(cfg, env)
     value_loss.load_state_dict(state["value_loss"])
     value = value_loss.value
     steps = episode_frames(env, cfg.env.action_repeat)

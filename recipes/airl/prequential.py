@@ -1,7 +1,7 @@
 """Does each episode's world model predict the next episode? Replays a run's buffer in order.
 
-    python recipes/airl/prequential.py runs/airl/PushBall-dense/seed1
-    python recipes/airl/prequential.py RUN --set world_model.reset_each_episode=true
+    python -m recipes.airl.prequential runs/airl/PushBall-dense/seed1
+    python -m recipes.airl.prequential RUN --set world_model.reset_each_episode=true
 
 The models are fitted as the AIRL recipe fits them between episodes (its ``world_model.*``
 under the run's config, with ``--set`` overrides), on the run's own transitions, episode by
@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -35,23 +34,19 @@ import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import episode_frames  # noqa: E402
-from diagnose import OBJECT_X, PUSHED_M  # noqa: E402
-from starts import OBJECT_Y, THIRDS, mean_by_bin  # noqa: E402
-from utils import (  # noqa: E402
+from recipes.airl.builders import (
     episode_fit_settings,
     load_run,
-    make_env,
     make_loss_module,
     make_reflection,
     make_replay_buffer,
     make_world_model,
     moved_sample_weights,
 )
-
-from torchrl_airl.objectives import fit_world_model  # noqa: E402
+from recipes.airl.diagnose import OBJECT_X, PUSHED_M
+from recipes.airl.starts import OBJECT_Y, THIRDS, mean_by_bin
+from recipes.common.envs import episode_frames, make_env
+from torchrl_airl.trainers import fit_world_model
 
 OBJECT_XY = [OBJECT_X, OBJECT_X + 1]  # the object's plane x, y in the push tasks
 # Ten decisions of full forward push from a reset state end with the ball at x 0.73-0.74 in
@@ -141,7 +136,7 @@ def forward_push(ensemble, episode: TensorDict, scale, loc, act_dim: int) -> flo
     """The object's x after FORWARD_DECISIONS of full forward action from the episode's start."""
     action = torch.zeros(1, FORWARD_DECISIONS, act_dim)
     action[..., 0] = 1.0
-    states = ensemble.imagine(episode["observation"][:1], action, sample=False)[0]
+    states = ensemble.imagine(episode["observation"][:1], action, sample=False).states
     end = states[:, 0, -1].mean(0) * scale + loc
     return round(end[OBJECT_X].item(), 3)
 
@@ -150,7 +145,7 @@ def forward_push(ensemble, episode: TensorDict, scale, loc, act_dim: int) -> flo
 def score(ensemble, episode: TensorDict, xy_scale: torch.Tensor) -> dict:
     obs, nxt = episode["observation"], episode["next", "observation"]
     # [E, 1, H+1, D]: the episode's actions from its first state, member means.
-    states = ensemble.imagine(obs[:1], episode["action"].unsqueeze(0), sample=False)[0]
+    states = ensemble.imagine(obs[:1], episode["action"].unsqueeze(0), sample=False).states
     imagined = states[:, 0, 1:, OBJECT_XY].mean(0) * xy_scale  # [H, 2]
     real = nxt[:, OBJECT_XY] * xy_scale
     open_loop = (imagined - real).norm(dim=-1).mean().item()

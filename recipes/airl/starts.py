@@ -1,7 +1,7 @@
 """Which starts does a run fail? Success by the start's lateral position, from run folders.
 
-    python recipes/airl/starts.py runs/airl/PushBall-dense/seed0 runs/airl/PushBall-dense/seed1
-    python recipes/airl/starts.py RUN ... --after 40 --edges 0 0.13 0.27 0.4
+    python -m recipes.airl.starts runs/airl/PushBall-dense/seed0 runs/airl/PushBall-dense/seed1
+    python -m recipes.airl.starts RUN ... --after 40 --edges 0 0.13 0.27 0.4
 
 The push tasks start the tool and the object at one lateral position y0 ~ U(-0.4, 0.4) m, and
 the goal region spans |y| <= 0.1 (envs/push.py): a start far to the side needs a diagonal push.
@@ -19,15 +19,12 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import sys
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from diagnose import OBJECT_X  # noqa: E402
-from utils import load_run  # noqa: E402
+from recipes.airl.builders import load_run
+from recipes.airl.diagnose import OBJECT_X
 
 OBJECT_Y = OBJECT_X + 1  # state index of the object's plane y in the push tasks
 
@@ -37,8 +34,9 @@ def start_positions(run_dir: Path) -> tuple[torch.Tensor, torch.Tensor]:
 
     A start whose steps do not end done is skipped: when an episode ends early (the object
     fell off the slope) its collector batch runs on into a reset that is stored but never
-    logged as an episode (``common.episode_outcome``). Fails with a message when the buffer
-    still does not hold one start per logged episode (a buffer that wrapped around).
+    logged as an episode (:func:`recipes.common.evaluation.episode_outcome`). Fails with a
+    message when the buffer still does not hold one start per logged episode (a buffer that
+    wrapped around).
     """
     _, state, buffer = load_run(run_dir)
     data = buffer[:]

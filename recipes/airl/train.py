@@ -1,9 +1,11 @@
 """Tactile-AIRL: fit an ensemble world model between episodes, act with the FEEF planner.
 
-    python recipes/airl/train.py                                   # PushBall, dense reward
-    python recipes/airl/train.py env.kwargs.reward_type=sparse seed=2
-    python recipes/airl/train.py planner.expl_scale=0 tag=-noig    # ablation: no information gain
-    python recipes/airl/train.py resume=true ...                   # continue a killed run
+Run from the repository root:
+
+    python -m recipes.airl.train                                   # PushBall, dense reward
+    python -m recipes.airl.train env.kwargs.reward_type=sparse seed=2
+    python -m recipes.airl.train planner.expl_scale=0 tag=-noig    # ablation: no information gain
+    python -m recipes.airl.train resume=true ...                   # continue a killed run
 
 Reads top to bottom: env, world model and its loss, planner, buffer, then one episode per
 iteration: (fit the world model, plan) or act at random, store, log, evaluate, checkpoint.
@@ -12,41 +14,15 @@ iteration: (fit the world model, plan) or act at random, store, log, evaluate, c
 from __future__ import annotations
 
 import copy
-import sys
-from pathlib import Path
 
 import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.modules import RandomPolicy
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import (  # noqa: E402
-    COMMON_RULES,
-    EpisodeLog,
-    Timer,
-    check_config,
-    episode_bar,
-    episode_frames,
-    episode_outcome,
-    episode_seed,
-    eval_seed,
-    evaluate,
-    finish_run,
-    is_int,
-    open_run,
-    record_commit,
-    rng_state,
-    save_checkpoint,
-    set_rng_state,
-    set_seed,
-)
-from utils import (  # noqa: E402
+from recipes.airl.builders import (
     BackgroundFit,
     episode_fit_settings,
-    make_collector,
-    make_env,
     make_loss_module,
     make_planner,
     make_reflection,
@@ -55,8 +31,21 @@ from utils import (  # noqa: E402
     make_world_model,
     moved_sample_weights,
 )
-
-from torchrl_airl.objectives import fit_terminal_value, fit_world_model  # noqa: E402
+from recipes.common.checks import COMMON_RULES, check_config, is_int, warn_if_all_random
+from recipes.common.envs import episode_frames, make_collector, make_env
+from recipes.common.evaluation import episode_outcome, evaluate
+from recipes.common.log import EpisodeLog, episode_bar
+from recipes.common.run import (
+    finish_run,
+    open_run,
+    record_commit,
+    refusals_leave_no_folder,
+    run_folder,
+    save_checkpoint,
+)
+from recipes.common.seeding import episode_seed, eval_seed, rng_state, set_rng_state, set_seed
+from recipes.common.timing import Timer
+from torchrl_airl.trainers import fit_terminal_value, fit_world_model
 
 RULES = {
     **COMMON_RULES,
@@ -67,10 +56,13 @@ RULES = {
 
 @hydra.main(config_path=".", config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    check_config(cfg, RULES)
+    run_dir = run_folder(cfg)
+    with refusals_leave_no_folder(run_dir):
+        check_config(cfg, RULES)
+        buffer = make_replay_buffer(cfg)
+        lock, state = open_run(cfg, run_dir, buffer)
+    warn_if_all_random(cfg, "collector.seed_episodes", "planner")
     torch.set_num_threads(cfg.threads)
-    buffer = make_replay_buffer(cfg)
-    run_dir, state = open_run(cfg, buffer)
     resume = state is not None
     set_seed(cfg.seed)
 
@@ -86,13 +78,13 @@ def main(cfg: DictConfig) -> dict:
     loss = make_loss_module(cfg, ensemble, reward_model, fit_generator)
     optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.world_model.lr)
     # Optional terminal value V(o_H): the extrinsic value beyond the horizon.
-    value_loss = make_value_loss(cfg, env)
+    value_loss, value_updater = make_value_loss(cfg, env) or (None, None)
     terminal_value = value_loss.value if value_loss is not None else None
     value_optimizer = (
         torch.optim.Adam(terminal_value.parameters(), lr=cfg.value.lr) if value_loss else None
     )
     # With world_model.fit_while_acting the planner acts on copies while the next fit runs.
-    overlap = cfg.world_model.get("fit_while_acting", False)
+    overlap = cfg.world_model.fit_while_acting
     plan_ensemble, plan_reward, plan_value = (
         (copy.deepcopy(m) for m in (ensemble, reward_model, terminal_value))
         if overlap
@@ -103,7 +95,7 @@ def main(cfg: DictConfig) -> dict:
     if resume:
         loss.load_state_dict(state["loss"])
         optimizer.load_state_dict(state["optimizer"])
-        if value_loss is not None and "value_loss" in state:  # else: a run older than it
+        if value_loss is not None:
             value_loss.load_state_dict(state["value_loss"])
             value_optimizer.load_state_dict(state["value_optimizer"])
         start_episode, frames, wall = state["episode"], state["frames"], state["wall_s"]
@@ -126,9 +118,9 @@ def main(cfg: DictConfig) -> dict:
                 value_loss,
                 data,
                 optimizer=value_optimizer,
+                target_updater=value_updater,
                 steps=cfg.value.steps,
                 batch_size=cfg.value.batch_size,
-                tau=cfg.value.tau,
                 generator=fit_generator,
             )
         return info
@@ -139,7 +131,7 @@ def main(cfg: DictConfig) -> dict:
     background = BackgroundFit(fit, pairs)
     background.copy_weights()  # a resumed run's planner acts on the checkpointed fit
     if resume:  # the checkpointed fit's losses, not logged yet when the run was killed
-        background.pending_info = state.get("background_info")
+        background.pending_info = state["background_info"]
     fields = ["frames", "return", "success", "wall_s", "eval/return", "eval/success"]
     fields += ["charts/extrinsic", "charts/info_gain", "losses/val_nll", "losses/val_reward_mse"]
     fields += ["losses/value", "charts/value", "time/fit_s", "time/act_s"]
@@ -189,7 +181,7 @@ def main(cfg: DictConfig) -> dict:
             if info is not None:  # None: a background fit that is still running
                 if len(info["val_nll"]):
                     row["losses/val_nll"] = round(info["val_nll"].mean().item(), 4)
-                if info.get("val_reward_mse") is not None:
+                if info["val_reward_mse"] is not None:
                     row["losses/val_reward_mse"] = round(float(info["val_reward_mse"]), 5)
                 if "value" in info:
                     row["losses/value"] = round(info["value"]["loss_value"], 5)
@@ -254,9 +246,17 @@ def main(cfg: DictConfig) -> dict:
                 buffer,
             )
 
-    return finish_run(
-        run_dir, cfg, frames, timer(), [random_collector, planner_collector], [env, eval_env]
+    summary = finish_run(
+        run_dir,
+        cfg,
+        frames,
+        timer(),
+        cfg.collector.seed_episodes,
+        [random_collector, planner_collector],
+        [env, eval_env],
     )
+    lock.release()
+    return summary
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-# SAC baseline: TorchRL's SACLoss on the same env as the AIRL recipe (recipes/common.py).
+# SAC baseline: TorchRL's SACLoss on the same env as the AIRL recipe (recipes/common/envs.py).
+# Run from the repository root: python -m recipes.sac.train [key=value ...]
 # Network and optimiser defaults follow TorchRL's sota-implementations/sac/config.yaml.
 seed: 0
 tag: ""
@@ -18,8 +19,17 @@ tasks:
 env:
   name: PushBall              # PushBall, PushBox or ScrewNut
   id: TactileAIRL/${env.name}-v0
+  # Every task's constructor keywords, as the AIRL recipe's (recipes/airl/config.yaml).
   kwargs:
-    reward_type: dense
+    reward_type: dense        # dense or sparse (every task)
+    image_size: 64            # tactile image side in pixels, or [height, width] (every task)
+    tactile_backend: pybullet # pybullet or tacto (push tasks; ScrewNut: pybullet only)
+    goal_reward: 1.0          # bonus in the goal region / for the seating (every task)
+    slope_deg: 10.0           # push tasks: the slope's incline, degrees in [2, 20]
+    object_mass: 0.1          # push tasks: kg
+    distance_weight: 1.0      # push tasks: weight of the dense reward's distance term
+    pitch_range_mm: [1.5, 2.0]  # ScrewNut: the thread pitch, drawn per episode in this range
+    shear_weight: 1.0         # ScrewNut: weight of the dense reward's shear penalty
   # The authors' TactilePushBall setting; the AIRL recipe repeats 4 to halve its planning cost,
   # which SAC does not have. Episodes are the same 80 steps either way.
   action_repeat: 2
@@ -35,7 +45,6 @@ env:
 collector:
   episodes: 1000              # the paper runs SAC for ~1000 episodes (dense) and more (sparse)
   init_random_episodes: 10    # uniform random actions before the policy takes over
-  device: cpu
 
 replay_buffer:
   size: 100000                # transitions; 1000 SAC episodes are 40k

@@ -1,7 +1,9 @@
 """SAC on the Tactile-AIRL tasks: TorchRL's SACLoss and SoftUpdate, the baseline of the paper.
 
-    python recipes/sac/train.py env.name=PushBall env.kwargs.reward_type=sparse seed=1
-    python recipes/sac/train.py resume=true ...       # continue a killed run from its checkpoint
+Run from the repository root:
+
+    python -m recipes.sac.train env.name=PushBall env.kwargs.reward_type=sparse seed=1
+    python -m recipes.sac.train resume=true ...       # continue a killed run from its checkpoint
 
 Reads top to bottom: env, networks, loss, optimisers, buffer, then one episode per iteration:
 collect, store, update, log, evaluate, checkpoint.
@@ -9,41 +11,28 @@ collect, store, update, log, evaluate, checkpoint.
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import RandomPolicy
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import (  # noqa: E402
-    COMMON_RULES,
-    EpisodeLog,
-    Timer,
-    check_config,
-    episode_bar,
-    episode_frames,
-    episode_outcome,
-    episode_seed,
-    eval_seed,
-    evaluate,
+from recipes.common.checks import COMMON_RULES, check_config, is_int, warn_if_all_random
+from recipes.common.envs import episode_frames, make_collector, make_env
+from recipes.common.evaluation import episode_outcome, evaluate
+from recipes.common.log import EpisodeLog, episode_bar
+from recipes.common.run import (
     finish_run,
-    is_int,
     open_run,
     record_commit,
-    rng_state,
+    refusals_leave_no_folder,
+    run_folder,
     save_checkpoint,
-    set_rng_state,
-    set_seed,
 )
-from utils import (  # noqa: E402
+from recipes.common.seeding import episode_seed, eval_seed, rng_state, set_rng_state, set_seed
+from recipes.common.timing import Timer
+from recipes.sac.builders import (
     ACTIVATIONS,
-    make_collector,
-    make_env,
     make_loss_module,
     make_optimizers,
     make_replay_buffer,
@@ -59,10 +48,13 @@ RULES = {
 
 @hydra.main(config_path=".", config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    check_config(cfg, RULES)
+    run_dir = run_folder(cfg)
+    with refusals_leave_no_folder(run_dir):
+        check_config(cfg, RULES)
+        buffer = make_replay_buffer(cfg)
+        lock, state = open_run(cfg, run_dir, buffer)
+    warn_if_all_random(cfg, "collector.init_random_episodes", "policy")
     torch.set_num_threads(cfg.threads)
-    buffer = make_replay_buffer(cfg)
-    run_dir, state = open_run(cfg, buffer)
     resume = state is not None
     set_seed(cfg.seed)
 
@@ -182,9 +174,17 @@ def main(cfg: DictConfig) -> dict:
                 buffer,
             )
 
-    return finish_run(
-        run_dir, cfg, frames, timer(), [random_collector, policy_collector], [env, eval_env]
+    summary = finish_run(
+        run_dir,
+        cfg,
+        frames,
+        timer(),
+        cfg.collector.init_random_episodes,
+        [random_collector, policy_collector],
+        [env, eval_env],
     )
+    lock.release()
+    return summary
 
 
 if __name__ == "__main__":

@@ -1,9 +1,6 @@
-"""Factories of the SAC recipe: TorchRL's own SAC (actor, twin Q, SACLoss, SoftUpdate)."""
+"""Builders of the SAC recipe: TorchRL's own SAC (actor, twin Q, SACLoss, SoftUpdate)."""
 
 from __future__ import annotations
-
-import sys
-from pathlib import Path
 
 import torch
 from omegaconf import DictConfig
@@ -13,9 +10,6 @@ from torch import nn
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import make_collector, make_env  # noqa: E402,F401  (the env the AIRL recipe uses too)
 
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
 

@@ -1,8 +1,7 @@
-"""Factories of the Tactile-AIRL recipe: world model, its loss, the FEEF planner, buffer."""
+"""Builders of the Tactile-AIRL recipe: world model, its loss, the FEEF planner, buffer."""
 
 from __future__ import annotations
 
-import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -11,27 +10,20 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.objectives import SoftUpdate
 
+from recipes.common.envs import observation_reflection, relative_position_features
+from recipes.common.run import config_changes, load_checkpoint, run_commits
 from torchrl_airl.feef import FEEF
+from torchrl_airl.modules import (
+    ProbabilisticEnsemble,
+    RewardModel,
+    TerminalValue,
+    WorldModel,
+)
 from torchrl_airl.objectives import TerminalValueLoss, WorldModelLoss
 from torchrl_airl.planners import FEEFPlanner
 from torchrl_airl.symmetry import Reflection
-from torchrl_airl.value import TerminalValue
-from torchrl_airl.world_model import (
-    REWARD_INPUTS,
-    EnsembleModelEnv,
-    ProbabilisticEnsemble,
-    RewardModel,
-)
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from common import (  # noqa: E402,F401  (the env the SAC recipe uses too)
-    load_checkpoint,
-    make_collector,
-    make_env,
-    observation_reflection,
-    relative_position_features,
-)
 
 
 def make_world_model(cfg: DictConfig, env) -> tuple[ProbabilisticEnsemble, RewardModel]:
@@ -45,12 +37,8 @@ def make_world_model(cfg: DictConfig, env) -> tuple[ProbabilisticEnsemble, Rewar
         hidden_size=wm.hidden_size,
         num_hidden_layers=wm.num_hidden_layers,
         activation=wm.activation,
-        input_dims=wm.get("input_dims"),
-        derived=(
-            relative_position_features(env, cfg.env.get("relative_position"))
-            if wm.get("derive_relative_position", False)
-            else None
-        ),
+        input_dims=wm.input_dims,
+        derived=relative_position_features(env) if wm.derive_relative_position else None,
     )
     reward_kwargs = {
         "hidden_size": wm.reward_hidden_size,
@@ -60,8 +48,8 @@ def make_world_model(cfg: DictConfig, env) -> tuple[ProbabilisticEnsemble, Rewar
     reward_model = RewardModel(
         obs_dim,
         act_dim,
-        input_dims=wm.get("reward_input_dims"),
-        inputs=wm.get("reward_inputs") or REWARD_INPUTS,  # runs older than the key
+        input_dims=wm.reward_input_dims,
+        inputs=wm.reward_inputs,
         **reward_kwargs,
     )
     return ensemble, reward_model
@@ -74,7 +62,7 @@ def make_loss_module(
         ensemble,
         reward_model,
         nll_beta=cfg.world_model.nll_beta,
-        rollout_steps=cfg.world_model.get("rollout_steps", 1),  # runs older than the key: 1
+        rollout_steps=cfg.world_model.rollout_steps,
         generator=generator,
     )
 
@@ -101,7 +89,7 @@ def episode_fit_settings(cfg: DictConfig, fits: int) -> dict:
     """
     wm = cfg.world_model
     settings = fit_settings(cfg)
-    every = wm.get("refit_every", 0)
+    every = wm.refit_every
     refit = wm.reset_each_episode or (every > 0 and fits % every == 0 and fits > 0)
     if refit and every > 0:
         settings["max_steps"] = wm.refit_steps
@@ -117,8 +105,8 @@ def moved_sample_weights(cfg: DictConfig, data, obs_scale: torch.Tensor) -> torc
     ``threshold`` make up that fraction of each minibatch, where they are rarer than that.
     ``None`` (uniform minibatches) when off, or when none or all of them moved.
     """
-    o = cfg.world_model.get("oversample_moved")
-    if not o or not o.fraction:
+    o = cfg.world_model.oversample_moved
+    if not o.fraction:
         return None
     data = data[:] if not isinstance(data, TensorDictBase) else data
     data = data.reshape(-1)
@@ -137,8 +125,8 @@ def make_reflection(cfg: DictConfig, env) -> Reflection | None:
     On with ``world_model.reflect.probability`` > 0 where the task declares a symmetry (the
     push tasks), for observations normalised as ``env``'s are.
     """
-    r = cfg.world_model.get("reflect")
-    if not r or not r.probability:  # runs older than the key: off
+    r = cfg.world_model.reflect
+    if not r.probability:
         return None
     raw = observation_reflection(cfg.env, env, r.probability)
     if raw is None:
@@ -147,49 +135,48 @@ def make_reflection(cfg: DictConfig, env) -> Reflection | None:
     return raw.normalized(norm.loc.detach().cpu(), norm.scale.detach().cpu())
 
 
-def make_value_loss(cfg: DictConfig, env) -> TerminalValueLoss | None:
-    """The terminal value's loss (its ``.value`` is the planner's), ``None`` when disabled."""
-    v = cfg.get("value")
-    if v is None or not v.enabled:  # runs older than the key: no terminal value
+def make_value_loss(cfg: DictConfig, env) -> tuple[TerminalValueLoss, SoftUpdate] | None:
+    """The terminal value's loss (its ``.value`` is the planner's) and the Polyak update of its
+    target network (``value.tau`` per step), ``None`` when ``value.enabled`` is off."""
+    v = cfg.value
+    if not v.enabled:
         return None
     value = TerminalValue(
         env.observation_spec["observation"].shape[-1],
-        input_dims=v.get("input_dims"),
+        input_dims=v.input_dims,
         discount=v.discount,
         hidden_size=v.hidden_size,
         num_hidden_layers=v.num_hidden_layers,
         activation=cfg.world_model.activation,
     )
-    return TerminalValueLoss(value, expectile=v.expectile)
+    loss = TerminalValueLoss(value, expectile=v.expectile)
+    return loss, SoftUpdate(loss, tau=v.tau)
 
 
 def make_planner(
     cfg: DictConfig, env, ensemble, reward_model, seed: int, terminal_value=None
 ) -> FEEFPlanner:
+    """The FEEF planner of ``planner.*``, imagining with ``ensemble`` and ``reward_model``."""
     p = cfg.planner
-    model_env = EnsembleModelEnv(
-        ensemble,
-        reward_model,
-        action_spec=env.action_spec_unbatched,
-        feef=FEEF(
+    return FEEFPlanner(
+        WorldModel(ensemble, reward_model),
+        FEEF(
             reward_scale=p.reward_scale,
             expl_scale=p.expl_scale,
             estimator=p.estimator,
-            info_gain_dims=p.get("info_gain_dims"),
+            info_gain_dims=p.info_gain_dims,
         ),
+        env.action_spec_unbatched,
         terminal_value=terminal_value,
-    )
-    return FEEFPlanner(
-        model_env,
-        planning_horizon=p.horizon,
-        optim_steps=p.iterations,
-        num_candidates=p.candidates,
+        planning_horizon=p.planning_horizon,
+        optim_steps=p.optim_steps,
+        num_candidates=p.num_candidates,
         top_k=p.top_k,
         momentum=p.momentum,
         min_std=p.min_std,
-        noise_beta=p.get("noise_beta", 0.0),  # runs older than the key: i.i.d. CEM noise
+        noise_beta=p.noise_beta,
         seed=seed,
-        precision=p.get("precision", "auto"),
+        precision=p.precision,
     )
 
 
@@ -200,10 +187,18 @@ def make_replay_buffer(cfg: DictConfig) -> TensorDictReplayBuffer:
 def load_run(run_dir: Path) -> tuple[DictConfig, dict, TensorDictReplayBuffer]:
     """A run folder's config, last checkpoint and replay buffer, for the diagnosis scripts.
 
-    The config is the recipe's defaults under the run's own, so runs older than a key load.
+    A run whose config lacks settings of today's recipe is refused, naming them: what it did
+    in their place is the code of its commit's, not today's defaults.
     """
+    cfg = OmegaConf.load(run_dir / "config.yaml")
     defaults = OmegaConf.load(Path(__file__).resolve().parent / "config.yaml")
-    cfg = OmegaConf.merge(defaults, OmegaConf.load(run_dir / "config.yaml"))
+    defaults.pop("hydra")
+    _, missing = config_changes(cfg, OmegaConf.merge(defaults, cfg))
+    if missing:
+        raise ValueError(
+            f"{run_dir}/config.yaml lacks settings of today's recipe ({', '.join(missing)}): it "
+            f"ran the code of {run_commits(run_dir)}; diagnose it there"
+        )
     buffer = make_replay_buffer(cfg)
     state = load_checkpoint(run_dir, buffer)
     if state is None:

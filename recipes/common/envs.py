@@ -1,0 +1,221 @@
+"""The env both recipes build, so that they compare fairly: :func:`make_env`.
+
+``GymEnv(id)`` (with the action repeat), the :class:`~torchrl_airl.transforms.TactileFeatures`
+transform, concatenation of the state and the tactile features into ``observation``, the
+:class:`~torchrl_airl.transforms.RelativePosition` of object and tool, a fixed affine
+normalisation of it, and the images dropped so that replay buffers hold vectors only.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from omegaconf import DictConfig
+from torchrl.collectors import Collector
+from torchrl.data import Binary, Composite
+from torchrl.envs import (
+    CatTensors,
+    Compose,
+    DoubleToFloat,
+    ExcludeTransform,
+    GymEnv,
+    InitTracker,
+    ObservationNorm,
+    RewardSum,
+    StepCounter,
+    TransformedEnv,
+)
+from torchrl.envs.gym_like import BaseInfoDictReader
+
+import tactile_airl_envs  # noqa: F401  (registers the TactileAIRL/* ids)
+from recipes.common.checks import task_kwargs
+from torchrl_airl.modules import DerivedFeatures
+from torchrl_airl.symmetry import Reflection
+from torchrl_airl.tactile import COLUMN_FLIP_CENTRES
+from torchrl_airl.transforms import ActionRepeat, RelativePosition, TactileFeatures
+
+# Nominal location and scale of each tactile feature, used in place of statistics of random
+# rollouts: random actions rarely touch the object, so the measured spread of the features would be
+# about zero and normalising by it would blow up the first real contact. mu is a fraction of the
+# pad (0.5 without contact); sigma, in mm x pixels at 64x64, reaches a few hundred while a scripted
+# pusher pushes the ball (measured: 170-820 peak over three episodes); the flow entropies are a
+# few nats (docs/tactile.md); the signed shear, in pixels, is +-0.5 at ScrewNut's slip limit
+# (64x64) and swings by +-4 while the GelSight recording slides (240x320).
+TACTILE_NORM = {
+    "mu_x": (0.5, 0.5),
+    "mu_y": (0.5, 0.5),
+    "sigma": (0.0, 200.0),
+    "h_x": (0.0, 2.0),
+    "h_y": (0.0, 2.0),
+    "shear_x": (0.0, 0.5),
+    "shear_y": (0.0, 0.5),
+}
+# Floor of the state normalisation scale: a coordinate that a random rollout barely moves (the
+# object's velocity before any contact) would otherwise be divided by ~0.
+STATE_SCALE_FLOOR = 0.05
+TACTILE_POOLS = ("last", "max")
+# Random episodes, on their own seed stream, that the state's normalisation is measured on.
+STATS_EPISODES = 10
+
+
+class SuccessReader(BaseInfoDictReader):
+    """Reads the task's ``info["is_success"]`` (a Python bool) into an ``is_success`` entry."""
+
+    def __call__(self, info_dict, tensordict):
+        success = bool(info_dict.get("is_success", False))
+        return tensordict.set("is_success", torch.tensor([success]))
+
+    @property
+    def info_spec(self):
+        return Composite({"is_success": Binary(1, shape=(1,), dtype=torch.bool)}, shape=())
+
+
+def tactile_pool(cfg: DictConfig) -> str:
+    """``env.tactile_pool``: ``"last"`` (the decision instant's touch) or ``"max"``."""
+    if cfg.tactile_pool not in TACTILE_POOLS:
+        pool = cfg.tactile_pool
+        raise ValueError(f"env.tactile_pool must be one of {TACTILE_POOLS}, got {pool!r}")
+    return cfg.tactile_pool
+
+
+def make_base_env(cfg: DictConfig, from_pixels: bool = False) -> GymEnv:
+    """The Gymnasium task as a TorchRL env, with ``is_success`` read.
+
+    ``env.kwargs`` lists every task's constructor keywords; the task gets its own
+    (:func:`~recipes.common.checks.task_kwargs`). It repeats each action ``env.action_repeat``
+    times itself unless the touch is pooled over the repeated steps (``env.tactile_pool=max``):
+    :func:`make_env` then repeats with :class:`~torchrl_airl.transforms.ActionRepeat`.
+    """
+    kwargs = task_kwargs(cfg)
+    if from_pixels:
+        kwargs["render_mode"] = "rgb_array"
+    env = GymEnv(
+        cfg.id,
+        frame_skip=cfg.action_repeat if tactile_pool(cfg) == "last" else 1,
+        from_pixels=from_pixels,
+        pixels_only=False,
+        **kwargs,
+    )
+    env.set_info_dict_reader(SuccessReader())
+    return env
+
+
+def make_env(
+    cfg: DictConfig,
+    seed: int,
+    obs_loc: torch.Tensor | None = None,
+    obs_scale: torch.Tensor | None = None,
+    from_pixels: bool = False,
+) -> TransformedEnv:
+    """``GymEnv`` + tactile features + ``observation`` = [state, tactile features], normalised.
+
+    ``obs_loc``/``obs_scale`` fix the normalisation; when omitted they are measured with
+    :func:`observation_stats` (and should then be saved with the run, see the recipes).
+    """
+    features = tuple(cfg.tactile_features)
+    transforms = []
+    if tactile_pool(cfg) == "max":
+        transforms.append(ActionRepeat(cfg.action_repeat, pool={"tactile_depth": "max"}))
+    # TorchRL's GymEnv reads a Dict observation's "state" entry as "observation".
+    in_keys = ["observation"]
+    if features:
+        # A real sensor's depth proxy drifts without contact: below min_sigma it is no contact.
+        transforms.append(TactileFeatures(features=features, min_sigma=cfg.tactile_min_sigma))
+        in_keys.append("tactile_features")
+    transforms += [
+        CatTensors(in_keys=in_keys, out_key="observation", del_keys=False),
+        ExcludeTransform(
+            "tactile_depth", "tactile_rgb", *(["tactile_features"] if features else [])
+        ),
+    ]
+    if cfg.relative_position:
+        transforms.append(RelativePosition(cfg.relative_position))
+    transforms += [
+        DoubleToFloat(),
+        RewardSum(),
+        StepCounter(),
+        InitTracker(),  # `is_init` restarts the planner's warm start at each episode
+    ]
+    env = TransformedEnv(make_base_env(cfg, from_pixels=from_pixels), Compose(*transforms))
+    if obs_loc is None or obs_scale is None:
+        obs_loc, obs_scale = observation_stats(env, cfg, seed)
+    env.append_transform(
+        ObservationNorm(loc=obs_loc, scale=obs_scale, in_keys=["observation"], standard_normal=True)
+    )
+    env.set_seed(seed)
+    return env
+
+
+def make_collector(env, policy, frames_per_episode: int) -> Collector:
+    """One batch = one episode: the collector resets at each batch, so batches align with them."""
+    return Collector(
+        env, policy, frames_per_batch=frames_per_episode, total_frames=-1, reset_at_each_iter=True
+    )
+
+
+def observation_stats(
+    env: TransformedEnv, cfg: DictConfig, seed: int, episodes: int = STATS_EPISODES
+):
+    """Location and scale of ``observation``: state from random rollouts, tactile nominal."""
+    env.set_seed(seed + 10_000)  # its own stream: the run's episodes stay those of `seed`
+    with torch.no_grad():
+        data = torch.cat(
+            [env.rollout(10_000, break_when_any_done=True)["observation"] for _ in range(episodes)]
+        )
+    features = tuple(cfg.tactile_features)
+    n_state = data.shape[-1] - len(features) - len(cfg.relative_position or [])
+    loc = data.mean(0)
+    scale = data.std(0).clamp_min(STATE_SCALE_FLOOR)
+    for i, name in enumerate(features):
+        loc[n_state + i], scale[n_state + i] = TACTILE_NORM[name]
+    return loc, scale
+
+
+def relative_position_features(env: TransformedEnv) -> DerivedFeatures | None:
+    """The env's :class:`RelativePosition` columns as an affine map of its normalised
+    ``observation`` (``None`` without them), for the world model's imagined rollouts."""
+    relative = [t for t in env.transform if isinstance(t, RelativePosition)]
+    if not relative:
+        return None
+    norm = next(t for t in env.transform if isinstance(t, ObservationNorm))
+    return relative[0].derived_features(norm.loc, norm.scale)
+
+
+def observation_reflection(
+    cfg: DictConfig, env: TransformedEnv, probability: float
+) -> Reflection | None:
+    """The task's mirror symmetry on :func:`make_env`'s raw observation, ``None`` if it has none.
+
+    The Gymnasium env declares it (``mirror_symmetry``: the state entries and actions that
+    change sign, and whether the tactile images' columns reverse); this maps it onto
+    ``[state, tactile features, relative positions]``. A relative position ``x_a - x_b``
+    changes sign when both of its entries do.
+    """
+    mirror = getattr(env.base_env._env.unwrapped, "mirror_symmetry", None)
+    if not mirror:
+        return None
+    state = set(mirror["state"])
+    dims, centres = sorted(state), [0.0] * len(state)
+    state_dim = env.base_env.observation_spec["observation"].shape[-1]
+    features = list(cfg.tactile_features)
+    if mirror.get("tactile_columns"):
+        for i, name in enumerate(features):
+            if name in COLUMN_FLIP_CENTRES:
+                dims.append(state_dim + i)
+                centres.append(COLUMN_FLIP_CENTRES[name])
+    for k, (a, b) in enumerate(cfg.relative_position or []):
+        if a in state and b in state:
+            dims.append(state_dim + len(features) + k)
+            centres.append(0.0)
+        elif a in state or b in state:
+            raise ValueError(
+                f"relative_position ({a}, {b}): one entry changes sign under the task's mirror "
+                "and the other does not, so their difference has no mirror image"
+            )
+    return Reflection(dims, centres, mirror["action"], probability=probability)
+
+
+def episode_frames(env, action_repeat: int) -> int:
+    """Decisions per episode: the task's time limit over the action repeat."""
+    return math.ceil(env.base_env._env.spec.max_episode_steps / action_repeat)

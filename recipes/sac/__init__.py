@@ -1,0 +1,1 @@
+"""The SAC recipe: ``train`` (the loop), ``builders`` (its ``make_*``), ``config.yaml``."""
