@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import gymnasium as gym
 import numpy as np
 import pybullet as p
@@ -13,6 +11,7 @@ from .camera import third_person_image
 from .geometry import SlopeFrame
 from .robot import Arm
 from .tactile_sensor import make_tactile_sensor
+from .validation import finite_number, parse_image_size, validate_action, validate_modes
 
 # --- Scene, from the authors' published environment (issue 3, "Scene") ---------------------
 SLOPE_DEG = 10.0
@@ -67,42 +66,6 @@ DEFAULT_OBJECT_MASS = 0.1  # kg
 PAD_HEIGHT = {"ball": BALL_RADIUS, "box": BOX_SIDE / 2}
 
 
-def _validate_action(action, shape) -> np.ndarray:
-    a = np.asarray(action, dtype=np.float64)
-    if a.shape != shape:
-        raise ValueError(f"action must have shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"action must be finite, got {a.tolist()} (NaN or inf)")
-    return np.clip(a, -1.0, 1.0)
-
-
-def _finite(name: str, value) -> float:
-    """``value`` as a float, or a ValueError naming ``name`` if it is not a finite number."""
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number, got {value!r}") from None
-    if not math.isfinite(number):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return number
-
-
-def _validate_modes(reward_type: str, render_mode: str | None) -> None:
-    if reward_type not in ("dense", "sparse"):
-        raise ValueError(f"reward_type must be 'dense' or 'sparse', got {reward_type!r}")
-    if render_mode not in (None, "rgb_array"):
-        raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-
-
-def _parse_image_size(image_size) -> tuple[int, int]:
-    size = (image_size, image_size) if np.isscalar(image_size) else tuple(image_size)
-    if len(size) != 2 or any(int(s) != s or s < 8 for s in size):
-        raise ValueError(
-            f"image_size must be an int or (height, width) of ints >= 8, got {image_size}"
-        )
-    return int(size[0]), int(size[1])
-
-
 class _PushEnv(gym.Env):
     """Shared implementation of PushBall and PushBox; see those classes for the documentation."""
 
@@ -123,21 +86,21 @@ class _PushEnv(gym.Env):
         render_mode: str | None = None,
     ):
         self._closed = False
-        _validate_modes(reward_type, render_mode)
-        self.slope_deg = _finite("slope_deg", slope_deg)
+        validate_modes(reward_type, render_mode)
+        self.slope_deg = finite_number("slope_deg", slope_deg)
         lo, hi = SLOPE_DEG_RANGE
         if not lo <= self.slope_deg <= hi:
             raise ValueError(
                 f"slope_deg must lie in [{lo:g}, {hi:g}] degrees, where the arm's reach and the "
                 f"object at rest were verified, got {slope_deg!r}"
             )
-        self.object_mass = _finite("object_mass", object_mass)
+        self.object_mass = finite_number("object_mass", object_mass)
         if not self.object_mass > 0:
             raise ValueError(f"object_mass must be positive, got {object_mass!r}")
         self.reward_type = reward_type
-        self.image_size = _parse_image_size(image_size)
-        self.goal_reward = _finite("goal_reward", goal_reward)
-        self.distance_weight = _finite("distance_weight", distance_weight)
+        self.image_size = parse_image_size(image_size)
+        self.goal_reward = finite_number("goal_reward", goal_reward)
+        self.distance_weight = finite_number("distance_weight", distance_weight)
         self.render_mode = render_mode
         self.frame = SlopeFrame(self.slope_deg)
         self.goal_position = np.array([np.mean(GOAL_X), np.mean(GOAL_Y)])
@@ -333,7 +296,7 @@ class _PushEnv(gym.Env):
 
     def step(self, action):
         self._check_usable()
-        a = _validate_action(action, self.action_space.shape)
+        a = validate_action(action, self.action_space.shape)
         self._target = np.clip(self._target + a * ACTION_SCALE, TARGET_LOW, TARGET_HIGH)
         self.arm.command(self.arm.solve_ik(*self._target_pose()))
         for _ in range(SUBSTEPS):

@@ -26,8 +26,8 @@ from torchrl_airl.hardware.screw_task import (
 from torchrl_airl.tactile import TactileFeatureExtractor
 
 from .camera import third_person_image
-from .push import _finite, _parse_image_size, _validate_action, _validate_modes
 from .tactile_sensor import GEL_THICKNESS_M, make_tactile_sensor
+from .validation import finite_number, parse_image_size, validate_action, validate_modes
 
 # EPISODE_STEPS: the registered id's step limit (tactile_airl_envs' __init__).
 __all__ = ["EPISODE_STEPS", "ScrewNutEnv"]
@@ -135,7 +135,7 @@ class ScrewNutEnv(gym.Env):
         render_mode: str | None = None,
     ):
         self._closed = False
-        _validate_modes(reward_type, render_mode)
+        validate_modes(reward_type, render_mode)
         lo, hi = (float(v) for v in pitch_range_mm)
         if not 0 < lo <= hi < np.inf:
             raise ValueError(
@@ -145,10 +145,10 @@ class ScrewNutEnv(gym.Env):
             # The nut is never a PyBullet body that TACTO could see: the surrogate is kinematic.
             raise ValueError("ScrewNut supports tactile_backend='pybullet' only")
         self.reward_type = reward_type
-        self.image_size = _parse_image_size(image_size)
+        self.image_size = parse_image_size(image_size)
         self.pitch_range_mm = (lo, hi)
-        self.shear_weight = _finite("shear_weight", shear_weight)
-        self.goal_reward = _finite("goal_reward", goal_reward)
+        self.shear_weight = finite_number("shear_weight", shear_weight)
+        self.goal_reward = finite_number("goal_reward", goal_reward)
         self.render_mode = render_mode
         self.tactile_backend = tactile_backend
         h, w = self.image_size
@@ -197,7 +197,7 @@ class ScrewNutEnv(gym.Env):
 
     def step(self, action):
         self._check_usable()
-        a = _validate_action(action, self.action_space.shape)
+        a = validate_action(action, self.action_space.shape)
         self._t += 1
         self._angle += float(a[0]) * ROTATION_SCALE_RAD
         shear_mm = self._shear_mm()
@@ -302,9 +302,9 @@ class ScrewNutEnv(gym.Env):
         p.resetBasePositionAndOrientation(
             bolt, [0, 0, BOLT_LENGTH_M / 2], [0, 0, 0, 1], physicsClientId=c
         )
-        from .tactile_sensor import _hex_prism_mesh
+        from .tactile_sensor import hex_prism_mesh
 
-        verts, idx = _hex_prism_mesh(NUT_ACROSS_FLATS_M, NUT_HEIGHT_M)
+        verts, idx = hex_prism_mesh(NUT_ACROSS_FLATS_M, NUT_HEIGHT_M)
         self._nut = body(p.GEOM_MESH, [0.8, 0.65, 0.2, 1], vertices=verts, indices=idx)
         self._fingers = [
             body(p.GEOM_BOX, [0.2, 0.2, 0.22, 1], halfExtents=[0.004, 0.011, 0.02])

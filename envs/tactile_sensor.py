@@ -78,7 +78,7 @@ def _sphere_mesh(radius: float, n_lon: int = 64, n_lat: int = 32):
     return verts.tolist(), idx
 
 
-def _hex_prism_mesh(across_flats: float, height: float):
+def hex_prism_mesh(across_flats: float, height: float):
     """A hexagonal nut body, axis along z, a flat facing +x (vertices at 30 + 60 k degrees)."""
     r = across_flats / np.sqrt(3.0)  # circumradius
     ang = np.deg2rad(30.0 + 60.0 * np.arange(6))
@@ -242,7 +242,7 @@ class PybulletTactileSensor:
 
     @staticmethod
     def _hex_prism(across_flats, height):
-        verts, idx = _hex_prism_mesh(across_flats, height)
+        verts, idx = hex_prism_mesh(across_flats, height)
         return p.GEOM_MESH, {"vertices": verts, "indices": idx}
 
     # -- reading ----------------------------------------------------------------------------
