@@ -1,16 +1,16 @@
 r"""The paper's comparison: seeds x methods x tasks x reward types, run or collected, then reported.
 
     # run what is missing (resuming killed runs) on this machine, two runs at a time, then report
-    python recipes/compare.py --run --launcher joblib --jobs 2 --tasks PushBall \
+    python -m recipes.compare --run --launcher joblib --jobs 2 --tasks PushBall \
         --reward-types dense sparse --methods airl sac --seeds 0 1 2
     # the same grid on a SLURM cluster (pip install -e '.[slurm]'), one job per run
-    python recipes/compare.py --run --launcher slurm --tasks PushBall \
+    python -m recipes.compare --run --launcher slurm --tasks PushBall \
         --reward-types dense sparse --methods airl sac --seeds 0 1 2 \
         --extra hydra.launcher.partition=cpu
     # only collect the finished runs under runs/ and report them in runs/report/
-    python recipes/compare.py --tasks PushBall --reward-types dense sparse --methods airl sac
+    python -m recipes.compare --tasks PushBall --reward-types dense sparse --methods airl sac
     # the same, rewriting the shipped docs/results.{md,json} and docs/img/results_*.png
-    python recipes/compare.py --write-docs --tasks PushBall --methods airl sac
+    python -m recipes.compare --write-docs --tasks PushBall --methods airl sac
 
 ``--run`` starts one Hydra multirun per method and task through a Hydra launcher (``joblib``:
 processes on this machine; ``slurm``: the submitit launcher, an array job per multirun), sweeping
@@ -218,7 +218,7 @@ def sweep_dir(runs: Path, method: str, task: str) -> Path:
 
 
 def recipe_command(recipe: str) -> list[str]:
-    """The interpreter and the entry point of a recipe."""
+    """The interpreter and the entry point of a recipe (run from the repository's root)."""
     return [sys.executable, "-m", f"recipes.{recipe}.train"]
 
 
@@ -451,7 +451,7 @@ def plot(task: str, reward_type: str, curves: dict, out: Path) -> None:
 def build_parser() -> argparse.ArgumentParser:
     methods = "\n".join(f"  {m:<18} {DESCRIPTIONS[m]}" for m in METHODS)
     parser = argparse.ArgumentParser(
-        prog="recipes/compare.py",
+        prog="python -m recipes.compare",
         description=__doc__,
         epilog=f"methods (--methods):\n{methods}",
         formatter_class=argparse.RawDescriptionHelpFormatter,
