@@ -16,9 +16,10 @@ from point_mass import PointMassEnv
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 from torchrl_airl.feef import FEEF
-from torchrl_airl.objectives import WorldModelLoss, fit_world_model
+from torchrl_airl.modules import ProbabilisticEnsemble, RewardModel, WorldModel
+from torchrl_airl.objectives import WorldModelLoss
 from torchrl_airl.planners import FEEFPlanner
-from torchrl_airl.world_model import EnsembleModelEnv, ProbabilisticEnsemble, RewardModel
+from torchrl_airl.trainers import fit_world_model
 
 SEEDS = range(5)
 PLANNED_EPISODES = 3  # "within a few episodes"
@@ -33,14 +34,15 @@ def episodes_to_reward(seed: int, expl_scale: float) -> int | None:
     env = PointMassEnv()
     ensemble = ProbabilisticEnsemble(2, 2, ensemble_size=5, hidden_size=64, num_hidden_layers=2)
     reward_model = RewardModel(2, 2, hidden_size=64)
-    model_env = EnsembleModelEnv(
-        ensemble,
-        reward_model,
-        action_spec=env.action_spec,
-        feef=FEEF(reward_scale=1.0, expl_scale=expl_scale),
-    )
     planner = FEEFPlanner(
-        model_env, planning_horizon=10, optim_steps=3, num_candidates=100, top_k=10, seed=seed
+        WorldModel(ensemble, reward_model),
+        FEEF(reward_scale=1.0, expl_scale=expl_scale),
+        env.action_spec,
+        planning_horizon=10,
+        optim_steps=3,
+        num_candidates=100,
+        top_k=10,
+        seed=seed,
     )
     loss = WorldModelLoss(ensemble, reward_model)
     buffer = ReplayBuffer(storage=LazyTensorStorage(10_000))

@@ -1,4 +1,4 @@
-"""Information gain estimators, extrinsic value and the FEEF weighting."""
+"""Information gain estimators, extrinsic value, and the FEEF of an imagined rollout."""
 
 from __future__ import annotations
 
@@ -9,13 +9,43 @@ import torch
 
 from torchrl_airl.feef import (
     FEEF,
+    FEEFTerms,
     extrinsic_value,
     gaussian_entropy,
     information_gain,
     knn_entropy,
 )
+from torchrl_airl.modules import Rollout
 
 ESTIMATORS = ["gaussian", "knn", "disagreement"]
+
+
+def as_feature_major(x: torch.Tensor) -> torch.Tensor:
+    """``x [E, ..., D]`` stored feature-major, ``[E, D, ...]`` (PackedWorldModel's layout), as a
+    features-last view. ``x.transpose(...).contiguous()`` is no copy when ``D = 1``."""
+    out = torch.empty((x.shape[0], x.shape[-1], *x.shape[1:-1]), dtype=x.dtype)
+    return out.copy_(x.movedim(-1, 1)).movedim(1, -1)
+
+
+def rollout_of(reward, mean, var, states=None, changing=None) -> Rollout:
+    """A :class:`Rollout` with these predictive Gaussians and rewards ``[E, P, H]``."""
+    members, trajectories, horizon, dim = mean.shape
+    if states is None:
+        states = torch.zeros(members, trajectories, horizon + 1, dim)
+    return Rollout(states, mean.clone(), var.log(), mean, var, reward, changing)
+
+
+def random_rollout(seed: int = 0, members=5, trajectories=4, horizon=3, dim=2) -> Rollout:
+    g = torch.Generator().manual_seed(seed)
+    reward = torch.randn(members, trajectories, horizon, generator=g)
+    mean = torch.randn(members, trajectories, horizon, dim, generator=g)
+    var = torch.rand(members, trajectories, horizon, dim, generator=g) + 0.1
+    states = torch.randn(members, trajectories, horizon + 1, dim, generator=g)
+    return rollout_of(reward, mean, var, states)
+
+
+def clone_rollout(rollout: Rollout) -> Rollout:
+    return Rollout(*(None if x is None else x.clone() for x in rollout))
 
 
 def _members(separation: float, members: int = 5, batch: int = 3, dim: int = 2):
@@ -90,14 +120,84 @@ def test_extrinsic_value_kl_to_gaussian_prior():
 
 
 def test_feef_applies_each_weight_once():
-    g = torch.Generator().manual_seed(0)
-    reward = torch.randn(5, 4, 3, generator=g)
-    mean = torch.randn(5, 4, 3, 2, generator=g)
-    var = torch.rand(5, 4, 3, 2, generator=g) + 0.1
-    value, extrinsic, ig = FEEF(reward_scale=2.0, expl_scale=0.3)(reward, mean, var)
-    torch.testing.assert_close(extrinsic, reward.mean(0).sum(-1))
-    torch.testing.assert_close(ig, information_gain(mean, var).sum(-1))
+    rollout = random_rollout()
+    terms = FEEF(reward_scale=2.0, expl_scale=0.3)(rollout)
+    assert isinstance(terms, FEEFTerms)
+    value, extrinsic, ig = terms
+    assert value.shape == extrinsic.shape == ig.shape == (4,)
+    torch.testing.assert_close(extrinsic, rollout.reward.mean(0).sum(-1))
+    torch.testing.assert_close(ig, information_gain(rollout.mean, rollout.var).sum(-1))
     torch.testing.assert_close(value, 2.0 * extrinsic + 0.3 * ig)
+
+
+def test_feef_of_a_rollout_is_the_same_in_the_packed_memory_layout():
+    # PackedWorldModel stores the predictive Gaussians feature-major, [E, D, H, P], and the
+    # rewards and states time-major, and hands over views in the [E, P, H, D] axis order.
+    rollout = random_rollout(members=5, trajectories=6, horizon=4, dim=3)
+    feef = FEEF(reward_scale=0.7, expl_scale=1.3)
+    expected = feef(clone_rollout(rollout))
+
+    def packed(x, order):  # stored in `order`, viewed in rollout order
+        return x.permute(*order).contiguous().permute(*[order.index(i) for i in range(len(order))])
+
+    gaussians = (0, 3, 2, 1)  # [E, P, H, D] stored as [E, D, H, P]
+    major = Rollout(
+        states=packed(rollout.states, (2, 0, 1, 3)),  # [H+1, E, P, D]
+        delta_mean=packed(rollout.delta_mean, (2, 0, 1, 3)),
+        log_var=packed(rollout.log_var, gaussians),
+        mean=packed(rollout.mean, gaussians),
+        var=packed(rollout.var, gaussians),
+        reward=packed(rollout.reward, (2, 0, 1)),  # [H, E, P]
+    )
+    assert major.mean.stride(-1) != 1 and major.reward.stride(1) < major.reward.stride(2)
+    workspace = {}
+    got = feef(major, workspace=workspace)
+    for name, g, e in zip(FEEFTerms._fields, got, expected, strict=True):
+        torch.testing.assert_close(g, e, rtol=1e-5, atol=1e-5, msg=name)
+    assert workspace, "the feature-major information gain keeps its temporaries"
+
+
+@pytest.mark.parametrize(
+    "field, bad",
+    [
+        ("states", float("nan")),
+        ("states", float("inf")),
+        ("mean", float("nan")),
+        ("var", float("nan")),
+        ("reward", float("nan")),
+    ],
+)
+def test_a_diverged_trajectory_scores_nan_in_all_terms_and_the_others_are_unaffected(field, bad):
+    rollout = random_rollout()
+    feef = FEEF(reward_scale=1.5, expl_scale=0.5)
+    expected = feef(clone_rollout(rollout))
+    broken = clone_rollout(rollout)
+    index = (2, 1, 1) if field == "reward" else (2, 1, 1, 0)  # member 2, trajectory 1
+    getattr(broken, field)[index] = bad
+    got = feef(broken)
+    for name, g, e in zip(FEEFTerms._fields, got, expected, strict=True):
+        assert torch.isnan(g[1]), f"{name} of the diverged trajectory is {g[1]}"
+        keep = [0, 2, 3]
+        torch.testing.assert_close(g[keep], e[keep], msg=name)
+
+
+def test_a_terminal_value_adds_its_member_mean_at_the_last_state_to_the_extrinsic_term():
+    rollout = random_rollout()
+    feef = FEEF(reward_scale=2.0, expl_scale=0.3)
+    base = feef(clone_rollout(rollout))
+    seen = []
+
+    def value_fn(obs):  # V(o) = 3 o_0 - o_1
+        seen.append(obs.clone())
+        return 3.0 * obs[..., 0] - obs[..., 1]
+
+    got = feef(clone_rollout(rollout), terminal_value=value_fn)
+    last = rollout.states[:, :, -1]  # [E, P, D], differing between members
+    torch.testing.assert_close(seen[0], last)
+    bonus = value_fn(last).mean(0)
+    torch.testing.assert_close(got.extrinsic, base.extrinsic + bonus)
+    torch.testing.assert_close(got.info_gain, base.info_gain)
+    torch.testing.assert_close(got.value, 2.0 * got.extrinsic + 0.3 * got.info_gain)
 
 
 def test_bad_inputs_raise_value_error():
@@ -110,8 +210,11 @@ def test_bad_inputs_raise_value_error():
         information_gain(mean, -var)
     with pytest.raises(ValueError, match="unknown estimator"):
         information_gain(mean, var, "entropy")
+    mean4, var4 = torch.zeros(3, 4, 5, 2), torch.ones(3, 4, 5, 2)
     with pytest.raises(ValueError, match="reward must be"):
-        FEEF()(torch.zeros(3, 4), torch.zeros(3, 4, 5, 2), torch.ones(3, 4, 5, 2))
+        FEEF()(rollout_of(torch.zeros(3, 4), mean4, var4))
+    with pytest.raises(ValueError, match="with rewards"):
+        FEEF()(rollout_of(None, mean4, var4))
 
 
 def test_information_gain_can_be_restricted_to_task_relevant_features():
@@ -120,12 +223,18 @@ def test_information_gain_can_be_restricted_to_task_relevant_features():
     mean[..., 0] = torch.linspace(-1.0, 1.0, 5).view(5, 1, 1)
     var = torch.ones(5, 7, 3, 2)
     reward = torch.zeros(5, 7, 3)
-    _, _, on_object = FEEF(info_gain_dims=[0])(reward, mean, var)
-    _, _, on_tool = FEEF(info_gain_dims=[1])(reward, mean, var)
-    _, _, on_all = FEEF()(reward, mean, var)
+    _, _, on_object = FEEF(info_gain_dims=[0])(rollout_of(reward, mean, var))
+    _, _, on_tool = FEEF(info_gain_dims=[1])(rollout_of(reward, mean, var))
+    _, _, on_all = FEEF()(rollout_of(reward, mean, var))
     assert torch.all(on_object > 0.1)
     torch.testing.assert_close(on_tool, torch.zeros(7), atol=1e-5, rtol=0)
     torch.testing.assert_close(on_all, on_object)
+    # A feature the model's data never changed (Rollout.changing) is left out as well.
+    changing = torch.tensor([True, False])
+    _, _, on_changing = FEEF()(rollout_of(reward, mean, var, changing=changing))
+    torch.testing.assert_close(on_changing, on_object)
+    _, _, none_left = FEEF(info_gain_dims=[1])(rollout_of(reward, mean, var, changing=changing))
+    torch.testing.assert_close(none_left, torch.zeros(7))
 
 
 @pytest.mark.parametrize("feature_major", [False, True])
@@ -143,20 +252,21 @@ def test_gaussian_information_gain_stays_exact_when_members_disagree_by_1e4_stds
     cov = torch.diag_embed(var.mean(0)) + torch.einsum("ebi,ebj->bij", centred, centred) / members
     expected = 0.5 * (torch.logdet(cov) - torch.log(var).sum(-1).mean(0))
     mean32, var32 = mean.float(), var.float()
-    if feature_major:  # PlanningModel's memory layout, the other code path
-        mean32, var32 = (x.transpose(1, 2).contiguous().transpose(1, 2) for x in (mean32, var32))
+    if feature_major:  # PackedWorldModel's memory layout, the other code path
+        mean32, var32 = (as_feature_major(x) for x in (mean32, var32))
+        assert mean32.stride(-1) != 1
     got = information_gain(mean32, var32)
     assert torch.isfinite(got).all()
     torch.testing.assert_close(got.double(), expected, rtol=1e-4, atol=1e-4)
 
 
 def test_gaussian_information_gain_is_the_same_for_any_memory_layout_and_given_log_var():
-    # PlanningModel hands over feature-major permuted views and the log-variance it already has.
+    # PackedWorldModel hands over feature-major views and the log-variance it already has.
     g = torch.Generator().manual_seed(0)
     mean = torch.randn(5, 4, 6, 3, generator=g)
     var = torch.rand(5, 4, 6, 3, generator=g) + 0.1
     expected = information_gain(mean, var)
-    permuted = [x.permute(0, 3, 1, 2).contiguous().permute(0, 2, 3, 1) for x in (mean, var)]
+    permuted = [as_feature_major(x) for x in (mean, var)]
     got = information_gain(*permuted, log_var=permuted[1].log())
     torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
     feef = FEEF(info_gain_dims=[0, 2])
@@ -166,8 +276,6 @@ def test_gaussian_information_gain_is_the_same_for_any_memory_layout_and_given_l
 
 
 def test_a_feature_subset_keeps_the_layout_and_a_kept_workspace_keeps_no_stale_values():
-    from torchrl_airl.feef import _select_features
-
     g = torch.Generator().manual_seed(0)
     feef = FEEF(info_gain_dims=[1, 3, 4])
     workspace = {}
@@ -175,28 +283,43 @@ def test_a_feature_subset_keeps_the_layout_and_a_kept_workspace_keeps_no_stale_v
         mean = torch.randn(5, 4, 6, 7, generator=g)
         var = torch.rand(5, 4, 6, 7, generator=g) + 0.1
         expected = feef.info_gain(mean, var)  # features last, contiguous
-        major = [x.permute(0, 3, 1, 2).contiguous().permute(0, 2, 3, 1) for x in (mean, var)]
-        # The selection stays feature-major, so the planner's layout keeps its fast path.
-        assert _select_features(major[0], feef.info_gain_dims).stride(-1) != 1
+        major = [as_feature_major(x) for x in (mean, var)]
+        # The selection stays feature-major, so the planner's layout keeps its fast path: only
+        # that path writes a workspace, its blocks [E, D, N] over the 3 selected features.
+        fresh = {}
+        feef.info_gain(*major, log_var=major[1].log(), workspace=fresh)
+        assert fresh["w"].shape == (5, 3, 4 * 6) and fresh["w64"].dtype == torch.float64
         got = feef.info_gain(*major, log_var=major[1].log(), workspace=workspace)
         torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
     assert {"w", "w64"} <= set(workspace)
 
 
 def test_the_unrolled_determinant_matches_logdet_and_falls_back_on_a_non_positive_pivot():
-    from torchrl_airl.feef import _logdet_identity_plus, _logdet_identity_plus_gram
-
+    # The feature-major layout takes the unrolled LDL^T of I + W^T W (E x E, float64).
     g = torch.Generator().manual_seed(0)
-    w = torch.randn(4, 3, 8, generator=g, dtype=torch.float64)
-    identity = torch.eye(4, dtype=torch.float64)
-    gram = torch.einsum("edn,fdn->nef", w, w)
-    torch.testing.assert_close(_logdet_identity_plus_gram(w), torch.logdet(identity + gram))
-    # No real w gives a negative Gram diagonal, but rounding can give a non-positive pivot: those
-    # entries must come back as log|det| (slogdet), the others untouched.
-    gram[:2, 0, 0] = -3.0
-    lower = {(i, j): gram[:, i, j] for i in range(4) for j in range(i + 1)}
-    expected = torch.linalg.slogdet(identity + gram).logabsdet
-    torch.testing.assert_close(_logdet_identity_plus(lower, 4), expected)
+    mean = torch.randn(4, 8, 3, generator=g, dtype=torch.float64)
+    var = torch.rand(4, 8, 3, generator=g, dtype=torch.float64) + 0.1
+    centred = mean - mean.mean(0)
+    cov = torch.diag_embed(var.mean(0)) + torch.einsum("ebi,ebj->bij", centred, centred) / 4
+    expected = 0.5 * (torch.logdet(cov) - torch.log(var).sum(-1).mean(0))
+    got = information_gain(as_feature_major(mean.float()), as_feature_major(var.float()))
+    torch.testing.assert_close(got.double(), expected, rtol=1e-4, atol=1e-5)
+    # No real W gives a negative pivot, but rounding can: members 1e8 stds apart make I + G,
+    # G ~ 1e16, indefinite in float64 (a negative determinant sign below). Those entries must
+    # come back as log|det| (the dense fallback), never NaN, and the others untouched.
+    members = 3
+    normal = torch.randn(members, 16, 1, generator=g)
+    huge = torch.randn(members, 64, 1, generator=torch.Generator().manual_seed(2)) * 1e8
+    mean = torch.cat([normal, huge], 1)
+    w = ((mean - mean.mean(0)) / math.sqrt(members)).double()[..., 0]  # [E, N], var = 1
+    dense = torch.eye(members, dtype=torch.float64) + torch.einsum("en,fn->nef", w, w)
+    indefinite = torch.linalg.slogdet(dense).sign < 0
+    assert indefinite.any(), "the input no longer rounds to a non-positive pivot"
+    got = information_gain(as_feature_major(mean), as_feature_major(torch.ones_like(mean)))
+    assert not torch.isnan(got).any()
+    assert torch.isfinite(got[16:][indefinite[16:]]).all()
+    alone = information_gain(as_feature_major(normal), as_feature_major(torch.ones_like(normal)))
+    torch.testing.assert_close(got[:16], alone)
 
 
 def test_info_gain_dims_are_checked():

@@ -5,8 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from torchrl_airl.cem import CEMOptimizer
-from torchrl_airl.noise import colored_noise
+from torchrl_airl.planners import CEMOptimizer, colored_noise
 
 
 def lag1_correlation(x: torch.Tensor) -> float:
@@ -51,12 +50,12 @@ def test_bad_exponent_raises(beta):
 @pytest.mark.parametrize("beta", [-1.0, float("nan")])
 def test_a_cem_with_a_bad_exponent_does_not_build(beta):
     with pytest.raises(ValueError, match="beta"):
-        CEMOptimizer(num_candidates=8, num_elites=2, noise_beta=beta)
+        CEMOptimizer(num_candidates=8, top_k=2, noise_beta=beta)
 
 
 def test_building_a_cem_leaves_the_global_random_stream_as_it_is():
     torch.manual_seed(0)
     expected = torch.rand(3)
     torch.manual_seed(0)
-    CEMOptimizer(num_candidates=8, num_elites=2, noise_beta=2.0)
+    CEMOptimizer(num_candidates=8, top_k=2, noise_beta=2.0)
     torch.testing.assert_close(torch.rand(3), expected)

@@ -6,9 +6,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_airl.objectives import WorldModelLoss, fit_world_model
+from torchrl_airl.modules import ProbabilisticEnsemble
+from torchrl_airl.objectives import WorldModelLoss
 from torchrl_airl.symmetry import Reflection
-from torchrl_airl.world_model import ProbabilisticEnsemble
+from torchrl_airl.trainers import fit_world_model
 
 
 def transitions(n: int, obs_dim: int = 4, action_dim: int = 2, seed: int = 0) -> TensorDict:

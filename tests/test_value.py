@@ -5,14 +5,22 @@ from __future__ import annotations
 import pytest
 import torch
 from tensordict import TensorDict
-from test_imagination import make_env
 from test_planners import make_planner
 from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.objectives import SoftUpdate
 
 from torchrl_airl.feef import FEEF
-from torchrl_airl.imagination import PlanningModel
-from torchrl_airl.objectives import TerminalValueLoss, fit_terminal_value
-from torchrl_airl.value import TerminalValue
+from torchrl_airl.modules import (
+    PackedWorldModel,
+    ProbabilisticEnsemble,
+    RewardModel,
+    TerminalValue,
+    WorldModel,
+)
+from torchrl_airl.objectives import TerminalValueLoss
+from torchrl_airl.trainers import fit_terminal_value
+
+OBS_DIM, ACTION_DIM = 10, 2
 
 
 def transitions(obs, next_obs, reward, terminated=None) -> TensorDict:
@@ -37,7 +45,33 @@ def fit(value, data, expectile, steps=1500, lr=3e-3, seed=0):
     loss = TerminalValueLoss(value, expectile=expectile)
     opt = torch.optim.Adam(value.parameters(), lr=lr)
     g = torch.Generator().manual_seed(seed)
-    return fit_terminal_value(loss, data, optimizer=opt, steps=steps, tau=0.05, generator=g)
+    updater = SoftUpdate(loss, tau=0.05)
+    return fit_terminal_value(
+        loss, data, optimizer=opt, target_updater=updater, steps=steps, generator=g
+    )
+
+
+def world_model(seed: int = 0, hidden: int = 200) -> WorldModel:
+    """Ensemble and reward model with non-trivial normalisers, so the tests exercise them."""
+    torch.manual_seed(seed)
+    ensemble = ProbabilisticEnsemble(OBS_DIM, ACTION_DIM, hidden_size=hidden)
+    reward = RewardModel(OBS_DIM, ACTION_DIM, hidden_size=hidden)
+    obs = torch.randn(2000, OBS_DIM) * 3 + 1
+    action = torch.rand(2000, ACTION_DIM) * 2 - 1
+    next_obs = obs + 0.3 * torch.randn(2000, OBS_DIM) + 0.1 * action.sum(-1, keepdim=True)
+    ensemble.update_normalizers(obs, action, next_obs)
+    reward.update_normalizers(obs, action, next_obs, torch.randn(2000))
+    return WorldModel(ensemble, reward)
+
+
+def start_and_actions(seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    obs = (torch.randn(1, OBS_DIM, generator=g) * 3 + 1).expand(400, OBS_DIM)
+    return obs, torch.rand(400, 15, ACTION_DIM, generator=g) * 2 - 1
+
+
+def flat_params(params) -> torch.Tensor:
+    return torch.cat([p.detach().reshape(-1) for p in params.values(True, True)])
 
 
 def test_td_value_of_a_known_chain_is_its_discounted_return():
@@ -70,7 +104,10 @@ def test_fit_reads_a_replay_buffer_and_the_loss_names_missing_or_nan_inputs():
     rb.extend(transitions(obs, obs, torch.ones(50)))
     loss = TerminalValueLoss(TerminalValue(3, hidden_size=8))
     opt = torch.optim.Adam(loss.value.parameters())
-    assert fit_terminal_value(loss, rb, optimizer=opt, steps=3)["steps"] == 3
+    updater = SoftUpdate(loss, tau=0.01)
+    assert (
+        fit_terminal_value(loss, rb, optimizer=opt, target_updater=updater, steps=3)["steps"] == 3
+    )
     bad = transitions(obs, obs, torch.ones(50))
     bad["next", "reward"][0] = float("nan")
     with pytest.raises(ValueError, match="reward.*NaN"):
@@ -81,13 +118,69 @@ def test_fit_reads_a_replay_buffer_and_the_loss_names_missing_or_nan_inputs():
         TerminalValueLoss(TerminalValue(3), expectile=0.3)
 
 
+def test_the_target_network_is_separate_and_follows_soft_update():
+    # TorchRL target parameters: target_value_net_params is its own copy of the online network;
+    # a SoftUpdate (which starts the copy from the online weights when it is built) moves it
+    # towards the online weights, target <- (1 - tau) target + tau online, and only then.
+    torch.manual_seed(0)
+    value = TerminalValue(3, hidden_size=8)
+    loss = TerminalValueLoss(value)
+    online, target = loss.value_net_params, loss.target_value_net_params
+    for (name, p), q in zip(online.items(True, True), target.values(True, True), strict=True):
+        assert p.data_ptr() != q.data_ptr(), f"target {name} shares the online storage"
+        assert not q.requires_grad
+    soft, hard = SoftUpdate(loss, tau=0.25), SoftUpdate(loss, tau=1.0)
+    # The online parameters are the network's own: the optimiser on value.parameters() moves them.
+    net = flat_params(online)
+    torch.testing.assert_close(net, torch.cat([p.reshape(-1) for p in value.net.parameters()]))
+    torch.testing.assert_close(flat_params(target), net)
+    with torch.no_grad():
+        for p in value.net.parameters():
+            p.add_(torch.randn_like(p))
+    moved = flat_params(online)
+    assert not torch.allclose(moved, net)
+    torch.testing.assert_close(flat_params(target), net)  # a step of the online net only
+    soft.step()
+    torch.testing.assert_close(flat_params(target), 0.75 * net + 0.25 * moved)
+    torch.testing.assert_close(flat_params(online), moved)  # the online weights stay
+    hard.step()
+    torch.testing.assert_close(flat_params(target), moved)
+    with torch.no_grad():  # and the copy stays separate after it
+        for p in value.net.parameters():
+            p.mul_(2.0)
+    torch.testing.assert_close(flat_params(target), moved)
+
+
+def test_the_td_target_reads_the_target_network():
+    # y = r + gamma * V_target(o'): with the online output layer moved away, the loss's target
+    # still comes from the target copy (zero output layer: V_target = the reward mean's constant).
+    obs = torch.randn(64, 3)
+    data = transitions(obs, obs + 1.0, torch.ones(64))
+    value = TerminalValue(3, discount=0.5, hidden_size=8)
+    value.update_normalizers(obs, reward=torch.randn(64))
+    loss = TerminalValueLoss(value, expectile=0.5)
+    offset, _ = value.scale()
+    with torch.no_grad():
+        value.net.biases[-1].fill_(3.0)  # online V = offset + 3 * scale; target unchanged
+        v_online = value(obs)
+        target = 1.0 + 0.5 * offset
+    out = loss(data)
+    torch.testing.assert_close(out["td_error"], (target - v_online).abs().mean())
+    SoftUpdate(loss, tau=1.0).step()  # now the target bootstraps through the online weights
+    out = loss(data)
+    with torch.no_grad():
+        target = 1.0 + 0.5 * value(obs + 1.0)
+    torch.testing.assert_close(out["td_error"], (target - v_online).abs().mean())
+
+
 def test_planner_heads_for_value_beyond_the_horizon():
     # Reward 0 everywhere the horizon reaches; only V(o) = o_x says that +x is better. Without
     # it the plan is arbitrary, with it the first action pushes +x to the bound.
     def planner(terminal_value):
         return make_planner(
             lambda obs, action, next_obs: torch.zeros(obs.shape[:-1]),
-            env_kwargs={"feef": FEEF(expl_scale=0.0), "terminal_value": terminal_value},
+            FEEF(expl_scale=0.0),
+            terminal_value=terminal_value,
             planning_horizon=3,
             optim_steps=6,
             precision="fp32",
@@ -102,22 +195,26 @@ def test_planner_heads_for_value_beyond_the_horizon():
 
 
 def test_bf16_planning_adds_the_same_terminal_value():
-    env, obs, actions = make_env(0, sample=False)
+    model, feef = world_model(0), FEEF(1.0, 0.01)
+    obs, actions = start_and_actions(0)
     torch.manual_seed(1)
-    value = TerminalValue(env.ensemble.obs_dim, input_dims=[0, 3], hidden_size=32)
-    value.update_normalizers(torch.randn(100, env.ensemble.obs_dim), reward=torch.randn(100))
+    value = TerminalValue(OBS_DIM, input_dims=[0, 3], hidden_size=32)
+    value.update_normalizers(torch.randn(100, OBS_DIM), reward=torch.randn(100))
     with torch.no_grad():
-        before = env.imagine(obs, actions)[1]
-        env.terminal_value = value
-        ref = env.imagine(obs, actions)
-    assert (ref[1] - before).abs().max() > 1e-3, "the terminal value changed nothing"
-    got = PlanningModel(env, torch.bfloat16).imagine(obs, actions)
+        before = feef(model.imagine(obs, actions, sample=False)).extrinsic
+        ref = feef(model.imagine(obs, actions, sample=False), terminal_value=value)
+    assert (ref.extrinsic - before).abs().max() > 1e-3, "the terminal value changed nothing"
+    rollout = PackedWorldModel(model, torch.bfloat16).imagine(obs, actions, sample=False)
+    with torch.no_grad():
+        got = feef(rollout, terminal_value=value)
     for r, g in zip(ref, got, strict=True):
         assert ((g - r).abs().max() / r.abs().max()) < 0.02
 
 
 def test_a_terminal_value_of_the_wrong_shape_is_named():
-    env, obs, actions = make_env(0, sample=False)
-    env.terminal_value = lambda o: o  # [E, P, D] instead of [E, P]
+    model = world_model(0, hidden=32)
+    obs, actions = start_and_actions(0)
+    with torch.no_grad():
+        rollout = model.imagine(obs, actions, sample=False)
     with pytest.raises(ValueError, match="terminal value returned"):
-        env.imagine(obs, actions)
+        FEEF()(rollout, terminal_value=lambda o: o)  # [E, P, D] instead of [E, P]
