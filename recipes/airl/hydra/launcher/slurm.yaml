@@ -1,7 +1,10 @@
 # @package hydra.launcher
-# SLURM sweeps through submitit (pip install -e '.[slurm]'), one job per run, one CPU each:
-#   python recipes/<method>/train.py -m hydra/launcher=slurm seed=0,1,2 env.kwargs.reward_type=dense,sparse
-# Set the partition (and account, if your cluster needs one) for your cluster.
+# SLURM sweeps through submitit (pip install -e '.[slurm]'), one job per run, one CPU each, from
+# the repository's root (the jobs start in the folder they were submitted from):
+#   python -m recipes.airl.train --multirun hydra/launcher=slurm hydra.launcher.partition=cpu \
+#       seed=0,1,2 env.kwargs.reward_type=dense,sparse
+# or for the comparison's grid: python -m recipes.compare --run --launcher slurm ...
+# (docs/recipes.md, "Sweeps"). Set the partition (and account, if your cluster needs one).
 defaults:
   - submitit_slurm
 
