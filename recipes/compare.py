@@ -48,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from hydra.core.override_parser.overrides_parser import OverridesParser
 
 from recipes.common.plots import sliding_mean
 from recipes.common.run import git_commit
@@ -597,6 +598,13 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--dry-run prints what --run would start: give --run too")
     if args.jobs is not None and args.jobs < 1:
         parser.error(f"--jobs {args.jobs}: must be at least 1")
+    # A sweep in --extra would send several runs into one run folder.
+    for override in OverridesParser.create().parse_overrides(args.extra):
+        if override.is_sweep_override():
+            parser.error(
+                f"--extra {override.input_line}: a sweep; the runs of the grid differ by method, "
+                "task, reward type and seed only (a run folder holds one run)"
+            )
     runs = args.runs.resolve()
     grid = [
         (m, t, r, s)

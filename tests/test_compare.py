@@ -240,6 +240,24 @@ def test_run_starts_only_the_unfinished_runs(tmp_path, capsys):
     assert "nothing to run" in capsys.readouterr().out
 
 
+def test_a_sweep_in_extra_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        compare.main(["--runs", str(tmp_path), "--run", "--extra", "planner.expl_scale=0,0.01"])
+    assert "planner.expl_scale=0,0.01: a sweep" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+    compare.main(
+        [
+            "--runs",
+            str(tmp_path),
+            "--run",
+            "--dry-run",
+            "--extra",
+            "env.tactile_features=[mu_x,sigma]",
+        ]
+    )
+    assert "'env.tactile_features=[mu_x,sigma]'" in capsys.readouterr().out  # a list, not a sweep
+
+
 def test_a_launcher_without_its_plugin_is_named_before_anything_runs(tmp_path, monkeypatch):
     runs = tmp_path / "runs"
     missing = ("hydra/launcher=slurm", "array_parallelism", "no_such_plugin", "pip install X")
