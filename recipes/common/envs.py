@@ -32,25 +32,9 @@ import tactile_airl_envs  # noqa: F401  (registers the TactileAIRL/* ids)
 from recipes.common.checks import task_kwargs
 from torchrl_airl.modules import DerivedFeatures
 from torchrl_airl.symmetry import Reflection
-from torchrl_airl.tactile import COLUMN_FLIP_CENTRES
+from torchrl_airl.tactile import COLUMN_FLIP_CENTRES, FEATURE_NORMALIZATION
 from torchrl_airl.transforms import ActionRepeat, RelativePosition, TactileFeatures
 
-# Nominal location and scale of each tactile feature, used in place of statistics of random
-# rollouts: random actions rarely touch the object, so the measured spread of the features would be
-# about zero and normalising by it would blow up the first real contact. mu is a fraction of the
-# pad (0.5 without contact); sigma, in mm x pixels at 64x64, reaches a few hundred while a scripted
-# pusher pushes the ball (measured: 170-820 peak over three episodes); the flow entropies are a
-# few nats (docs/tactile.md); the signed shear, in pixels, is +-0.5 at ScrewNut's slip limit
-# (64x64) and swings by +-4 while the GelSight recording slides (240x320).
-TACTILE_NORM = {
-    "mu_x": (0.5, 0.5),
-    "mu_y": (0.5, 0.5),
-    "sigma": (0.0, 200.0),
-    "h_x": (0.0, 2.0),
-    "h_y": (0.0, 2.0),
-    "shear_x": (0.0, 0.5),
-    "shear_y": (0.0, 0.5),
-}
 # Floor of the state normalisation scale: a coordinate that a random rollout barely moves (the
 # object's velocity before any contact) would otherwise be divided by ~0.
 STATE_SCALE_FLOOR = 0.05
@@ -157,7 +141,9 @@ def make_collector(env, policy, frames_per_episode: int) -> Collector:
 def observation_stats(
     env: TransformedEnv, cfg: DictConfig, seed: int, episodes: int = STATS_EPISODES
 ):
-    """Location and scale of ``observation``: state from random rollouts, tactile nominal."""
+    """Location and scale of ``observation``: the state's measured on random rollouts, the
+    tactile features' nominal (:data:`torchrl_airl.tactile.FEATURE_NORMALIZATION`: random
+    actions rarely touch, and the measured spread would be about zero)."""
     env.set_seed(seed + 10_000)  # its own stream: the run's episodes stay those of `seed`
     with torch.no_grad():
         data = torch.cat(
@@ -168,7 +154,7 @@ def observation_stats(
     loc = data.mean(0)
     scale = data.std(0).clamp_min(STATE_SCALE_FLOOR)
     for i, name in enumerate(features):
-        loc[n_state + i], scale[n_state + i] = TACTILE_NORM[name]
+        loc[n_state + i], scale[n_state + i] = FEATURE_NORMALIZATION[name]
     return loc, scale
 
 
