@@ -25,7 +25,7 @@ lint: $(STAMP)
 	$(PY) -m ruff format --check .
 
 demo: $(STAMP)
-	$(PY) recipes/airl/train.py --config-name demo
+	$(PY) -m recipes.airl.train --config-name demo
 
 bench: $(STAMP)
 	$(PY) benchmarks/tactile.py
