@@ -11,6 +11,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
 
+from torchrl_airl.modules import DerivedFeatures
 from torchrl_airl.tactile import (
     DEPTH_FEATURES,
     FEATURE_NAMES,
@@ -20,7 +21,7 @@ from torchrl_airl.tactile import (
     validate_features,
 )
 
-__all__ = ["ActionRepeat", "TactileFeatures"]
+__all__ = ["ActionRepeat", "RelativePosition", "TactileFeatures"]
 
 POOL_REDUCTIONS = ("max", "mean")
 
@@ -370,7 +371,7 @@ class RelativePosition(Transform):
             )
         return observation_spec
 
-    def derived_features(self, loc: torch.Tensor, scale: torch.Tensor):
+    def derived_features(self, loc: torch.Tensor, scale: torch.Tensor) -> DerivedFeatures:
         """The appended columns as a :class:`~torchrl_airl.modules.DerivedFeatures` of the others.
 
         For a model that reads this transform's output normalised afterwards,
@@ -397,8 +398,6 @@ class RelativePosition(Transform):
             >>> torch.allclose(o[derived.index], derived.weight @ o + derived.bias)
             True
         """
-        from torchrl_airl.modules import DerivedFeatures
-
         loc, scale = loc.detach().cpu().reshape(-1), scale.detach().cpu().reshape(-1)
         dim, k = loc.shape[-1], len(self.pairs)
         if scale.shape != loc.shape or dim <= max(max(pair) for pair in self.pairs) + k:

@@ -123,9 +123,10 @@ def task_kwargs_problems(env_cfg: DictConfig) -> list[str]:
 
 def check_config(cfg: DictConfig, rules: dict) -> None:
     """Refuse a config whose values are out of range: ``rules`` maps a key to (test, meaning)."""
-    tasks = cfg.get("tasks")
-    if tasks is not None and cfg.env.name not in tasks:
-        raise SystemExit(f"config error: env.name={cfg.env.name!r}: must be one of {list(tasks)}")
+    if cfg.env.name not in cfg.tasks:
+        raise SystemExit(
+            f"config error: env.name={cfg.env.name!r}: must be one of {list(cfg.tasks)}"
+        )
     problems = []
     for key, (test, meaning) in rules.items():
         value = OmegaConf.select(cfg, key)
