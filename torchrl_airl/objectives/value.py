@@ -8,10 +8,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from tensordict import NestedKey, TensorDict, TensorDictBase
+from tensordict import NestedKey, TensorDict, TensorDictBase, TensorDictParams
 from torchrl.objectives import LossModule
 
-from torchrl_airl.modules import NORMALIZER_MIN_STD, TerminalValue
+from torchrl_airl.modules import NORMALIZER_MIN_STD, StackedMLP, TerminalValue
 from torchrl_airl.objectives.world_model import read_checked
 
 __all__ = ["VALUE_EXPECTILE", "VALUE_TARGET_TAU", "TerminalValueLoss"]
@@ -23,7 +23,7 @@ VALUE_TARGET_TAU = 0.01
 
 
 class TerminalValueLoss(LossModule):
-    """Expectile TD loss of a :class:`~torchrl_airl.value.TerminalValue` on real transitions.
+    """Expectile TD loss of a :class:`~torchrl_airl.modules.TerminalValue` on real transitions.
 
     ``y = r + gamma * (1 - terminated) * V_target(o_t+1)`` with a Polyak-averaged target copy of
     the network's weights (TorchRL's target parameters, ``target_value_net_params``, updated by a
@@ -71,6 +71,10 @@ class TerminalValueLoss(LossModule):
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
+    # Set by convert_to_functional (TorchRL's LossModule warns about undeclared ones).
+    value_net: StackedMLP
+    value_net_params: TensorDictParams
+    target_value_net_params: TensorDictParams
 
     def __init__(self, value: TerminalValue, *, expectile: float = VALUE_EXPECTILE) -> None:
         super().__init__()

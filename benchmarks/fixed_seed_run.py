@@ -1,0 +1,126 @@
+"""A fixed-seed AIRL run, compared with a recorded reference: does a change keep what runs compute?
+
+Runs the AIRL recipe for 8 episodes (PushBall, dense reward, seed 0, no evaluation, one thread)
+in a temporary folder, reads its ``episodes.csv`` and compares every logged value of
+:data:`COLUMNS` with ``benchmarks/reference/airl_fixed_seed.json``. Prints ONE JSON object:
+``match`` (all equal), ``differences`` (the first episode and column that differ, with both
+values), ``wall_s``, the commit and CPU of this run and of the reference. Exits 1 on a mismatch.
+
+A refactor that keeps behaviour keeps every value; a change that alters what a run computes
+records a new reference (``--record``), and says so in its commit. The values depend on the CPU
+(``precision="auto"`` plans in bf16 where bf16 matmul is fast, fp32 elsewhere): a reference of
+another CPU model is reported as such (``same_cpu``), not compared blindly.
+
+Usage: ``python benchmarks/fixed_seed_run.py [--record] [--episodes 8]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+REFERENCE = ROOT / "benchmarks" / "reference" / "airl_fixed_seed.json"
+COLUMNS = (
+    "return",
+    "success",
+    "charts/extrinsic",
+    "charts/info_gain",
+    "losses/val_nll",
+    "losses/val_reward_mse",
+)
+OVERRIDES = ("env.name=PushBall", "env.kwargs.reward_type=dense", "seed=0", "eval.every=0")
+
+
+def cpu_model() -> str:
+    """The CPU model as ``lscpu`` names it (``platform.processor()`` where it is missing)."""
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return platform.processor()
+    for line in out.splitlines():
+        if line.startswith("Model name:"):
+            return line.split(":", 1)[1].strip()
+    return platform.processor()
+
+
+def commit() -> str:
+    out = subprocess.run(
+        ["git", "-C", str(ROOT), "describe", "--always", "--dirty"], capture_output=True, text=True
+    )
+    return out.stdout.strip() or "unknown"
+
+
+def run(episodes: int) -> tuple[list[dict], float]:
+    """The recipe's logged rows for ``episodes`` episodes, and its wall time."""
+    with tempfile.TemporaryDirectory() as tmp:
+        run_dir = Path(tmp) / "run"
+        cmd = [
+            sys.executable,
+            "-m",
+            "recipes.airl.train",
+            *OVERRIDES,
+            f"collector.episodes={episodes}",
+            f"logger.run_dir={run_dir}",
+            "logger.plot=false",
+            "threads=1",
+        ]
+        env = {**os.environ, "OMP_NUM_THREADS": "1"}
+        start = time.perf_counter()
+        done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+        wall = time.perf_counter() - start
+        if done.returncode != 0:
+            raise SystemExit(f"the recipe failed:\n{done.stderr[-3000:]}")
+        with open(run_dir / "episodes.csv", newline="") as f:
+            rows = [{k: row.get(k, "") for k in ("episode", *COLUMNS)} for row in csv.DictReader(f)]
+    return rows, wall
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=8)
+    parser.add_argument("--record", action="store_true", help="write the reference from this run")
+    args = parser.parse_args()
+    rows, wall = run(args.episodes)
+    here = {"commit": commit(), "cpu": cpu_model(), "episodes": args.episodes}
+    if args.record:
+        REFERENCE.parent.mkdir(parents=True, exist_ok=True)
+        REFERENCE.write_text(json.dumps({**here, "overrides": OVERRIDES, "rows": rows}, indent=1))
+        print(json.dumps({"recorded": str(REFERENCE.relative_to(ROOT)), **here, "wall_s": wall}))
+        return
+    if not REFERENCE.exists():
+        raise SystemExit(f"no reference at {REFERENCE}: record one with --record")
+    ref = json.loads(REFERENCE.read_text())
+    expected = ref["rows"][: args.episodes]
+    differences = [
+        {"episode": i, "column": k, "reference": r[k], "now": n[k]}
+        for i, (r, n) in enumerate(zip(expected, rows, strict=False))
+        for k in COLUMNS
+        if r[k] != n[k]
+    ]
+    if len(expected) < len(rows):
+        differences.append({"episode": len(expected), "column": "reference has fewer episodes"})
+    result = {
+        "match": not differences,
+        "same_cpu": ref["cpu"] == here["cpu"],
+        "differences": differences[:5],
+        "returns": [float(r["return"]) for r in rows],
+        "wall_s": wall,
+        **here,
+        "reference": {"commit": ref["commit"], "cpu": ref["cpu"]},
+    }
+    print(json.dumps(result))
+    if differences:
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()
