@@ -27,7 +27,7 @@ import tactile_airl_envs  # noqa: F401
 from tactile_airl_envs.push import BALL_RADIUS
 from tactile_airl_envs.scripted import ScriptedPusher
 
-TARGET_STEPS_PER_S = 300  # issue 3
+TARGET_STEPS_PER_S = 300  # the simulated tasks' speed target: env steps per second, one core
 
 
 def run_steps(env, n_steps, policy, seed=0):

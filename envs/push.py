@@ -13,7 +13,7 @@ from .robot import Arm
 from .tactile_sensor import make_tactile_sensor
 from .validation import finite_number, parse_image_size, validate_action, validate_modes
 
-# --- Scene, from the authors' published environment (issue 3, "Scene") ---------------------
+# --- Scene, from the authors' published environment --------------------------------------
 SLOPE_DEG = 10.0
 TOOL_START_X = 0.25  # plane x of the pad surface at reset (m)
 OBJECT_START_X = 0.32  # plane x of the object's centre at reset (m)

@@ -1,4 +1,4 @@
-"""Tests of the simulated push tasks (issue 3): API conformance, determinism, bad input, leaks,
+"""Tests of the simulated push tasks: API conformance, determinism, bad input, leaks,
 and a scripted push that must solve the task."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Tests of the optional TACTO tactile backend (issue 3, "Optional backend tacto").
+"""Tests of the optional TACTO tactile backend.
 
 Skipped unless TACTO 0.0.3 is installed (docs/envs.md, "TACTO backend"); run them with the
 extra's environment, e.g. ``OMP_NUM_THREADS=1 .venv-tacto/bin/python -m pytest

@@ -3,8 +3,8 @@
 The task (tests/point_mass.py): a point mass starts at x = -0.8 in a corridor x in [-1, 1] and is
 rewarded only within 0.4 of (1, 0), about 14 full-speed steps away; episodes of 30 steps. After one
 random seed episode, each episode refits the ensemble and reward model on all data and plans with
-FEEFPlanner. Measured on this CPU (8 seeds, 3 planned episodes): with expl_scale = 1 every seed
-found the reward (by episode 0-2), with expl_scale = 0 none did, because a reward model that has
+FEEFPlanner. Over 8 seeds and 3 planned episodes, with expl_scale = 1 every seed found the
+reward (by episode 0-2) and with expl_scale = 0 none did, because a reward model that has
 seen only zeros predicts exactly zero and the reward-only planner has no reason to go anywhere.
 """
 

@@ -1,4 +1,4 @@
-"""PackedWorldModel: the packed planning copy agrees with the fp32 rollout and follows its weights."""
+"""PackedWorldModel: the packed planning copy agrees with the fp32 rollout, follows its weights."""
 
 from __future__ import annotations
 
@@ -249,8 +249,8 @@ def test_both_backends_return_one_rollout_contract():
     obs, actions = obs[:6], actions[:6, :4]
     backend = PackedWorldModel(env.model, torch.float32)
     with torch.no_grad():
-        ref = env.model.imagine(obs, actions, sample=True, generator=torch.Generator().manual_seed(1))
-    got = backend.imagine(obs, actions, sample=True, generator=torch.Generator().manual_seed(1))
+        ref = env.model.imagine(obs, actions, generator=torch.Generator().manual_seed(1))
+    got = backend.imagine(obs, actions, generator=torch.Generator().manual_seed(1))
     assert type(got) is type(ref)
     for name in ("states", "delta_mean", "log_var", "mean", "var", "reward", "changing"):
         r, g = getattr(ref, name), getattr(got, name)

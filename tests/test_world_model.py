@@ -330,9 +330,7 @@ def test_stock_cem_planner_plans_on_ensemble_model_env():
         lambda obs, action, next_obs: -(next_obs**2).sum(-1),
     )
     feef = FEEF(reward_scale=1.0, expl_scale=0.5)
-    env = EnsembleModelEnv(
-        model, feef, action_spec=Bounded(-1.0, 1.0, shape=(1,)), sample=False
-    )
+    env = EnsembleModelEnv(model, feef, action_spec=Bounded(-1.0, 1.0, shape=(1,)), sample=False)
     start = env.reset(TensorDict({"observation": torch.ones(4, 2)}, [4]))
     planner = CEMPlanner(env, planning_horizon=3, optim_steps=2, num_candidates=16, top_k=4)
     action = planner(start.clone())["action"]

@@ -50,9 +50,9 @@ class CEMOptimizer:
     ``top_k`` best (the elites): ``mean <- momentum * mean + (1 - momentum) * elite_mean``, and
     likewise ``std``, floored at ``min_std * (high - low)``. With ``noise_beta > 0`` the sampling
     noise is coloured along the horizon (iCEM, Pinneri et al. 2020;
-    :func:`torchrl_airl.planners.noise.colored_noise`): each candidate's deviation from the mean keeps its sign for several steps. With ``keep_mean`` the
-    current mean is candidate 0, so a warm start is never discarded unevaluated. The best
-    candidate seen is returned.
+    :func:`torchrl_airl.planners.noise.colored_noise`): each candidate's deviation from the mean
+    keeps its sign for several steps. With ``keep_mean`` the current mean is candidate 0, so a
+    warm start is never discarded unevaluated. The best candidate seen is returned.
 
     The settings are named as TorchRL's :class:`~torchrl.modules.CEMPlanner` names them, from
     the recipes' config to here.
