@@ -136,3 +136,43 @@ def test_every_library_package_is_installed():
     )
     found = {module_name(p) for p in (ROOT / "torchrl_airl").rglob("__init__.py")}
     assert found <= listed, f"missing from pyproject.toml's packages: {sorted(found - listed)}"
+
+
+# docs/architecture.md, "Who may import whom": package -> what it never imports.
+FORBIDDEN = {
+    "torchrl_airl.modules": (
+        "torchrl_airl.feef",
+        "torchrl_airl.planners",
+        "torchrl_airl.objectives",
+        "torchrl_airl.trainers",
+        "torchrl_airl.envs",
+    ),
+    "torchrl_airl.feef": (
+        "torchrl_airl.planners",
+        "torchrl_airl.objectives",
+        "torchrl_airl.trainers",
+    ),
+    "torchrl_airl.planners": ("torchrl_airl.objectives", "torchrl_airl.trainers"),
+    "torchrl_airl.objectives": ("torchrl_airl.feef", "torchrl_airl.planners"),
+    "torchrl_airl.trainers": ("torchrl_airl.feef", "torchrl_airl.planners"),
+    "torchrl_airl.envs": ("torchrl_airl.planners",),
+    "torchrl_airl.checks": ("torchrl_airl.",),
+    "tactile_airl_envs": ("recipes",),
+}
+
+
+@pytest.mark.parametrize("package", sorted(FORBIDDEN))
+def test_each_package_keeps_to_its_imports(package):
+    files = [p for p in project_files() if module_name(p).startswith(package)]
+    assert files, package
+    offences = [
+        f"{path.relative_to(ROOT)}:{line} imports {module}"
+        for path in files
+        for module, _, line in imports(path)
+        if any(
+            module == f or module.startswith(f if f.endswith(".") else f + ".")
+            for f in FORBIDDEN[package]
+        )
+        and not module.startswith(package)
+    ]
+    assert not offences, "\n".join(offences)
