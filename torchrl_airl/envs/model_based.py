@@ -39,10 +39,10 @@ class EnsembleModelEnv(ModelBasedEnvBase):
             weight the information gain by 0.01, the authors' setting).
         action_spec: a bounded spec ``[A]``; a batched env's ``[*B, A]`` spec is taken as its
             ``[A]`` when every env has the same bounds.
-        start_states: where :meth:`reset` without an observation starts: a ``[N, D]`` tensor of
-            states to draw from uniformly (real observations, say a replay buffer's), or a
-            callable ``(batch_size, generator) -> [*batch_size, D]``. Without it, a reset needs
-            the start observation in its tensordict.
+        start_states: where :meth:`~torchrl.envs.EnvBase.reset` without an observation starts:
+            a ``[N, D]`` tensor of states to draw from uniformly (real observations, say a
+            replay buffer's), or a callable ``(batch_size, generator) -> [*batch_size, D]``.
+            Without it, a reset needs the start observation in its tensordict.
         sample: propagate with the members' aleatoric noise.
         observation_key: key of the observation.
         ensemble_key: key of the per-member state.

@@ -150,7 +150,7 @@ class GelSightSource:
     Every frame is converted to RGB, cropped to the gel's active area and resized to
     ``image_size``. Frames are checked as they arrive: a failed read, a frame bit-identical to the
     previous one (stale, skipped) or a timestamp gap of more than 1.5 frame periods (dropped
-    frames) is counted in :attr:`stats` and warned about (:class:`SensorWarning`);
+    frames) is counted in ``stats`` and warned about (:class:`SensorWarning`);
     :class:`SensorError` is raised after ``max_consecutive_failures`` failed reads or
     ``max_consecutive_stale`` stale frames in a row, or a gap of more than ``max_gap_s``. A file
     is read through :class:`~torchrl_airl.tactile.VideoReader`, which warns
@@ -470,7 +470,10 @@ class GelSightSource:
         return self.reference
 
     def depth(self, rgb: np.ndarray) -> np.ndarray:
-        """Contact depth proxy of ``rgb`` against the reference (:func:`depth_from_rgb`)."""
+        """Contact depth proxy of ``rgb`` against the reference.
+
+        Computed by :func:`~torchrl_airl.tactile.depth_from_rgb`.
+        """
         if self.reference is None:
             raise SensorError(
                 f"{self.name} has no no-contact reference: call capture_reference() first"

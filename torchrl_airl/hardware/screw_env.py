@@ -69,7 +69,8 @@ REAL_SCREW_ID = "TactileAIRL/RealScrew-v0"
 class RealScrewEnv(gym.Env):
     """Screw a nut with a real (or simulated) robot and a GelSight, as ScrewNut does in simulation.
 
-    ## Description
+    .. rubric:: Description
+
     Each step sends the rotation increment to the robot (which descends one fixed step), reads
     the robot's state and the first tactile frame after the motion, and rewards minus the flow
     entropy of the gel's markers along the descent axis, measured from the frame at reset (the
@@ -77,13 +78,15 @@ class RealScrewEnv(gym.Env):
     ``TactileAIRL/ScrewNut-v0`` and the paper. Frames are resized to ``image_size`` before
     anything is computed, so the features have ScrewNut's scale at its default 64 x 64.
 
-    ## Action Space
+    .. rubric:: Action Space
+
     ``Box(-1, 1, (1,), float32)``: rotation increment, ``rotation_scale_rad`` (0.6 rad, ScrewNut's)
     at 1.0. Out-of-range actions are clipped, and the increment is clipped again so that the
     cumulative angle stays in ``limits.angle_limits_rad`` (``info["action_limited"]``); NaN/inf or
     a wrong shape raise ``ValueError``.
 
-    ## Observation Space
+    .. rubric:: Observation Space
+
     ScrewNut's keys: ``state`` ``Box(-inf, inf, (2,), float32)`` = (descent, mm; angle, rad) as
     the robot reads them (unbounded below too, unlike ScrewNut's descent); ``tactile_depth``
     ``Box(0, 3, (H, W), float32)``; ``tactile_rgb`` ``Box(0, 255, (H, W, 3), uint8)``. On
@@ -91,7 +94,8 @@ class RealScrewEnv(gym.Env):
     proxy against the source's no-contact reference (0 to about 1.7, zero without contact), not
     millimetres.
 
-    ## Rewards
+    .. rubric:: Rewards
+
     ``h``: entropy (nats) of the markers' flow along ``descent_axis`` ("y": image rows, as in
     ScrewNut).
 
@@ -103,7 +107,8 @@ class RealScrewEnv(gym.Env):
     markers, see :class:`SafetyLimits`), ``h_descent``, the two reward terms, ``action_limited``,
     ``stop_reason`` (``None``, ``"shear"`` or ``"time_limit"``), ``frame_index``, ``sensor_stats``.
 
-    ## Episode End
+    .. rubric:: Episode End
+
     - Termination: the robot reports the nut seated; or the estimated shear exceeds
       ``limits.max_shear_mm`` (the robot is stopped first).
     - Truncation: ``max_episode_steps`` (80, ScrewNut's; ``None``: no limit of its own, as
@@ -113,22 +118,26 @@ class RealScrewEnv(gym.Env):
       env (the sensor is released) and raises :class:`RobotError` /
       :class:`RobotTimeoutError`; the env cannot be used again.
 
-    ## Arguments
-    | Parameter          | Type              | Default          | Description                  |
-    |--------------------|-------------------|------------------|------------------------------|
-    | robot              | RobotInterface    |                  | the robot                    |
-    | source             | GelSightSource    |                  | with a no-contact reference  |
-    | reward_type        | str               | "dense"          | "dense" or "sparse"          |
-    | image_size         | int or (H, W)     | 64               | observation images, pixels   |
-    | descent_axis       | "x" or "y"        | "y"              | image axis along the bolt    |
-    | rotation_scale_rad | float             | 0.6              | increment at action 1.0, rad |
-    | shear_weight       | float             | 1.0              | weight of the entropy term   |
-    | goal_reward        | float             | 1.0              | reward when seated well      |
-    | max_episode_steps  | int or None       | 80               | truncation                   |
-    | limits             | SafetyLimits      | SafetyLimits()   | safety stops and timeouts    |
-    | owns_devices       | bool              | True             | close() closes both devices  |
+    .. rubric:: Arguments
 
-    ## Version History
+    ==================  ==============  ==============  ============================
+    Parameter           Type            Default         Description
+    ==================  ==============  ==============  ============================
+    robot               RobotInterface                  the robot
+    source              GelSightSource                  with a no-contact reference
+    reward_type         str             "dense"         "dense" or "sparse"
+    image_size          int or (H, W)   64              observation images, pixels
+    descent_axis        "x" or "y"      "y"             image axis along the bolt
+    rotation_scale_rad  float           0.6             increment at action 1.0, rad
+    shear_weight        float           1.0             weight of the entropy term
+    goal_reward         float           1.0             reward when seated well
+    max_episode_steps   int or None     80              truncation
+    limits              SafetyLimits    SafetyLimits()  safety stops and timeouts
+    owns_devices        bool            True            close() closes both devices
+    ==================  ==============  ==============  ============================
+
+    .. rubric:: Version History
+
     - v0: initial version.
     """
 

@@ -4,12 +4,12 @@ The paper's planner scores ``-F_pi`` over ``H`` imagined steps only. Where the r
 away than the model can imagine reliably (a sparse goal region at the horizon's edge), the
 extrinsic term of every candidate is ~0 and the plan is chosen by the information gain alone. A
 state value ``V(o)`` added at the last imagined state (POLO, Lowrey et al. 2019; TD-MPC, Hansen
-et al. 2022) lets the extrinsic value see past ``H``:
+et al. 2022) lets the extrinsic value see past ``H``::
 
     extrinsic(pi) = sum_{tau=1..H} E_q[r_tau] + E_q(o_H)[ V(o_H) ]
 
 ``V`` is fitted off-policy on the replay buffer's real transitions by expectile TD regression
-(IQL's value loss, Kostrikov et al. 2022, on ``V`` alone): with ``y = r + gamma * V'(o_t+1)``,
+(IQL's value loss, Kostrikov et al. 2022, on ``V`` alone): with ``y = r + gamma * V'(o_t+1)``::
 
     L(V) = E[ |tau - 1(y < V(o_t))| * (y - V(o_t))^2 ],
 
