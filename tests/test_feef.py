@@ -86,7 +86,8 @@ def test_gaussian_information_gain_matches_full_covariance_logdet():
     centred = mean - m_bar
     cov = torch.diag_embed(var.mean(0)) + torch.einsum("ebi,ebj->bij", centred, centred) / 4
     expected = 0.5 * (torch.logdet(cov) - torch.log(var).sum(-1).mean(0))
-    torch.testing.assert_close(information_gain(mean, var), expected, rtol=1e-4, atol=1e-5)
+    got = information_gain(mean, var, "gaussian")
+    torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-5)
 
 
 def test_knn_entropy_matches_gaussian_closed_form():
@@ -130,11 +131,12 @@ def test_feef_applies_each_weight_once():
     torch.testing.assert_close(value, 2.0 * extrinsic + 0.3 * ig)
 
 
-def test_feef_of_a_rollout_is_the_same_in_the_packed_memory_layout():
+@pytest.mark.parametrize("estimator", ["bhattacharyya", "gaussian"])
+def test_feef_of_a_rollout_is_the_same_in_the_packed_memory_layout(estimator):
     # PackedWorldModel stores the predictive Gaussians feature-major, [E, D, H, P], and the
     # rewards and states time-major, and hands over views in the [E, P, H, D] axis order.
     rollout = random_rollout(members=5, trajectories=6, horizon=4, dim=3)
-    feef = FEEF(reward_scale=0.7, expl_scale=1.3)
+    feef = FEEF(reward_scale=0.7, expl_scale=1.3, estimator=estimator)
     expected = feef(clone_rollout(rollout))
 
     def packed(x, order):  # stored in `order`, viewed in rollout order
@@ -154,7 +156,8 @@ def test_feef_of_a_rollout_is_the_same_in_the_packed_memory_layout():
     got = feef(major, workspace=workspace)
     for name, g, e in zip(FEEFTerms._fields, got, expected, strict=True):
         torch.testing.assert_close(g, e, rtol=1e-5, atol=1e-5, msg=name)
-    assert workspace, "the feature-major information gain keeps its temporaries"
+    if estimator == "gaussian":
+        assert workspace, "the feature-major information gain keeps its temporaries"
 
 
 @pytest.mark.parametrize(
@@ -255,21 +258,22 @@ def test_gaussian_information_gain_stays_exact_when_members_disagree_by_1e4_stds
     if feature_major:  # PackedWorldModel's memory layout, the other code path
         mean32, var32 = (as_feature_major(x) for x in (mean32, var32))
         assert mean32.stride(-1) != 1
-    got = information_gain(mean32, var32)
+    got = information_gain(mean32, var32, "gaussian")
     assert torch.isfinite(got).all()
     torch.testing.assert_close(got.double(), expected, rtol=1e-4, atol=1e-4)
 
 
-def test_gaussian_information_gain_is_the_same_for_any_memory_layout_and_given_log_var():
+@pytest.mark.parametrize("estimator", ["gaussian", "bhattacharyya", "kl"])
+def test_information_gain_is_the_same_for_any_memory_layout_and_given_log_var(estimator):
     # PackedWorldModel hands over feature-major views and the log-variance it already has.
     g = torch.Generator().manual_seed(0)
     mean = torch.randn(5, 4, 6, 3, generator=g)
     var = torch.rand(5, 4, 6, 3, generator=g) + 0.1
-    expected = information_gain(mean, var)
+    expected = information_gain(mean, var, estimator)
     permuted = [as_feature_major(x) for x in (mean, var)]
-    got = information_gain(*permuted, log_var=permuted[1].log())
+    got = information_gain(*permuted, estimator, log_var=permuted[1].log())
     torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
-    feef = FEEF(info_gain_dims=[0, 2])
+    feef = FEEF(estimator=estimator, info_gain_dims=[0, 2])
     torch.testing.assert_close(
         feef.info_gain(mean, var, log_var=var.log()), feef.info_gain(mean, var)
     )
@@ -277,7 +281,7 @@ def test_gaussian_information_gain_is_the_same_for_any_memory_layout_and_given_l
 
 def test_a_feature_subset_keeps_the_layout_and_a_kept_workspace_keeps_no_stale_values():
     g = torch.Generator().manual_seed(0)
-    feef = FEEF(info_gain_dims=[1, 3, 4])
+    feef = FEEF(estimator="gaussian", info_gain_dims=[1, 3, 4])
     workspace = {}
     for _ in range(2):  # the second call reuses the blocks the first one left
         mean = torch.randn(5, 4, 6, 7, generator=g)
@@ -302,7 +306,9 @@ def test_the_unrolled_determinant_matches_logdet_and_falls_back_on_a_non_positiv
     centred = mean - mean.mean(0)
     cov = torch.diag_embed(var.mean(0)) + torch.einsum("ebi,ebj->bij", centred, centred) / 4
     expected = 0.5 * (torch.logdet(cov) - torch.log(var).sum(-1).mean(0))
-    got = information_gain(as_feature_major(mean.float()), as_feature_major(var.float()))
+    got = information_gain(
+        as_feature_major(mean.float()), as_feature_major(var.float()), "gaussian"
+    )
     torch.testing.assert_close(got.double(), expected, rtol=1e-4, atol=1e-5)
     # No real W gives a negative pivot, but rounding can: members 1e8 stds apart make I + G,
     # G ~ 1e16, indefinite in float64 (a negative determinant sign below). Those entries must
@@ -315,10 +321,14 @@ def test_the_unrolled_determinant_matches_logdet_and_falls_back_on_a_non_positiv
     dense = torch.eye(members, dtype=torch.float64) + torch.einsum("en,fn->nef", w, w)
     indefinite = torch.linalg.slogdet(dense).sign < 0
     assert indefinite.any(), "the input no longer rounds to a non-positive pivot"
-    got = information_gain(as_feature_major(mean), as_feature_major(torch.ones_like(mean)))
+    got = information_gain(
+        as_feature_major(mean), as_feature_major(torch.ones_like(mean)), "gaussian"
+    )
     assert not torch.isnan(got).any()
     assert torch.isfinite(got[16:][indefinite[16:]]).all()
-    alone = information_gain(as_feature_major(normal), as_feature_major(torch.ones_like(normal)))
+    alone = information_gain(
+        as_feature_major(normal), as_feature_major(torch.ones_like(normal)), "gaussian"
+    )
     torch.testing.assert_close(got[:16], alone)
 
 

@@ -567,6 +567,7 @@ def test_a_feature_that_never_changed_adds_no_information_gain(precision):
     everything, moving = info_gain(FEEF()), info_gain(FEEF(info_gain_dims=[0, 1]))
     torch.testing.assert_close(everything, moving)
     assert (info_gain(FEEF(info_gain_dims=[2])) == 0).all()
-    # What the members' outputs alone would have added (the test's reason to exist):
-    ensemble.target_normalizer.var[2] = 1e-12
+    # What the members' outputs alone would have added had the feature changed (the test's
+    # reason to exist): a change of std 0.1.
+    ensemble.target_normalizer.var[2] = 1e-2
     assert (info_gain(FEEF(info_gain_dims=[2])) > 0.01).all()

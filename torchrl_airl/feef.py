@@ -35,7 +35,13 @@ __all__ = [
     "knn_entropy",
 ]
 
-ESTIMATORS = ("gaussian", "knn", "disagreement")
+ESTIMATORS = ("bhattacharyya", "kl", "gaussian", "knn", "disagreement")
+# The default stays the moment-matched Gaussian, which is not bounded by log E: the bounded
+# pairwise estimators are closer to the true mutual information (benchmarks/information_gain.py)
+# but explore worse as a planning objective, since a step's gain saturates at log E as soon as
+# the members disagree by a few stds: on tests/test_exploration.py's point mass they found the
+# sparse reward in 2-3 of 5 seeds where the Gaussian finds it in 5 (docs/method.md).
+DEFAULT_ESTIMATOR = "gaussian"
 
 # Kozachenko-Leonenko with k = 3: the usual bias/variance compromise (Kraskov, Stoegbauer and
 # Grassberger 2004 use k = 2..4).
@@ -256,6 +262,56 @@ def _logdet_cholesky(matrix: Tensor) -> Tensor:
     return logdet
 
 
+def _pairwise_information_gain(
+    mean: Tensor, var: Tensor, log_var: Tensor | None, distance: str
+) -> Tensor:
+    # Kolchinsky & Tracey (2017), eq. 8-10: for a mixture of E equally weighted components,
+    #   MI(member; o) ~= -1/E sum_i log( 1/E sum_j exp(-D(p_i, p_j)) ),
+    # a lower bound with the Bhattacharyya distance, an upper bound with the KL divergence.
+    # D(p_i, p_i) = 0 and D >= 0 put it in [0, log E]: 0 for identical members, log E for
+    # members far apart; it reads the means only through their differences.
+    members, lead = mean.shape[0], mean.shape[1:-1]
+    if members == 1:
+        return torch.zeros(lead, device=mean.device)
+    if mean.dtype in (torch.float16, torch.bfloat16):
+        mean, var = mean.float(), var.float()
+        log_var = None if log_var is None else log_var.float()
+    if log_var is None:
+        log_var = torch.log(var)
+    if mean.stride(-1) != 1:  # feature-major [E, D, N]: reductions over D add contiguous rows
+        mean, var, log_var = (
+            x.movedim(-1, 1).reshape(members, x.shape[-1], -1) for x in (mean, var, log_var)
+        )
+        features = 1  # of the [pairs, D, N] blocks below
+    else:
+        mean, var, log_var = (x.reshape(members, -1, x.shape[-1]) for x in (mean, var, log_var))
+        features = -1
+    sum_log_var = log_var.sum(features)  # [E, N]
+    if distance == "bhattacharyya":  # symmetric: the E (E - 1) / 2 pairs i < j
+        i, j = torch.triu_indices(members, members, 1, device=mean.device)
+        v = (var[i] + var[j]).mul_(0.5)  # [pairs, D, N] or [pairs, N, D]
+        quad = (mean[i] - mean[j]).square_().div_(v).sum(features)
+        # 1/8 sum (m_i - m_j)^2 / v + 1/2 sum log v - 1/4 (sum log v_i + sum log v_j)
+        pair = quad.mul_(0.125).add_(v.log_().sum(features), alpha=0.5)
+        pair.sub_((sum_log_var[i] + sum_log_var[j]).mul_(0.25))
+        dist = pair.new_zeros(members, members, pair.shape[-1])
+        dist[i, j] = pair
+        dist[j, i] = pair
+    else:  # KL(p_i || p_j) over the ordered pairs i != j
+        i, j = (~torch.eye(members, dtype=torch.bool, device=mean.device)).nonzero().unbind(1)
+        quad = (mean[i] - mean[j]).square_().add_(var[i]).div_(var[j]).sum(features)
+        dim = mean.shape[features]
+        # 1/2 [sum log v_j - sum log v_i + sum (v_i + (m_i - m_j)^2) / v_j - D]
+        pair = quad.sub_(dim).add_(sum_log_var[j] - sum_log_var[i]).mul_(0.5)
+        dist = pair.new_zeros(members, members, pair.shape[-1])
+        dist[i, j] = pair
+    # log sum_j exp(-D_ij) per member i, with D_ii = 0.
+    log_affinity = torch.logsumexp(dist.neg_(), 1)  # [E, N]
+    gain = math.log(members) - log_affinity.mean(0)
+    # Rounding can step a hair outside the bounds the exact value lies in.
+    return gain.clamp_(0.0, math.log(members)).reshape(lead)
+
+
 def _knn_information_gain(
     mean: Tensor,
     var: Tensor,
@@ -266,7 +322,10 @@ def _knn_information_gain(
     noise = torch.randn(
         (num_samples, *mean.shape), generator=generator, device=mean.device, dtype=mean.dtype
     )
-    samples = mean + var.sqrt() * noise  # [M, E, ..., D]
+    # Centred on the mixture's mean first: float32 distances between samples far from the
+    # origin lose their digits (a shift of every mean by 1000 moved the estimate from 1.41 to
+    # -120), and the entropy does not depend on where the mixture sits.
+    samples = (mean - mean.mean(0)) + var.sqrt() * noise  # [M, E, ..., D]
     # Pool the M * E draws of the mixture into one sample axis per batch entry: [..., M*E, D].
     pooled = samples.flatten(0, 1).movedim(0, -2)
     if pooled.shape[-2] <= k:
@@ -279,7 +338,7 @@ def _knn_information_gain(
 def information_gain(
     mean: Tensor,
     var: Tensor,
-    estimator: str = "gaussian",
+    estimator: str = DEFAULT_ESTIMATOR,
     *,
     num_samples: int = KNN_DEFAULT_SAMPLES_PER_MEMBER,
     k: int = KNN_DEFAULT_K,
@@ -293,14 +352,29 @@ def information_gain(
     ensemble's mixture prediction minus the average entropy of its members. Each member ``e``
     predicts a diagonal Gaussian ``N(mean[e], var[e])``.
 
+    The mutual information between the member index and the prediction lies in ``[0, log E]``:
+    0 when the members agree, ``log E`` when they are far apart.
+
     Args:
         mean: ``[E, ..., D]`` member means.
         var: ``[E, ..., D]`` member variances (strictly positive).
-        estimator: ``"gaussian"``: entropy of the moment-matched mixture (full covariance) minus
-            the mean member entropy, closed form, nats. ``"knn"``: Kozachenko-Leonenko entropy of
-            ``num_samples`` draws per member pooled, minus the closed-form member entropies, nats.
+        estimator:
+            ``"gaussian"`` (default): entropy of the moment-matched mixture (full covariance)
+            minus the mean member entropy, closed form, nats; not bounded by ``log E``: it grows
+            without limit with the members' separation (5 nats for 5 unit-variance members 100
+            apart), which is what drives the planner far from its data.
+            ``"bhattacharyya"``: the pairwise-distance estimate of Kolchinsky and
+            Tracey (2017) with the Bhattacharyya distance,
+            ``-1/E sum_i log(1/E sum_j exp(-BD_ij))``, a lower bound of the mutual
+            information; closed form, nats, always in ``[0, log E]``, exact for identical and
+            for far-apart members, invariant to a shift of every mean.
+            ``"kl"``: the same with the KL divergence, an upper bound; the same properties.
+            ``"knn"``: Kozachenko-Leonenko entropy of ``num_samples`` draws per member pooled,
+            minus the closed-form member entropies, nats; sampled, not bounded.
             ``"disagreement"``: variance of the member means summed over features (Pathak et
             al. 2019), in squared feature units, not nats.
+            ``benchmarks/information_gain.py`` measures their errors against a Monte Carlo
+            ground truth.
         num_samples: draws per member for ``"knn"``.
         k: neighbour index for ``"knn"``.
         generator: random source for ``"knn"``.
@@ -314,17 +388,25 @@ def information_gain(
         ``[...]`` information gain per batch entry; ~0 when all members agree.
 
     Example:
-        >>> import torch
+        >>> import math, torch
         >>> mean, var = torch.zeros(5, 7, 3), torch.ones(5, 7, 3)
         >>> information_gain(mean, var).abs().max().item() < 1e-5
         True
         >>> mean[0] += 2.0  # one member disagrees
         >>> bool((information_gain(mean, var) > 0.1).all())
         True
+        >>> apart = torch.arange(5.0).mul(100).view(5, 1, 1)  # five members 100 stds apart
+        >>> bounded = information_gain(apart, torch.ones(5, 1, 1), "bhattacharyya")
+        >>> round(bounded.item(), 4) == round(math.log(5), 4)
+        True
+        >>> round(information_gain(apart, torch.ones(5, 1, 1)).item(), 1)  # unbounded
+        5.0
         >>> information_gain(mean, var, estimator="disagreement").shape
         torch.Size([7])
     """
     _check_mean_var(mean, var)
+    if estimator in ("bhattacharyya", "kl"):
+        return _pairwise_information_gain(mean, var, log_var, estimator)
     if estimator == "gaussian":
         return _gaussian_information_gain(mean, var, log_var, workspace)
     if estimator == "knn":
@@ -428,7 +510,7 @@ class FEEF(nn.Module):
         self,
         reward_scale: float = 1.0,
         expl_scale: float = 1.0,
-        estimator: str = "gaussian",
+        estimator: str = DEFAULT_ESTIMATOR,
         prior_mean: float | None = None,
         prior_std: float = 1.0,
         info_gain_dims: Sequence[int] | None = None,
@@ -508,11 +590,11 @@ class FEEF(nn.Module):
     ) -> FEEFTerms:
         """``-F_pi`` of each imagined trajectory: the one place the FEEF is summed.
 
-        Trajectories on which the model diverged (a non-finite state, prediction or reward)
-        score NaN in all three terms, which a CEM ranks below everything; the others get the
-        extrinsic value summed over the horizon (plus ``E_q[V(o_H)]`` with a
-        ``terminal_value``), the information gain summed over the horizon, and their weighted
-        sum.
+        Trajectories on which the model diverged (a non-finite state, prediction or reward, or
+        states beyond the data's range, ``rollout.in_range``) score NaN in all three terms,
+        which a CEM ranks below everything; the others get the extrinsic value summed over the
+        horizon (plus ``E_q[V(o_H)]`` with a ``terminal_value``), the information gain summed
+        over the horizon, and their weighted sum.
 
         Args:
             rollout: a :class:`~torchrl_airl.modules.Rollout` with its ``reward``. Diverged
@@ -538,6 +620,8 @@ class FEEF(nn.Module):
                 f"and {rollout.mean.shape}"
             )
         diverged = diverged_trajectories(states, rollout.mean, rollout.var, reward)
+        if rollout.in_range is not None and not bool(rollout.in_range.all()):
+            diverged = ~rollout.in_range if diverged is None else diverged | ~rollout.in_range
         if diverged is not None:
             for x in (states, rollout.delta_mean, rollout.mean, rollout.log_var, reward):
                 x[:, diverged] = 0.0
@@ -570,14 +654,21 @@ class FEEF(nn.Module):
                 workspace,
                 rollout.changing,
             ).sum(0)
-        terms = FEEFTerms(self.combine(extrinsic, info_gain), extrinsic, info_gain)
+        value = self.combine(extrinsic, info_gain)
         if diverged is None:
-            return terms
-        return FEEFTerms(*(t.masked_fill(diverged, float("nan")) for t in terms))
+            return FEEFTerms(value, extrinsic, info_gain)
+        return FEEFTerms(
+            *(t.masked_fill(diverged, float("nan")) for t in (value, extrinsic, info_gain))
+        )
 
 
 class FEEFTerms(NamedTuple):
-    """The FEEF of ``P`` trajectories, each ``[P]``: the weighted sum and its two terms."""
+    """The FEEF of ``P`` trajectories, each ``[P]``: the weighted sum and its two terms.
+
+    A trajectory on which the model diverged (a non-finite state, prediction or reward) or whose
+    states left the data's range (:attr:`Rollout.in_range
+    <torchrl_airl.modules.Rollout.in_range>`) is NaN in all three.
+    """
 
     value: Tensor
     extrinsic: Tensor

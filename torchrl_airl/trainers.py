@@ -160,8 +160,7 @@ def fit_world_model(
         loss.read_transitions(seen)  # bad data named by its key, before the normalisers are reset
         obs, action = seen.get(keys.observation), seen.get(keys.action)
         next_obs = seen.get(keys.next_observation)
-        ensemble.input_normalizer.reset()
-        ensemble.target_normalizer.reset()
+        ensemble.reset_normalizers()
         ensemble.update_normalizers(obs, action, next_obs)
         if reward_model is not None:
             reward_model.input_normalizer.reset()

@@ -175,6 +175,7 @@ def make_planner(
         momentum=p.momentum,
         min_std=p.min_std,
         noise_beta=p.noise_beta,
+        sample=p.sample,
         seed=seed,
         precision=p.precision,
     )

@@ -141,7 +141,12 @@ planner:
   noise_beta: 2.0
   reward_scale: 1.0
   expl_scale: 0.01            # authors; 0 is the "no information gain" ablation
+  # bhattacharyya and kl are bounded by log E, but explore worse (torchrl_airl.feef,
+  # DEFAULT_ESTIMATOR).
   estimator: gaussian
+  # Score candidates on the members' mean rollouts (the authors' choice): with sampled noise
+  # the best of 300 noisy scores is lucky noise, and the executed plan no better than the mean.
+  sample: false
   # Information gain on the object, the touch and their relation (observation indices 6-14):
   # over the whole state it sent the tool to the workspace's corners, away from the ball.
   info_gain_dims: ${tasks.${env.name}.info_gain_dims}

@@ -24,13 +24,19 @@ from torchrl_airl.modules.packed import (
     resolve_precision,
 )
 from torchrl_airl.modules.reward import REWARD_INPUTS, RewardModel
-from torchrl_airl.modules.rollout import Rollout, diverged_trajectories
+from torchrl_airl.modules.rollout import (
+    OUT_OF_RANGE_STDS,
+    Rollout,
+    diverged_trajectories,
+    states_in_range,
+)
 from torchrl_airl.modules.value import TerminalValue
 from torchrl_airl.modules.world_model import RewardFn, WorldModel
 
 __all__ = [
     "ACTIVATIONS",
     "NORMALIZER_MIN_STD",
+    "OUT_OF_RANGE_STDS",
     "PRECISIONS",
     "PRECISION_DTYPES",
     "REWARD_INPUTS",
@@ -46,6 +52,7 @@ __all__ = [
     "TerminalValue",
     "WorldModel",
     "diverged_trajectories",
+    "states_in_range",
     "fast_bf16_available",
     "get_activation",
     "resolve_precision",

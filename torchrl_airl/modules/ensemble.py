@@ -23,7 +23,7 @@ from torch.nn import functional as F
 from torchrl_airl.checks import check_dtype, check_feature_indices, check_finite, check_last_dim
 from torchrl_airl.modules.layers import StackedMLP
 from torchrl_airl.modules.normalizers import RunningNormalizer
-from torchrl_airl.modules.rollout import Rollout
+from torchrl_airl.modules.rollout import Rollout, states_in_range
 
 __all__ = ["DerivedFeatures", "ProbabilisticEnsemble"]
 
@@ -155,6 +155,8 @@ class ProbabilisticEnsemble(nn.Module):
         )
         self.input_normalizer = RunningNormalizer(self.input_feature_dim + action_dim, **kw)
         self.target_normalizer = RunningNormalizer(obs_dim, **kw)
+        # The observations themselves: the scale of their changes' float32 rounding.
+        self.state_normalizer = RunningNormalizer(obs_dim, **kw)
         self.derived = derived is not None
         if derived is not None:
             index, weight, bias = _check_derived(derived, obs_dim)
@@ -194,6 +196,12 @@ class ProbabilisticEnsemble(nn.Module):
         check_finite("next_obs", next_obs)
         self.input_normalizer.update(torch.cat([self.read(obs), action], -1))
         self.target_normalizer.update(next_obs - obs)
+        self.state_normalizer.update(obs)
+
+    def reset_normalizers(self) -> None:
+        """Forget the data statistics (before :meth:`update_normalizers` on a new data set)."""
+        for norm in (self.input_normalizer, self.target_normalizer, self.state_normalizer):
+            norm.reset()
 
     def check_inputs(self, obs: Tensor, action: Tensor) -> None:
         """Raise naming the input if ``obs`` or ``action`` is mis-shaped, of another dtype or
@@ -247,11 +255,15 @@ class ProbabilisticEnsemble(nn.Module):
     def changing_features(self) -> Tensor:
         """``[D]`` bool: the features whose change varied in the data the normaliser has seen.
 
-        A feature that never changed (the touch, before any contact) is imagined as exactly its
-        mean change, whatever the members output, so they cannot disagree about it: the
-        information gain leaves it out.
+        A feature that never changed (the touch, before any contact; a constant descent whose
+        change varies by float32 rounding only) is imagined as its mean change, whatever the
+        members output, so they cannot disagree about it: the information gain leaves it out.
+        "Never changed" is :attr:`RunningNormalizer.spread
+        <torchrl_airl.modules.RunningNormalizer.spread>`: relative to the change's magnitude.
         """
-        return self.target_normalizer.var > 0
+        states = self.state_normalizer
+        magnitude = (states.mean.square() + states.var).sqrt() if states.count > 0 else None
+        return self.target_normalizer.has_spread(magnitude)
 
     def predict_next(self, obs: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
         """Per-member mean and variance of ``o_t+1`` in observation units, ``[E, P, D]``."""
@@ -333,6 +345,18 @@ class ProbabilisticEnsemble(nn.Module):
         delta_mean = torch.stack(deltas).permute(1, 2, 0, 3)
         log_var = torch.stack(log_vars).permute(1, 2, 0, 3)
         mean = states_t[:, :, :-1] / norm.std + delta_mean
+        with torch.no_grad():
+            k = self.input_feature_dim
+            inputs = self.input_normalizer
+            read = (self.read(states_t) - inputs.mean[:k]) * inputs.inv_std[:k]
+            in_range = states_in_range(read, trajectories, axis=1)
         return Rollout(
-            states_t, delta_mean, log_var, mean, log_var.exp(), None, self.changing_features
+            states_t,
+            delta_mean,
+            log_var,
+            mean,
+            log_var.exp(),
+            None,
+            self.changing_features,
+            in_range,
         )

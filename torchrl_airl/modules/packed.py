@@ -34,7 +34,7 @@ from torch import Tensor
 from torch.nn import functional as F
 
 from torchrl_airl.modules.layers import StackedMLP
-from torchrl_airl.modules.rollout import Rollout
+from torchrl_airl.modules.rollout import Rollout, states_in_range
 from torchrl_airl.modules.world_model import WorldModel
 
 __all__ = [
@@ -286,10 +286,10 @@ class PackedWorldModel:
             raise ValueError(f"actions [P={actions.shape[0]}] vs obs [P={trajectories}]")
         device = state0.device
         net = self.dynamics
-        in_mean, in_std = ensemble.input_normalizer.mean, ensemble.input_normalizer.std
+        in_mean = ensemble.input_normalizer.mean
         t_mean, t_std = ensemble.target_normalizer.mean, ensemble.target_normalizer.std
         t_scale = ensemble.target_normalizer.var.sqrt()  # unfloored, as in denormalize
-        inv_std = in_std.reciprocal()
+        inv_std = ensemble.input_normalizer.inv_std  # 0 for an input with no spread
         shift = -in_mean * inv_std  # x_norm = x * inv_std + shift: one addcmul per step
 
         # First-layer inputs for all steps [H, E, P, D + A (+1) + padding], actions, constant and
@@ -343,6 +343,11 @@ class PackedWorldModel:
         torch.div(states[:-1], t_std, out=pred_mean_t).add_(raw[..., :dim])
         torch.exp(logvar, out=var)
         reward = self._reward(states, actions)  # [H, E, P]
+        # The normalised inputs of steps 0..H-1 are in x already; the last state apart.
+        last = torch.addcmul(shift[:k], ensemble.read(states[-1]), inv_std[:k])
+        in_range = states_in_range(x[..., :k], trajectories, axis=2) & states_in_range(
+            last, trajectories, axis=1
+        )
         # Views in the rollout's axis order: [H(+1), E, P, D] -> [E, P, H(+1), D] and
         # [E, D, H, P] -> [E, P, H, D].
         return Rollout(
@@ -353,6 +358,7 @@ class PackedWorldModel:
             var=var.permute(0, 3, 2, 1),
             reward=reward.permute(1, 2, 0),
             changing=ensemble.changing_features,
+            in_range=in_range,
         )
 
     def _reward(self, states: Tensor, actions: Tensor) -> Tensor:
@@ -365,7 +371,7 @@ class PackedWorldModel:
         if model.input_dims is not None:
             states = states[..., model.input_dims]
         norm = model.input_normalizer
-        inv_std = norm.std.reciprocal()
+        inv_std = norm.inv_std
         shift = -norm.mean * inv_std
         rows = horizon * members * trajectories
         device = states.device

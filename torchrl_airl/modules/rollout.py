@@ -14,7 +14,13 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-__all__ = ["Rollout", "diverged_trajectories"]
+__all__ = ["OUT_OF_RANGE_STDS", "Rollout", "diverged_trajectories", "states_in_range"]
+
+# Imagined inputs beyond this many standard deviations of the fitted data mark a trajectory the
+# model cannot be trusted on. Generous on purpose: the push tasks' object moves ~100 stds of its
+# early data on the way to the goal, while a broken first contact fed inputs in at ~5e5
+# (tests/test_world_model.py, first contact).
+OUT_OF_RANGE_STDS = 1e3
 
 
 class Rollout(NamedTuple):
@@ -38,6 +44,11 @@ class Rollout(NamedTuple):
         changing: ``[D]`` bool, the features whose change varied in the model's data (the
             others are imagined as a constant change, and carry no information gain); ``None``
             for all.
+        in_range: ``[P]`` bool, the trajectories whose every imagined state stayed within
+            :data:`OUT_OF_RANGE_STDS` standard deviations of the data the model read (its input
+            normaliser); ``None`` when not checked. Beyond that the model extrapolates far from
+            anything it was fitted on, and :class:`~torchrl_airl.feef.FEEF` scores such a
+            trajectory as diverged.
     """
 
     states: Tensor
@@ -47,6 +58,21 @@ class Rollout(NamedTuple):
     var: Tensor
     reward: Tensor | None = None
     changing: Tensor | None = None
+    in_range: Tensor | None = None
+
+
+def states_in_range(normalized: Tensor, trajectories: int, axis: int) -> Tensor:
+    """``[P]`` bool: no entry of ``normalized`` (a model's normalised inputs, any layout with the
+    trajectory axis ``axis`` of size ``P``) beyond :data:`OUT_OF_RANGE_STDS` in magnitude.
+
+    A NaN counts as in range here: non-finite states are the diverged ones, found apart.
+    """
+    if normalized.shape[axis] != trajectories:
+        raise ValueError(
+            f"axis {axis} of {tuple(normalized.shape)} is not the {trajectories} trajectories"
+        )
+    other = [d for d in range(normalized.dim()) if d != axis % normalized.dim()]
+    return ~(normalized.abs().amax(other) > OUT_OF_RANGE_STDS)
 
 
 def diverged_trajectories(*tensors: Tensor | None) -> Tensor | None:

@@ -39,8 +39,9 @@ __all__ = ["FEEF_KEYS", "FEEFPlanner"]
 # Initial search std of a quarter of the action range: mbrl-lib's CEM starts with variance
 # (high - low)^2 / 16.
 INIT_STD_FRACTION_OF_RANGE = 0.25
-# The chosen plan's terms, written beside the action for logging.
-FEEF_KEYS = ("feef_value", "feef_extrinsic", "feef_info_gain")
+# The chosen plan's terms, written beside the action for logging, and the fraction of the
+# decision's candidates that the model diverged on (scored NaN, never chosen).
+FEEF_KEYS = ("feef_value", "feef_extrinsic", "feef_info_gain", "feef_diverged")
 
 
 class FEEFPlanner(TensorDictModuleBase):
@@ -49,7 +50,13 @@ class FEEFPlanner(TensorDictModuleBase):
     A TorchRL policy: ``planner(td)`` reads ``observation`` ``[*B, D]`` (and ``is_init`` where
     present) and writes ``action`` ``[*B, A]`` within the action spec's bounds, plus the chosen
     plan's horizon-summed ``feef_value``, ``feef_extrinsic`` and ``feef_info_gain`` (``[*B, 1]``,
-    unweighted terms) for logging; :attr:`spec` declares them. The search mean is warm-started
+    unweighted terms) and ``feef_diverged``, the fraction of the decision's candidates scored as
+    diverged, for logging; :attr:`spec` declares them.
+
+    Candidates are scored on the members' mean rollouts by default (``sample=False``, as the
+    authors' configuration imagined): with sampled aleatoric noise the best of ``N`` noisy
+    scores picks lucky noise, and the executed plan, and its logged value, are biased upward
+    (the winner's curse; tests/test_planners.py measures it). The search mean is warm-started
     from the previous decision shifted by one step; it restarts from the centre of the bounds
     for env rows whose ``is_init`` flag is set (TorchRL's :class:`~torchrl.envs.InitTracker`),
     when the batch shape changes, or after :meth:`reset`.
@@ -72,7 +79,7 @@ class FEEFPlanner(TensorDictModuleBase):
         return_mean_elites: execute the final elite mean instead of the best sequence seen.
         noise_beta: colour of the CEM sampling noise along the horizon (0: i.i.d. steps; 2:
             red noise, whose candidates hold a direction, as in iCEM).
-        sample: imagine with the members' aleatoric noise (PETS); otherwise with their means.
+        sample: imagine with the members' aleatoric noise (PETS) instead of their means.
         seed: seeds the planner's own ``torch.Generator`` (sampling and model noise); ``None``
             uses torch's global generator.
         precision: matmul precision of the candidates' evaluation, one of ``PRECISIONS``:
@@ -123,7 +130,7 @@ class FEEFPlanner(TensorDictModuleBase):
         init_std: float = INIT_STD_FRACTION_OF_RANGE,
         return_mean_elites: bool = False,
         noise_beta: float = 0.0,
-        sample: bool = True,
+        sample: bool = False,
         seed: int | None = None,
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
@@ -177,6 +184,7 @@ class FEEFPlanner(TensorDictModuleBase):
         if seed is not None:
             self.generator = torch.Generator(device).manual_seed(seed)
         self._mean: Tensor | None = None  # warm start, [B, H, A]
+        self.plan: Tensor | None = None  # the last decision's chosen sequence, [*B, H, A]
         self._mean_batch_shape: torch.Size | None = None
         self.precision = resolve_precision(precision, device)
         # fp32 too imagines on a packed copy: folded biases, padded operands and reused buffers
@@ -238,10 +246,12 @@ class FEEFPlanner(TensorDictModuleBase):
         # Start states repeated per candidate: row b * N + n, the [E, P, H, D] trajectory order.
         obs_rep = obs.repeat_interleave(n, 0)
         cache: list[tuple[Tensor, Tensor]] = []
+        diverged = torch.zeros(batch, device=obs.device)
 
         def objective(actions: Tensor) -> Tensor:  # [B, N, H, A] -> [B, N]
             terms = self.score(obs_rep, actions.reshape(batch * n, horizon, -1))
             cache.append((terms.extrinsic.view(batch, n), terms.info_gain.view(batch, n)))
+            diverged.add_(terms.value.view(batch, n).isnan().sum(1))
             return terms.value.view(batch, n)
 
         mean = self._warm_start(tensordict, batch_shape)
@@ -264,10 +274,12 @@ class FEEFPlanner(TensorDictModuleBase):
                     )
         shifted = torch.cat([result.mean[:, 1:], self._initial_mean(batch)[:, :1]], 1)
         self._mean, self._mean_batch_shape = shifted, batch_shape
+        self.plan = result.actions.reshape(*batch_shape, horizon, -1)  # what the action starts
         self._last_terms = {
             "feef_value": value.reshape(*batch_shape, 1),
             "feef_extrinsic": extrinsic.reshape(*batch_shape, 1),
             "feef_info_gain": info_gain.reshape(*batch_shape, 1),
+            "feef_diverged": (diverged / (n * self.cem.optim_steps)).reshape(*batch_shape, 1),
         }
         return result.actions[:, 0].reshape(*batch_shape, -1)
 
