@@ -133,7 +133,8 @@ def main(cfg: DictConfig) -> dict:
     if resume:  # the checkpointed fit's losses, not logged yet when the run was killed
         background.pending_info = state["background_info"]
     fields = ["frames", "return", "success", "wall_s", "eval/return", "eval/success"]
-    fields += ["charts/extrinsic", "charts/info_gain", "losses/val_nll", "losses/val_reward_mse"]
+    fields += ["charts/extrinsic", "charts/info_gain", "charts/diverged", "losses/val_nll"]
+    fields += ["losses/val_reward_mse"]
     fields += ["losses/value", "charts/value", "time/fit_s", "time/act_s"]
     log = EpisodeLog(run_dir, cfg, fields, resume_episode=start_episode if resume else None)
     OmegaConf.save(cfg, run_dir / "config.yaml")
@@ -178,6 +179,8 @@ def main(cfg: DictConfig) -> dict:
             row["time/act_s"] = round(timer() - t1, 2)
             row["charts/extrinsic"] = round(data["feef_extrinsic"].mean().item(), 4)
             row["charts/info_gain"] = round(data["feef_info_gain"].mean().item(), 4)
+            # Candidates the model diverged on or imagined beyond its data (never chosen).
+            row["charts/diverged"] = round(data["feef_diverged"].mean().item(), 4)
             if info is not None:  # None: a background fit that is still running
                 if len(info["val_nll"]):
                     row["losses/val_nll"] = round(info["val_nll"].mean().item(), 4)
