@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean-venv tacto
+.PHONY: demo test lint bench clean-venv tacto docs
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,17 @@ lint: $(STAMP)
 
 demo: $(STAMP)
 	$(PY) -m recipes.airl.train --config-name demo
+
+# The documentation site (Sphinx, docs/conf.py) into build/docs: every warning is an error,
+# every cross-reference must resolve. The `docs` extra installs into the same .venv.
+DOCS_STAMP := $(VENV)/.installed-docs
+$(DOCS_STAMP): $(STAMP)
+	$(PY) -m pip install --quiet -e '.[dev,docs]'
+	touch $(DOCS_STAMP)
+
+docs: $(DOCS_STAMP)
+	$(PY) -m sphinx -b html -W --keep-going -q docs build/docs
+	@echo "open build/docs/index.html"
 
 bench: $(STAMP)
 	$(PY) benchmarks/tactile.py
