@@ -144,7 +144,7 @@ class PackedMLP:
 
     @property
     def input_width(self) -> int:
-        """Features of the input buffer: inputs, the constant 1 when folded, zero padding."""
+        """Width of the input buffer in features (inputs, the folded constant 1, zero padding)."""
         return _round_up(self.in_features + int(self.folded), self.align)
 
     def input_buffer(self, *lead: int, device) -> Tensor:

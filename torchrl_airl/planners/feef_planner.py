@@ -51,7 +51,7 @@ class FEEFPlanner(TensorDictModuleBase):
     present) and writes ``action`` ``[*B, A]`` within the action spec's bounds, plus the chosen
     plan's horizon-summed ``feef_value``, ``feef_extrinsic`` and ``feef_info_gain`` (``[*B, 1]``,
     unweighted terms) and ``feef_diverged``, the fraction of the decision's candidates scored as
-    diverged, for logging; :attr:`spec` declares them.
+    diverged, for logging; ``self.spec`` declares them.
 
     Candidates are scored on the members' mean rollouts by default (``sample=False``, as the
     authors' configuration imagined): with sampled aleatoric noise the best of ``N`` noisy
