@@ -134,6 +134,8 @@ def main() -> None:
     # The AIRL recipe's red-noise candidates (planner.noise_beta); TorchRL's CEMPlanner is white.
     parser.add_argument("--noise-beta", type=float, default=0.0)
     parser.add_argument("--precision", default="auto", choices=PRECISIONS)
+    # Imagine with the members' aleatoric noise (the planner's default follows their means).
+    parser.add_argument("--sample", action="store_true")
     args = parser.parse_args()
 
     device = torch.device(args.device)
@@ -172,6 +174,7 @@ def main() -> None:
             num_candidates=args.num_candidates,
             top_k=args.top_k,
             noise_beta=args.noise_beta,
+            sample=args.sample,
             seed=0,
             precision=precision,
         )
@@ -246,6 +249,7 @@ def main() -> None:
         "candidates": args.num_candidates,
         "horizon": args.planning_horizon,
         "noise_beta": args.noise_beta,
+        "sample": args.sample,
         "iterations": args.optim_steps,
         "elites": args.top_k,
         "obs_dim": args.obs_dim,

@@ -43,7 +43,9 @@ class EnsembleModelEnv(ModelBasedEnvBase):
             a ``[N, D]`` tensor of states to draw from uniformly (real observations, say a
             replay buffer's), or a callable ``(batch_size, generator) -> [*batch_size, D]``.
             Without it, a reset needs the start observation in its tensordict.
-        sample: propagate with the members' aleatoric noise.
+        sample: propagate with the members' aleatoric noise; by default each step follows the
+            members' means, as :class:`~torchrl_airl.planners.FEEFPlanner` scores candidates (a
+            planner that keeps the best of many noisy scores picks lucky noise).
         observation_key: key of the observation.
         ensemble_key: key of the per-member state.
         device: the env's device (default the model's).
@@ -74,7 +76,7 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         *,
         action_spec: Bounded,
         start_states: Tensor | StartStates | None = None,
-        sample: bool = True,
+        sample: bool = False,
         observation_key: str = "observation",
         ensemble_key: str = "ensemble_observation",
         device=None,
