@@ -162,7 +162,7 @@ def main() -> None:
         info_gain_dims=args.info_gain_dims,
     )
     model = WorldModel(ensemble, reward)
-    env = EnsembleModelEnv(model, feef, action_spec=spec)
+    env = EnsembleModelEnv(model, feef, action_spec=spec, sample=args.sample)
 
     def make_planner(precision: str) -> FEEFPlanner:
         return FEEFPlanner(
