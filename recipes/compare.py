@@ -59,23 +59,22 @@ WINDOW = 10  # paper: sliding window of 10 episodes
 SUCCESS_LEVEL = 0.8
 SPARSE_LEVEL = 0.6  # the second level reported (`episodes to 60%`), the one for sparse reward
 
-# method -> (recipe, hydra overrides, run-folder tag). The "-s5" and "-s6" methods are the
-# recipe's earlier defaults, kept so that their runs can be reproduced and reported.
+# method -> (recipe, hydra overrides, run-folder tag).
 NO_REFLECTION = "world_model.reflect.probability=0"
 NO_IG = "planner.expl_scale=0"
 NO_TACTILE = ["env.tactile_features=[]", "planner.info_gain_dims=[6,7,8,9,10,11]"]
 METHODS = {
     "airl": ("airl", [], ""),
     # The world model fitted on the transitions as they are (no mirrored copies).
-    "airl-s6": ("airl", [NO_REFLECTION], "-s6"),
+    "airl-noreflect": ("airl", [NO_REFLECTION], "-noreflect"),
     # The ablations: no information gain (extrinsic value only); no tactile features (without
     # them the relative position moves to indices 10-11).
     "airl-noig": ("airl", [NO_IG], "-noig"),
     "airl-notactile": ("airl", NO_TACTILE, "-notactile"),
-    "airl-noig-s6": ("airl", [NO_REFLECTION, NO_IG], "-noig-s6"),
-    "airl-notactile-s6": ("airl", [NO_REFLECTION, *NO_TACTILE], "-notactile-s6"),
+    "airl-noig-noreflect": ("airl", [NO_REFLECTION, NO_IG], "-noig-noreflect"),
+    "airl-notactile-noreflect": ("airl", [NO_REFLECTION, *NO_TACTILE], "-notactile-noreflect"),
     # Plain CEM (i.i.d. candidate steps) and a one-step model loss.
-    "airl-s5": (
+    "airl-white-onestep": (
         "airl",
         [
             NO_REFLECTION,
@@ -83,7 +82,7 @@ METHODS = {
             "world_model.rollout_steps=1",
             "world_model.max_steps=300",
         ],
-        "-s5",
+        "-white-onestep",
     ),
     # The touch pooled over the repeated steps (the deepest indentation of each decision's steps).
     "airl-pool": ("airl", [NO_REFLECTION, "env.tactile_pool=max"], "-pool"),
@@ -114,16 +113,16 @@ METHODS = {
 # One line per method for --help (a test checks that every method has one).
 DESCRIPTIONS = {
     "airl": "the AIRL recipe's defaults (recipes/airl/config.yaml)",
-    "airl-s6": "airl without mirrored transitions (reflect.probability=0)",
+    "airl-noreflect": "airl without mirrored transitions (reflect.probability=0)",
     "airl-noig": "airl without information gain: extrinsic value only",
     "airl-notactile": "airl without tactile features, state only; PushBall only",
-    "airl-noig-s6": "airl-noig without mirrored transitions",
-    "airl-notactile-s6": "airl-notactile without mirrored transitions; PushBall only",
-    "airl-s5": "airl-s6 with white-noise CEM and a one-step model loss",
-    "airl-pool": "airl-s6 with the touch max-pooled over the repeated steps",
+    "airl-noig-noreflect": "airl-noig without mirrored transitions",
+    "airl-notactile-noreflect": "airl-notactile without mirrored transitions; PushBall only",
+    "airl-white-onestep": "airl-noreflect with white-noise CEM and a one-step model loss",
+    "airl-pool": "airl-noreflect with the touch max-pooled over the repeated steps",
     "airl-pool-objig": "airl-pool, info gain on object features only; PushBall only",
-    "airl-transinv": "airl-s6, dynamics blind to absolute positions; PushBall only",
-    "airl-value": "airl-s6 with a terminal value V(o_H) in the extrinsic term",
+    "airl-transinv": "airl-noreflect, dynamics blind to absolute positions; PushBall only",
+    "airl-value": "airl-noreflect with a terminal value V(o_H) in the extrinsic term",
     "sac": "SAC with the recipe's defaults (recipes/sac/config.yaml)",
     "airl-shear": "airl with the gel's signed shear as a feature; ScrewNut only",
     "sac-shear": "sac with the gel's signed shear as a feature; ScrewNut only",
@@ -142,7 +141,7 @@ METHOD_TASKS = {
     "airl-shear": ("ScrewNut",),
     "sac-shear": ("ScrewNut",),
     "airl-notactile": PUSHBALL_ONLY,
-    "airl-notactile-s6": PUSHBALL_ONLY,
+    "airl-notactile-noreflect": PUSHBALL_ONLY,
     "airl-pool-objig": PUSHBALL_ONLY,
     "airl-transinv": PUSHBALL_ONLY,
 }
@@ -696,16 +695,15 @@ def report(args, runs_root: Path, out: Path) -> None:
                 entry = {"seeds": [s for s, _ in runs]}
                 entry.update({k: [i[k] for i in infos] for k in ROW_KEYS})
                 entry["config"] = infos[0]["config"]
-                if m in kept:
-                    entry["command"] = kept[m]["command"]
-                else:
-                    # The episodes the runs have, which can differ from this call's budget.
-                    entry["command"] = " ".join(
-                        "python" if c == sys.executable else str(c).replace(f"{ROOT}/", "")
-                        for c in command(
-                            m, t, r, runs[0][0], infos[0]["episodes"], runs_root, args.extra
-                        )
+                # Today's command for the method's settings (also for runs kept from
+                # results.json, made at the commits it names); the episodes the runs have,
+                # which can differ from this call's budget.
+                entry["command"] = " ".join(
+                    "python" if c == sys.executable else str(c).replace(f"{ROOT}/", "")
+                    for c in command(
+                        m, t, r, runs[0][0], infos[0]["episodes"], runs_root, args.extra
                     )
+                )
                 if m in curves:  # per episode, so a later report can plot runs it lacks
                     entry["curves"] = [
                         {
