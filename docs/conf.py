@@ -89,6 +89,7 @@ write_api_pages(Path(__file__).resolve().parent / "api")
 
 project = "torchrl-airl"
 author = "torchrl-airl contributors"
+copyright = "torchrl-airl contributors, MIT License"
 release = torchrl_airl.__version__
 version = release
 
@@ -113,7 +114,8 @@ autodoc_member_order = "bysource"
 autodoc_default_options = {"show-inheritance": True, "undoc-members": True}
 autodoc_inherit_docstrings = False  # a base class's docstring speaks of the base's attributes
 autodoc_typehints = "description"
-autodoc_class_signature = "separated"
+autodoc_class_signature = "mixed"
+autodoc_typehints_description_target = "documented_params"
 napoleon_google_docstring = True
 napoleon_numpy_docstring = False
 napoleon_use_rtype = False
@@ -130,7 +132,7 @@ nitpick_ignore_regex = [
     # the same third-party names as docstrings and annotations write them, unqualified
     (
         r"py:class",
-        r"Tensor|Module|TensorSpec|TensorDictBase|TensorDictParams|NestedKey|ActType|ObsType",
+        r"Tensor|Module|TensorSpec|Bounded|TensorDictBase|TensorDictParams|NestedKey|ActType|ObsType",
     ),
 ]
 
