@@ -88,7 +88,7 @@ METHODS = {
     "airl-pool": ("airl", [NO_REFLECTION, "env.tactile_pool=max"], "-pool"),
     # Pooled touch, with the information gain over the object and the object-minus-tool features
     # only (not the touch, indices 10-12): pooled touch varies more and drew the sparse planner
-    # to touching for its own sake (results_discussion.md).
+    # to touching for its own sake (docs/method.md, "Recommended settings").
     "airl-pool-objig": (
         "airl",
         [NO_REFLECTION, "env.tactile_pool=max", "planner.info_gain_dims=[6,7,8,9,13,14]"],
@@ -644,11 +644,9 @@ def report(args, runs_root: Path, out: Path) -> None:
         "`episodes to 60%`: as `episodes to 80%` at 60% (the level for sparse reward).",
         "",
     ]
-    if (out / "tuning.md").exists():
-        lines += ["The one-seed runs that set the AIRL defaults: [tuning.md](tuning.md).", ""]
-    if (out / "results_discussion.md").exists():
-        lines += ["What these runs show, and what they do not: "]
-        lines += ["[results_discussion.md](results_discussion.md).", ""]
+    if (out / "method.md").exists():
+        lines += ["The recommended settings and what the ablations showed: "]
+        lines += ["[method.md](method.md), \"Recommended settings\".", ""]
     # This call's grid, plus whatever the previous report holds beyond it (kept as it was).
     # The previous report's order first, so that adding to it leaves its layout as it was.
     for t in dict.fromkeys([*previous, *args.tasks]):

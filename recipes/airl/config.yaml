@@ -2,7 +2,7 @@
 # -FEEF = reward_scale * extrinsic value + expl_scale * information gain (docs/method.md).
 # Defaults start from the authors' published TactilePushBall settings (action repeat 2, horizon
 # 20, 500 candidates, 10 iterations, top 20, expl_scale 0.01, models reset each episode); each
-# value changed from them says why (docs/tuning.md holds the runs).
+# value changed from them says why (docs/method.md, "Recommended settings").
 # Run from the repository root: python -m recipes.airl.train [key=value ...]
 seed: 0
 tag: ""
@@ -46,7 +46,7 @@ env:
     pitch_range_mm: [1.5, 2.0]  # ScrewNut: the thread pitch, drawn per episode in this range
     shear_weight: 1.0         # ScrewNut: weight of the dense reward's shear penalty
   # Authors: 2. 4 halves the decisions (and the planning cost) per episode, and a horizon of 10
-  # decisions then sees 40 of the 80 steps (docs/tuning.md, the sweep).
+  # decisions then sees 40 of the 80 steps (docs/method.md, "Recommended settings").
   action_repeat: 4
   # The paper's simulated push tasks use mu and Sigma; its screwing task the flow entropies too.
   tactile_features: ${tasks.${env.name}.tactile_features}
@@ -80,18 +80,18 @@ world_model:
   # so that it cannot credit the tool for moving alongside the object in the few episodes it has.
   reward_input_dims: ${tasks.${env.name}.reward_input_dims}
   # What the reward network reads of (o_t, a_t, o_t+1). [next_obs] fits a cleaner region bonus
-  # but did not plan better with a fixed dynamics model (docs/tuning.md, "planner evaluations
-  # with a fixed world model").
+  # but did not plan better with a fixed dynamics model (docs/method.md, "Recommended
+  # settings").
   reward_inputs: [obs, action, next_obs]
   # Authors: re-initialised and refitted every episode, each fit ending on its best held-out
   # snapshot. That snapshot is an early, underfitted one on PushBall (it predicted about half of
-  # the ball's motion on contact, docs/tuning.md, "the world model predicted about half of every
-  # push"): the models keep training across episodes instead,
-  # a fixed number of steps per episode, and keep their last weights.
+  # the ball's motion on contact; docs/method.md, "Recommended settings"): the models keep
+  # training across episodes instead, a fixed number of steps per episode, and keep their last
+  # weights.
   reset_each_episode: false
   # >0: every that many fits, re-initialise and train refit_steps from scratch (the fits between
   # continue). Off: on a run's own data it changed the next episode's open-loop error of the
-  # ball by 4 % (recipes/airl/prequential.py, docs/tuning.md).
+  # ball by 4 % (recipes/airl/prequential.py, docs/method.md, "Recommended settings").
   refit_every: 0
   refit_steps: 3000
   restore_best: false
@@ -104,14 +104,13 @@ world_model:
   # The task's mirror symmetry (torchrl_airl.symmetry), where the env declares one (the push
   # tasks, about their centre line y = 0): each training window is reflected with this
   # probability (0: off), so that a push seen on one side is learnt for the other too. It
-  # nearly doubled the success of starts far to the side (docs/tuning.md, "the world model
-  # fitted on mirrored pushes too").
+  # nearly doubled the success of starts far to the side (docs/method.md, "Recommended settings").
   reflect:
     probability: 0.5
   nll_beta: 0.5               # beta-NLL: fit the rare contact transitions instead of calling them noise
   # Train on 4-step windows of the model's own predictions: one-step fits imagined a push that
-  # falls behind the real ball until the tool passes through it (docs/tuning.md, "red-noise CEM
-  # candidates and a 4-step model loss").
+  # falls behind the real ball until the tool passes through it (docs/method.md, "Recommended
+  # settings").
   rollout_steps: 4
   lr: 1.0e-3
   batch_size: 256
@@ -128,7 +127,7 @@ planner:
   # evaluations of these per decision (candidates x horizon x CEM steps), 13 times per episode
   # with their action repeat of 2. benchmarks/planner.py measures either (these: --planning-
   # horizon 10 --num-candidates 300 --optim-steps 5 --top-k 30); these improved on smaller
-  # settings in short runs (docs/tuning.md, the sweep).
+  # settings in short runs (docs/method.md, "Recommended settings").
   planning_horizon: 10        # decisions: 40 env steps with action repeat 4
   num_candidates: 300         # action sequences scored per CEM step
   optim_steps: 5              # CEM steps per decision
@@ -136,8 +135,8 @@ planner:
   momentum: 0.1               # weight of the previous distribution in each refit
   min_std: 0.05               # floor of the sampling std, a fraction of the action range
   # Candidates' deviations coloured along the horizon (iCEM's red noise): they hold a push for
-  # several decisions, which i.i.d. steps of std 0.5 rarely do (0: plain CEM; docs/tuning.md,
-  # "red-noise CEM candidates and a 4-step model loss").
+  # several decisions, which i.i.d. steps of std 0.5 rarely do (0: plain CEM; docs/method.md,
+  # "Recommended settings").
   noise_beta: 2.0
   reward_scale: 1.0
   expl_scale: 0.01            # authors; 0 is the "no information gain" ablation

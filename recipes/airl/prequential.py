@@ -50,7 +50,8 @@ from torchrl_airl.trainers import fit_world_model
 
 OBJECT_XY = [OBJECT_X, OBJECT_X + 1]  # the object's plane x, y in the push tasks
 # Ten decisions of full forward push from a reset state end with the ball at x 0.73-0.74 in
-# the real env whatever the start y (diagnose.py's forward_push, docs/tuning.md).
+# the real env whatever the start y (diagnose.py's forward_push; docs/method.md, "Recommended
+# settings").
 FORWARD_DECISIONS = 10
 
 
