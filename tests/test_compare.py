@@ -172,7 +172,9 @@ def test_a_joblib_sweep_is_one_multirun_over_seeds_and_reward_types(tmp_path):
     assert line[-1] == "eval.every=0"  # --extra comes last, and so holds
     # Each job composes in the recipe's config, into the run folder the report reads.
     cfg = compose_job("airl", job(line, seed="1", **{"env.kwargs.reward_type": "sparse"}))
-    assert cfg.logger.run_dir == str(compare.run_dir(tmp_path, "airl-white-onestep", "PushBox", "sparse", 1))
+    assert cfg.logger.run_dir == str(
+        compare.run_dir(tmp_path, "airl-white-onestep", "PushBox", "sparse", 1)
+    )
     assert cfg.seed == 1 and cfg.env.kwargs.reward_type == "sparse" and cfg.resume
     assert cfg.collector.episodes == 7 and cfg.planner.noise_beta == 0
     assert cfg.hydra.launcher._target_.endswith("JoblibLauncher") and cfg.hydra.launcher.n_jobs == 3
