@@ -17,9 +17,9 @@ from torch import Tensor
 __all__ = ["OUT_OF_RANGE_STDS", "Rollout", "diverged_trajectories", "states_in_range"]
 
 # Imagined inputs beyond this many standard deviations of the fitted data mark a trajectory the
-# model cannot be trusted on. Generous on purpose: the push tasks' object moves ~100 stds of its
-# early data on the way to the goal, while a broken first contact fed inputs in at ~5e5
-# (tests/test_world_model.py, first contact).
+# model cannot be trusted on. Generous on purpose: no PushBall candidate reached it in 35
+# episodes of the AIRL recipe (charts/diverged 0, seeds 0 and 1), while a first contact divided
+# by the std floor fed the touch in at ~1e7 (tests/test_information_gain.py, first contact).
 OUT_OF_RANGE_STDS = 1e3
 
 
