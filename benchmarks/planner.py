@@ -134,6 +134,7 @@ def main() -> None:
     # The AIRL recipe's red-noise candidates (planner.noise_beta); TorchRL's CEMPlanner is white.
     parser.add_argument("--noise-beta", type=float, default=0.0)
     parser.add_argument("--precision", default="auto", choices=PRECISIONS)
+    parser.add_argument("--bf16-peak", action="store_true", help="measure bf16's peak anyway")
     # Imagine with the members' aleatoric noise (the planner's default follows their means).
     parser.add_argument("--sample", action="store_true")
     args = parser.parse_args()
@@ -213,8 +214,11 @@ def main() -> None:
     flops = args.optim_steps * model.imagine_flops(args.num_candidates, args.planning_horizon)
     peaks = {
         "fp32": matmul_peak(device, args.repeats, torch.float32),
-        "bf16": matmul_peak(device, args.repeats, torch.bfloat16),
     }
+    # bf16's peak only where bf16 runs: emulated bf16 matmuls (no AMX, no bf16 GPU) take minutes
+    # at these sizes, for a fraction of peak that no planner here would run at.
+    if planner.precision == "bf16" or args.bf16_peak:
+        peaks["bf16"] = matmul_peak(device, args.repeats, torch.bfloat16)
     peak = peaks[planner.precision][0]
 
     result = {
