@@ -14,11 +14,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-# One thread per process, as the recipes' subprocess tests already run: on two idle cores the
-# suite ran about 5 % faster than with torch's default of two threads, and it leaves the other
-# core to whatever else the machine runs.
+# Two pytest workers of one torch thread each, one per core (pytest-xdist): the suite took
+# 6 min 14 s this way against 9 min 5 s in one process on a 2-core machine.
 test: $(STAMP)
-	OMP_NUM_THREADS=1 $(PY) -m pytest
+	OMP_NUM_THREADS=1 $(PY) -m pytest -n 2
 
 lint: $(STAMP)
 	$(PY) -m ruff check .
