@@ -11,6 +11,7 @@ from collections.abc import Sequence
 
 import torch
 from torch import Tensor
+from torchrl.data import Bounded
 
 __all__ = ["check_dtype", "check_feature_indices", "check_finite", "check_last_dim"]
 
@@ -71,7 +72,7 @@ def check_feature_indices(
     return out
 
 
-def check_action_spec(spec, action_dim: int):
+def check_action_spec(spec: Bounded, action_dim: int) -> Bounded:
     """A bounded ``[A]`` action spec from ``spec``; a batched ``[*B, A]`` one with equal bounds.
 
     A batched env's spec (a ``SerialEnv`` of ``B`` copies) repeats one box ``B`` times; a model
@@ -82,8 +83,6 @@ def check_action_spec(spec, action_dim: int):
         >>> check_action_spec(Bounded(-1.0, 1.0, shape=(3, 2)), 2).shape
         torch.Size([2])
     """
-    from torchrl.data import Bounded
-
     if not isinstance(spec, Bounded):
         raise ValueError(f"action_spec must be Bounded, got {type(spec).__name__}")
     if spec.shape[-1:] != (action_dim,):

@@ -258,8 +258,9 @@ class ProbabilisticEnsemble(nn.Module):
         A feature that never changed (the touch, before any contact; a constant descent whose
         change varies by float32 rounding only) is imagined as its mean change, whatever the
         members output, so they cannot disagree about it: the information gain leaves it out.
-        "Never changed" is :attr:`RunningNormalizer.spread
-        <torchrl_airl.modules.RunningNormalizer.spread>`: relative to the change's magnitude.
+        "Never changed" is :meth:`RunningNormalizer.has_spread
+        <torchrl_airl.modules.RunningNormalizer.has_spread>` of the change, relative to the
+        magnitude of the feature itself (its float32 rounding is the change's).
         """
         states = self.state_normalizer
         magnitude = (states.mean.square() + states.var).sqrt() if states.count > 0 else None
