@@ -50,7 +50,7 @@ from torchrl.data import Bounded
 from torchrl.modules import CEMPlanner
 
 from torchrl_airl.envs import EnsembleModelEnv
-from torchrl_airl.feef import FEEF
+from torchrl_airl.feef import DEFAULT_ESTIMATOR, DEFAULT_RESOLUTION, ESTIMATORS, FEEF
 from torchrl_airl.modules import PRECISIONS, ProbabilisticEnsemble, RewardModel, WorldModel
 from torchrl_airl.modules.packed import REWARD_CHUNK_ROWS_BF16
 from torchrl_airl.planners import FEEFPlanner
@@ -125,7 +125,8 @@ def main() -> None:
     parser.add_argument("--obs-dim", type=int, default=10)
     parser.add_argument("--action-dim", type=int, default=2)
     parser.add_argument("--activation", default="relu")
-    parser.add_argument("--estimator", default="gaussian")
+    parser.add_argument("--estimator", default=DEFAULT_ESTIMATOR, choices=ESTIMATORS)
+    parser.add_argument("--resolution", type=float, default=DEFAULT_RESOLUTION)
     # The AIRL recipe measures the information gain on nine features (planner.info_gain_dims);
     # its planner: --obs-dim 15 --num-candidates 300 --planning-horizon 10 --top-k 30
     # --noise-beta 2 --info-gain-dims 6 7 8 9 10 11 12 13 14.
@@ -161,6 +162,7 @@ def main() -> None:
         expl_scale=0.01,
         estimator=args.estimator,
         info_gain_dims=args.info_gain_dims,
+        resolution=args.resolution,
     )
     model = WorldModel(ensemble, reward)
     env = EnsembleModelEnv(model, feef, action_spec=spec, sample=args.sample)
@@ -260,6 +262,7 @@ def main() -> None:
         "action_dim": args.action_dim,
         "activation": args.activation,
         "estimator": args.estimator,
+        "resolution": args.resolution,
         "info_gain_dims": args.info_gain_dims,
         "torch": torch.__version__,
     }

@@ -70,6 +70,8 @@ METHODS = {
     # The ablations: no information gain (extrinsic value only); no tactile features (without
     # them the relative position moves to indices 10-11).
     "airl-noig": ("airl", [NO_IG], "-noig"),
+    # The information gain over every feature instead of the task's hand-picked ones.
+    "airl-igall": ("airl", ["planner.info_gain_dims=null"], "-igall"),
     "airl-notactile": ("airl", NO_TACTILE, "-notactile"),
     "airl-noig-noreflect": ("airl", [NO_REFLECTION, NO_IG], "-noig-noreflect"),
     "airl-notactile-noreflect": ("airl", [NO_REFLECTION, *NO_TACTILE], "-notactile-noreflect"),
@@ -115,6 +117,7 @@ DESCRIPTIONS = {
     "airl": "the AIRL recipe's defaults (recipes/airl/config.yaml)",
     "airl-noreflect": "airl without mirrored transitions (reflect.probability=0)",
     "airl-noig": "airl without information gain: extrinsic value only",
+    "airl-igall": "airl, info gain over every feature (info_gain_dims=null); not PushBox",
     "airl-notactile": "airl without tactile features, state only; PushBall only",
     "airl-noig-noreflect": "airl-noig without mirrored transitions",
     "airl-notactile-noreflect": "airl-notactile without mirrored transitions; PushBall only",
@@ -143,6 +146,7 @@ METHOD_TASKS = {
     "airl-notactile": PUSHBALL_ONLY,
     "airl-notactile-noreflect": PUSHBALL_ONLY,
     "airl-pool-objig": PUSHBALL_ONLY,
+    "airl-igall": ("PushBall", "ScrewNut"),  # PushBox's own dims would undo it
     "airl-transinv": PUSHBALL_ONLY,
 }
 # --launcher -> (its Hydra override, the launcher key that --jobs sets, the plugin's module, how

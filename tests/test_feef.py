@@ -122,12 +122,14 @@ def test_extrinsic_value_kl_to_gaussian_prior():
 
 def test_feef_applies_each_weight_once():
     rollout = random_rollout()
-    terms = FEEF(reward_scale=2.0, expl_scale=0.3)(rollout)
+    feef = FEEF(reward_scale=2.0, expl_scale=0.3)
+    terms = feef(rollout)
     assert isinstance(terms, FEEFTerms)
     value, extrinsic, ig = terms
     assert value.shape == extrinsic.shape == ig.shape == (4,)
     torch.testing.assert_close(extrinsic, rollout.reward.mean(0).sum(-1))
-    torch.testing.assert_close(ig, information_gain(rollout.mean, rollout.var).sum(-1))
+    expected = information_gain(rollout.mean, rollout.var, resolution=feef.resolution).sum(-1)
+    torch.testing.assert_close(ig, expected)
     torch.testing.assert_close(value, 2.0 * extrinsic + 0.3 * ig)
 
 
@@ -223,7 +225,7 @@ def test_bad_inputs_raise_value_error():
 def test_information_gain_can_be_restricted_to_task_relevant_features():
     # Members disagree about feature 0 only (say, the object) and agree about feature 1 (the tool).
     mean = torch.zeros(5, 7, 3, 2)
-    mean[..., 0] = torch.linspace(-1.0, 1.0, 5).view(5, 1, 1)
+    mean[..., 0] = torch.linspace(-10.0, 10.0, 5).view(5, 1, 1)  # beyond FEEF's resolution
     var = torch.ones(5, 7, 3, 2)
     reward = torch.zeros(5, 7, 3)
     _, _, on_object = FEEF(info_gain_dims=[0])(rollout_of(reward, mean, var))

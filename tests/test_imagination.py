@@ -204,7 +204,7 @@ def test_copies_of_one_member_have_no_information_gain_with_sampled_noise(precis
     env.sample = False  # without noise too, and a different network gives a positive gain
     with torch.no_grad():
         env.ensemble.net.weights[-1][1:].mul_(1.5)
-        assert env.imagine(obs, actions)[2].min() > 0.1
+        assert env.imagine(obs, actions)[2].min() > 0.01
 
 
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])

@@ -132,27 +132,50 @@ def test_imagined_rollouts_stay_finite_at_first_contact(backend):
     assert rollout.in_range.all() and torch.isfinite(terms.value).all()
 
 
-def test_imagined_states_far_outside_the_data_are_scored_as_diverged_and_counted():
-    torch.manual_seed(0)
-    ensemble = ProbabilisticEnsemble(2, 1, ensemble_size=3, hidden_size=8)
-    x = torch.randn(200, 2)
-    ensemble.update_normalizers(x, torch.rand(200, 1), x + 0.01)
-    model = WorldModel(ensemble, lambda o, a, n: n[..., 0])
-    start = torch.tensor([[0.0, 0.0], [5e3, 0.0]])  # the second 5000 stds from the data
+def pushing_model(gain: float, bias: float = 0.0) -> WorldModel:
+    """o' = o + (gain * a + bias) target stds on feature 0 (2-D state, 1-D action), r = o'_0."""
+    ensemble = ProbabilisticEnsemble(2, 1, ensemble_size=3, hidden_size=2, num_hidden_layers=1)
+    x, a = torch.randn(200, 2), torch.rand(200, 1) * 2 - 1
+    ensemble.update_normalizers(x, a, x + 0.01 * a)
     with torch.no_grad():
-        rollout = model.imagine(start, torch.zeros(2, 3, 1), sample=False)
+        for p in ensemble.net.parameters():
+            p.zero_()
+        w0, w1 = ensemble.net.weights
+        w0[:, 2, 0], w0[:, 2, 1] = 1.0, -1.0  # hidden [relu(a), relu(-a)]
+        w1[:, 0, 0], w1[:, 1, 0] = gain, -gain
+        ensemble.net.biases[1][..., 0] = bias
+    return WorldModel(ensemble, lambda o, a, n: n[..., 0])
+
+
+def test_imagined_states_far_outside_the_data_are_scored_as_diverged_and_counted():
+    model = pushing_model(1e7)  # an action of 1 moves feature 0 by thousands of data stds
+    start = torch.zeros(2, 2)
+    actions = torch.zeros(2, 3, 1)
+    actions[1] = 1.0
+    with torch.no_grad():
+        rollout = model.imagine(start, actions, sample=False)
         assert rollout.in_range.tolist() == [True, False]
-        packed = PackedWorldModel(model, torch.float32).imagine(start, torch.zeros(2, 3, 1))
+        packed = PackedWorldModel(model, torch.float32).imagine(start, actions)
         assert packed.in_range.tolist() == [True, False]
         value = FEEF()(rollout).value
-    assert torch.isfinite(value[0]) and torch.isnan(value[1])
+        assert torch.isfinite(value[0]) and torch.isnan(value[1])
+        # A real start far outside the data (a first deep contact) is allowed: what counts is
+        # how far the plan drifts beyond it.
+        far = torch.tensor([[5e3, 0.0], [5e3, 0.0]])
+        for backend in (model, PackedWorldModel(model, torch.float32)):
+            assert backend.imagine(far, actions, sample=False).in_range.tolist() == [True, False]
     planner = FEEFPlanner(
         model, FEEF(), Bounded(-1.0, 1.0, (1,)), planning_horizon=3, num_candidates=16, top_k=4
     )
-    out = planner(TensorDict({"observation": start[:1]}, [1]))
-    assert out["feef_diverged"].item() == 0.0
-    with pytest.raises(ValueError, match="diverged"):  # every candidate leaves the data
-        planner(TensorDict({"observation": start[1:]}, [1]))
+    out = planner(TensorDict({"observation": far[:1]}, [1]))
+    assert torch.isfinite(out["feef_value"]).all()
+    assert 0 < out["feef_diverged"].item() < 1  # the pushes that left the data, counted
+    drifting = pushing_model(0.0, bias=1e7)  # every action leaves the data
+    planner = FEEFPlanner(
+        drifting, FEEF(), Bounded(-1.0, 1.0, (1,)), planning_horizon=3, num_candidates=16, top_k=4
+    )
+    with pytest.raises(ValueError, match="diverged"):
+        planner(TensorDict({"observation": start[:1]}, [1]))
 
 
 def noisy_known_model() -> WorldModel:
@@ -230,3 +253,25 @@ def test_bf16_keeps_the_information_gains_ranking_of_candidates():
             gains[dtype] = FEEF()(rollout).info_gain.clone()
     ranks = torch.stack([g.argsort().argsort() for g in gains.values()]).float()
     assert torch.corrcoef(ranks)[0, 1] >= 0.95
+
+
+def test_the_resolution_keeps_the_bounds_and_lets_close_members_earn_less():
+    # An observation noise of std r added to every member: still in [0, log E], 0 for
+    # identical members, log E far apart; members closer than r earn less than bare ones.
+    g = torch.Generator().manual_seed(0)
+    mean, var = random_ensembles(5, 400, 4, g)
+    for estimator in BOUNDED:
+        bare = information_gain(mean, var, estimator)
+        noisy = information_gain(mean, var, estimator, resolution=3.0)
+        assert (noisy >= 0).all() and (noisy <= math.log(5)).all()
+        assert (noisy <= bare + 1e-5).all()  # noise never adds information
+        near, unit = torch.randn(5, 30, 4, generator=g), torch.ones(5, 30, 4)
+        close = information_gain(near, unit, estimator, resolution=3.0)
+        assert (close < 0.5 * information_gain(near, unit, estimator)).all()
+        apart = torch.randn(5, 30, 4, generator=g) * 1e4
+        far = information_gain(apart, torch.ones_like(apart), estimator, resolution=3.0)
+        torch.testing.assert_close(far, torch.full_like(far, math.log(5)))
+    with pytest.raises(ValueError, match="resolution"):
+        information_gain(mean, var, resolution=-1.0)
+    with pytest.raises(ValueError, match="resolution"):
+        FEEF(resolution=float("nan"))

@@ -570,4 +570,4 @@ def test_a_feature_that_never_changed_adds_no_information_gain(precision):
     # What the members' outputs alone would have added had the feature changed (the test's
     # reason to exist): a change of std 0.1.
     ensemble.target_normalizer.var[2] = 1e-2
-    assert (info_gain(FEEF(info_gain_dims=[2])) > 0.01).all()
+    assert (info_gain(FEEF(info_gain_dims=[2], resolution=0.0)) > 0.01).all()

@@ -26,6 +26,8 @@ from torch import Tensor, nn
 from torchrl_airl.modules.rollout import Rollout, diverged_trajectories
 
 __all__ = [
+    "DEFAULT_ESTIMATOR",
+    "DEFAULT_RESOLUTION",
     "ESTIMATORS",
     "FEEF",
     "FEEFTerms",
@@ -36,12 +38,16 @@ __all__ = [
 ]
 
 ESTIMATORS = ("bhattacharyya", "kl", "gaussian", "knn", "disagreement")
-# The default stays the moment-matched Gaussian, which is not bounded by log E: the bounded
-# pairwise estimators are closer to the true mutual information (benchmarks/information_gain.py)
-# but explore worse as a planning objective, since a step's gain saturates at log E as soon as
-# the members disagree by a few stds: on tests/test_exploration.py's point mass they found the
-# sparse reward in 2-3 of 5 seeds where the Gaussian finds it in 5 (docs/method.md).
-DEFAULT_ESTIMATOR = "gaussian"
+# The Bhattacharyya lower bound: bounded by log E and the closest of the closed forms to the
+# Monte Carlo mutual information (benchmarks/information_gain.py, 0.09 nats mean error).
+DEFAULT_ESTIMATOR = "bhattacharyya"
+# Std of the observation noise the gain is measured through, in units of each feature's typical
+# one-decision change (the models' target normaliser): members that differ by less than that
+# are not told apart. Without it the bounded gain saturates at log E wherever the confident
+# members differ at all, and the planner has no reason to go further: on
+# tests/test_exploration.py's point mass the sparse reward was found in 9 of 16 seeds without
+# it, 30 of 32 with 3 (docs/method.md, "The information-gain estimator").
+DEFAULT_RESOLUTION = 3.0
 
 # Kozachenko-Leonenko with k = 3: the usual bias/variance compromise (Kraskov, Stoegbauer and
 # Grassberger 2004 use k = 2..4).
@@ -345,6 +351,7 @@ def information_gain(
     generator: torch.Generator | None = None,
     log_var: Tensor | None = None,
     workspace: dict | None = None,
+    resolution: float = 0.0,
 ) -> Tensor:
     """Expected information gain about the model parameters, the paper's state term ``c``.
 
@@ -359,11 +366,11 @@ def information_gain(
         mean: ``[E, ..., D]`` member means.
         var: ``[E, ..., D]`` member variances (strictly positive).
         estimator:
-            ``"gaussian"`` (default): entropy of the moment-matched mixture (full covariance)
+            ``"gaussian"``: entropy of the moment-matched mixture (full covariance)
             minus the mean member entropy, closed form, nats; not bounded by ``log E``: it grows
             without limit with the members' separation (5 nats for 5 unit-variance members 100
             apart), which is what drives the planner far from its data.
-            ``"bhattacharyya"``: the pairwise-distance estimate of Kolchinsky and
+            ``"bhattacharyya"`` (default): the pairwise-distance estimate of Kolchinsky and
             Tracey (2017) with the Bhattacharyya distance,
             ``-1/E sum_i log(1/E sum_j exp(-BD_ij))``, a lower bound of the mutual
             information; closed form, nats, always in ``[0, log E]``, exact for identical and
@@ -383,6 +390,10 @@ def information_gain(
         workspace: a dict the caller keeps between calls of one shape (a planner scoring
             candidate batches): ``"gaussian"`` writes its large temporaries there instead of
             allocating them again.
+        resolution: std of an observation noise added to every member's prediction, in the
+            units of ``mean``: the gain is then that of the noisy observation, so members closer
+            than about ``resolution`` earn little. 0 (default here) measures the predictions
+            themselves; :class:`FEEF` uses :data:`DEFAULT_RESOLUTION`.
 
     Returns:
         ``[...]`` information gain per batch entry; ~0 when all members agree.
@@ -405,6 +416,10 @@ def information_gain(
         torch.Size([7])
     """
     _check_mean_var(mean, var)
+    if not (math.isfinite(resolution) and resolution >= 0):
+        raise ValueError(f"resolution must be a finite std >= 0, got {resolution}")
+    if resolution > 0 and estimator != "disagreement":
+        var, log_var = var + resolution**2, None
     if estimator in ("bhattacharyya", "kl"):
         return _pairwise_information_gain(mean, var, log_var, estimator)
     if estimator == "gaussian":
@@ -474,8 +489,9 @@ class FEEF(nn.Module):
     Each weight is applied exactly once, here (the reference code applied the exploration weight
     twice). Values are summed over the horizon axis; larger is better (it is ``-F_pi``).
 
-    Pick ``expl_scale`` so the two terms are commensurate: the information gain over a horizon
-    can be two orders of magnitude larger than the return (docs/method.md).
+    Pick ``expl_scale`` so the two terms are commensurate: with the default estimator a step's
+    gain is at most ``log E`` nats (1.61 with five members), the moment-matched ``"gaussian"``
+    has no such ceiling (docs/method.md).
 
     Args:
         reward_scale: weight of the extrinsic term.
@@ -487,6 +503,10 @@ class FEEF(nn.Module):
             Information about the task-relevant part of the state (the object, the touch) is what
             exploration should seek; a robot's own kinematics are easy to learn and, measured
             over the whole state, send the exploration to the workspace's corners.
+        resolution: std of the observation noise the gain is measured through, in units of each
+            feature's typical one-decision change (the rollout's normalised units), see
+            :func:`information_gain` and :data:`DEFAULT_RESOLUTION`; 0 measures the bare
+            predictions.
 
     Shapes (the package's imagined-rollout order ``[E, P, H, D]``: members, trajectories,
     horizon, features): a :class:`~torchrl_airl.modules.Rollout` -> value, extrinsic,
@@ -514,10 +534,15 @@ class FEEF(nn.Module):
         prior_mean: float | None = None,
         prior_std: float = 1.0,
         info_gain_dims: Sequence[int] | None = None,
+        resolution: float = DEFAULT_RESOLUTION,
     ) -> None:
         super().__init__()
         if estimator not in ESTIMATORS:
             raise ValueError(f"unknown estimator {estimator!r}; expected one of {ESTIMATORS}")
+        resolution = float(resolution)
+        if not (math.isfinite(resolution) and resolution >= 0):
+            raise ValueError(f"resolution must be a finite std >= 0, got {resolution}")
+        self.resolution = resolution
         self.reward_scale = float(reward_scale)
         self.expl_scale = float(expl_scale)
         self.estimator = estimator
@@ -573,7 +598,13 @@ class FEEF(nn.Module):
             mean, var = _select_features(mean, dims), _select_features(var, dims)
             log_var = None if log_var is None else _select_features(log_var, dims)
         return information_gain(
-            mean, var, self.estimator, generator=generator, log_var=log_var, workspace=workspace
+            mean,
+            var,
+            self.estimator,
+            generator=generator,
+            log_var=log_var,
+            workspace=workspace,
+            resolution=self.resolution,
         )
 
     def combine(self, extrinsic: Tensor, info_gain: Tensor) -> Tensor:

@@ -165,6 +165,7 @@ def make_planner(
             expl_scale=p.expl_scale,
             estimator=p.estimator,
             info_gain_dims=p.info_gain_dims,
+            resolution=p.resolution,
         ),
         env.action_spec_unbatched,
         terminal_value=terminal_value,

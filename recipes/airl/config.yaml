@@ -139,10 +139,17 @@ planner:
   # "Recommended settings").
   noise_beta: 2.0
   reward_scale: 1.0
-  expl_scale: 0.01            # authors; 0 is the "no information gain" ablation
-  # bhattacharyya and kl are bounded by log E, but explore worse (torchrl_airl.feef,
-  # DEFAULT_ESTIMATOR).
-  estimator: gaussian
+  # Authors: 0.01, with an unbounded estimator that gave ~50-170 nats over a horizon. The
+  # bounded default gives at most log E = 1.6 per decision, 0.1-1.3 over a horizon on PushBall:
+  # at 1 its weight against the extrinsic value is what 0.01 was. 0 is the "no information
+  # gain" ablation.
+  expl_scale: 1.0
+  # The information gain's estimator (torchrl_airl.feef.ESTIMATORS): the Bhattacharyya bound
+  # of the members' mutual information, in [0, log E] nats per step, measured through an
+  # observation noise of `resolution` typical one-decision changes of each feature
+  # (docs/method.md, "The information-gain estimator").
+  estimator: bhattacharyya
+  resolution: 3.0
   # Score candidates on the members' mean rollouts (the authors' choice): with sampled noise
   # the best of 300 noisy scores is lucky noise, and the executed plan no better than the mean.
   sample: false

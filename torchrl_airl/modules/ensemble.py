@@ -350,7 +350,7 @@ class ProbabilisticEnsemble(nn.Module):
             k = self.input_feature_dim
             inputs = self.input_normalizer
             read = (self.read(states_t) - inputs.mean[:k]) * inputs.inv_std[:k]
-            in_range = states_in_range(read, trajectories, axis=1)
+            in_range = states_in_range(read, trajectories, axis=1, start=read[:, :, :1])
         return Rollout(
             states_t,
             delta_mean,

@@ -345,8 +345,9 @@ class PackedWorldModel:
         reward = self._reward(states, actions)  # [H, E, P]
         # The normalised inputs of steps 0..H-1 are in x already; the last state apart.
         last = torch.addcmul(shift[:k], ensemble.read(states[-1]), inv_std[:k])
-        in_range = states_in_range(x[..., :k], trajectories, axis=2) & states_in_range(
-            last, trajectories, axis=1
+        start = x[0, ..., :k]  # [E, P, k]: the plans' start, allowed on top of the data's range
+        in_range = states_in_range(x[..., :k], trajectories, axis=2, start=start) & (
+            states_in_range(last, trajectories, axis=1, start=start)
         )
         # Views in the rollout's axis order: [H(+1), E, P, D] -> [E, P, H(+1), D] and
         # [E, D, H, P] -> [E, P, H, D].

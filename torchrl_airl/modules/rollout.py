@@ -61,18 +61,27 @@ class Rollout(NamedTuple):
     in_range: Tensor | None = None
 
 
-def states_in_range(normalized: Tensor, trajectories: int, axis: int) -> Tensor:
+def states_in_range(
+    normalized: Tensor, trajectories: int, axis: int, start: Tensor | None = None
+) -> Tensor:
     """``[P]`` bool: no entry of ``normalized`` (a model's normalised inputs, any layout with the
     trajectory axis ``axis`` of size ``P``) beyond :data:`OUT_OF_RANGE_STDS` in magnitude.
 
-    A NaN counts as in range here: non-finite states are the diverged ones, found apart.
+    ``start`` (broadcastable to ``normalized``): the normalised start states, whose magnitude is
+    allowed on top. The real state a plan starts from can lie far outside the data (a first
+    deep contact after light ones): the plans from it are judged by how far they drift beyond
+    it, not all refused. A NaN counts as in range here: non-finite states are the diverged
+    ones, found apart.
     """
     if normalized.shape[axis] != trajectories:
         raise ValueError(
             f"axis {axis} of {tuple(normalized.shape)} is not the {trajectories} trajectories"
         )
     other = [d for d in range(normalized.dim()) if d != axis % normalized.dim()]
-    return ~(normalized.abs().amax(other) > OUT_OF_RANGE_STDS)
+    excess = normalized.abs()
+    if start is not None:
+        excess = excess - start.abs()
+    return ~(excess.amax(other) > OUT_OF_RANGE_STDS)
 
 
 def diverged_trajectories(*tensors: Tensor | None) -> Tensor | None:
