@@ -73,6 +73,17 @@ class _PushEnv(gym.Env):
     object_kind: str = ""
     # What a mirror y -> -y changes (see the subclasses' "Symmetry"); None: no symmetry.
     mirror_symmetry: dict | None = None
+    # The state's parts by name (torchrl_airl.envs.StateLayout): a learner asks for "the
+    # object" instead of indices that move when the layout does. Groups overlap their members.
+    state_parts: dict = {
+        "tool": (0, 1, 2, 3, 4, 5),
+        "tool_position": (0, 1),
+        "tool_yaw": (2,),
+        "tool_velocity": (3, 4, 5),
+        "object": (6, 7, 8, 9),
+        "object_position": (6, 7),
+        "object_velocity": (8, 9),
+    }
 
     def __init__(
         self,
@@ -626,3 +637,8 @@ class PushBoxEnv(_PushEnv):
 
     object_kind = "box"
     mirror_symmetry = {"state": (1, 2, 4, 5, 7, 9, 10), "action": (1, 2), "tactile_columns": True}
+    state_parts = {
+        **_PushEnv.state_parts,
+        "object": (6, 7, 8, 9, 10),  # its yaw too
+        "object_yaw": (10,),
+    }

@@ -123,6 +123,9 @@ class ScrewNutEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": SIM_HZ}
+    # The state's parts by name (torchrl_airl.envs.StateLayout): both are the tool's pose; the
+    # nut is seen only through the touch.
+    state_parts = {"tool": (0, 1), "descent": (0,), "angle": (1,)}
 
     def __init__(
         self,

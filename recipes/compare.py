@@ -62,13 +62,13 @@ SPARSE_LEVEL = 0.6  # the second level reported (`episodes to 60%`), the one for
 # method -> (recipe, hydra overrides, run-folder tag).
 NO_REFLECTION = "world_model.reflect.probability=0"
 NO_IG = "planner.expl_scale=0"
-NO_TACTILE = ["env.tactile_features=[]", "planner.info_gain_dims=[6,7,8,9,10,11]"]
+NO_TACTILE = ["env.tactile_features=[]", "planner.info_gain_dims=[object,object_minus_tool]"]
 METHODS = {
     "airl": ("airl", [], ""),
     # The world model fitted on the transitions as they are (no mirrored copies).
     "airl-noreflect": ("airl", [NO_REFLECTION], "-noreflect"),
-    # The ablations: no information gain (extrinsic value only); no tactile features (without
-    # them the relative position moves to indices 10-11).
+    # The ablations: no information gain (extrinsic value only); no tactile features (and so no
+    # touch to measure the information gain on).
     "airl-noig": ("airl", [NO_IG], "-noig"),
     # The information gain over every feature instead of the task's hand-picked ones.
     "airl-igall": ("airl", ["planner.info_gain_dims=null"], "-igall"),
@@ -89,18 +89,25 @@ METHODS = {
     # The touch pooled over the repeated steps (the deepest indentation of each decision's steps).
     "airl-pool": ("airl", [NO_REFLECTION, "env.tactile_pool=max"], "-pool"),
     # Pooled touch, with the information gain over the object and the object-minus-tool features
-    # only (not the touch, indices 10-12): pooled touch varies more and drew the sparse planner
+    # only (not the touch): pooled touch varies more and drew the sparse planner
     # to touching for its own sake (docs/method.md, "Recommended settings").
     "airl-pool-objig": (
         "airl",
-        [NO_REFLECTION, "env.tactile_pool=max", "planner.info_gain_dims=[6,7,8,9,13,14]"],
+        [
+            NO_REFLECTION,
+            "env.tactile_pool=max",
+            "planner.info_gain_dims=[object,object_minus_tool]",
+        ],
         "-pool-objig",
     ),
-    # Members that do not read absolute positions (pad and object plane x, y; indices 0, 1, 6,
-    # 7), so that a push learnt near the centre would hold at the sides.
+    # Members that do not read absolute positions (the tool's and the object's plane x, y), so
+    # that a push learnt near the centre would hold at the sides.
     "airl-transinv": (
         "airl",
-        [NO_REFLECTION, "world_model.input_dims=[2,3,4,5,8,9,10,11,12,13,14]"],
+        [
+            NO_REFLECTION,
+            "world_model.input_dims=[tool_yaw,tool_velocity,object_velocity,touch,object_minus_tool]",
+        ],
         "-transinv",
     ),
     # The terminal value V(o_H) in the planner's extrinsic term (torchrl_airl.value).
@@ -117,14 +124,14 @@ DESCRIPTIONS = {
     "airl": "the AIRL recipe's defaults (recipes/airl/config.yaml)",
     "airl-noreflect": "airl without mirrored transitions (reflect.probability=0)",
     "airl-noig": "airl without information gain: extrinsic value only",
-    "airl-igall": "airl, info gain over every feature (info_gain_dims=null); not PushBox",
-    "airl-notactile": "airl without tactile features, state only; PushBall only",
+    "airl-igall": "airl with the information gain over every feature (info_gain_dims=null)",
+    "airl-notactile": "airl without tactile features, state only; push tasks only",
     "airl-noig-noreflect": "airl-noig without mirrored transitions",
-    "airl-notactile-noreflect": "airl-notactile without mirrored transitions; PushBall only",
+    "airl-notactile-noreflect": "airl-notactile without mirrored transitions; push tasks only",
     "airl-white-onestep": "airl-noreflect with white-noise CEM and a one-step model loss",
     "airl-pool": "airl-noreflect with the touch max-pooled over the repeated steps",
-    "airl-pool-objig": "airl-pool, info gain on object features only; PushBall only",
-    "airl-transinv": "airl-noreflect, dynamics blind to absolute positions; PushBall only",
+    "airl-pool-objig": "airl-pool, info gain on object features only; push tasks only",
+    "airl-transinv": "airl-noreflect, dynamics blind to absolute positions; push tasks only",
     "airl-value": "airl-noreflect with a terminal value V(o_H) in the extrinsic term",
     "sac": "SAC with the recipe's defaults (recipes/sac/config.yaml)",
     "airl-shear": "airl with the gel's signed shear as a feature; ScrewNut only",
@@ -134,20 +141,19 @@ DESCRIPTIONS = {
 # defaults, on ScrewNut also with the signed shear.
 HEADLINE = ("airl", "sac", "airl-shear", "sac-shear")
 # Methods defined for some tasks only: the shear methods for the task that has a shear to read;
-# those whose overrides name PushBall's observation indices (PushBox's come one later, after
-# the box's yaw; ScrewNut's state is another) for PushBall. Elsewhere a task's own overrides,
-# which come after a method's, would also undo them (a test checks that none does).
+# those whose overrides name parts of the push tasks (the object, its velocity; ScrewNut
+# declares neither) for those. On ScrewNut its own overrides, which come after a method's,
+# would also undo them (a test checks that none does).
 TASKS = ("PushBall", "PushBox", "ScrewNut")
 REWARD_TYPES = ("dense", "sparse")
-PUSHBALL_ONLY = ("PushBall",)
+PUSH_ONLY = ("PushBall", "PushBox")
 METHOD_TASKS = {
     "airl-shear": ("ScrewNut",),
     "sac-shear": ("ScrewNut",),
-    "airl-notactile": PUSHBALL_ONLY,
-    "airl-notactile-noreflect": PUSHBALL_ONLY,
-    "airl-pool-objig": PUSHBALL_ONLY,
-    "airl-igall": ("PushBall", "ScrewNut"),  # PushBox's own dims would undo it
-    "airl-transinv": PUSHBALL_ONLY,
+    "airl-notactile": PUSH_ONLY,
+    "airl-notactile-noreflect": PUSH_ONLY,
+    "airl-pool-objig": PUSH_ONLY,
+    "airl-transinv": PUSH_ONLY,
 }
 # --launcher -> (its Hydra override, the launcher key that --jobs sets, the plugin's module, how
 # to install it). "slurm" is the recipes' own hydra/launcher/slurm.yaml (submitit_slurm).
@@ -190,17 +196,13 @@ ROW_KEYS = (
     "finished",
     "commit",
 )
-# Task-specific overrides of the recipes' PushBall defaults. PushBox's state has the box's yaw
-# at index 10, so its tactile features and relative position come one index later. The screwing
-# task reads shear, so it adds the flow entropies, and its state (descent, rotation) has no
+# Task-specific overrides of the recipes' PushBall defaults, written out in each reported command
+# (the recipes' tasks table holds the same). The push tasks share theirs: the settings name
+# parts, which each task declares (PushBox's object holds its yaw). The screwing task reads
+# shear, so it adds the flow entropies, and its state (the tool's descent and rotation) has no
 # object-tool pair.
 # task -> {"env": for both recipes, "airl": for the AIRL recipe only, a method: for it only}
 TASK_OVERRIDES = {
-    "PushBox": {
-        "env": [],
-        "airl": ["planner.info_gain_dims=[6,7,8,9,10,11,12,13,14,15]"],
-        "airl-value": ["value.input_dims=[6,7,14,15]"],
-    },
     "ScrewNut": {
         "env": ["env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y]", "env.relative_position=null"],
         "airl": ["world_model.reward_input_dims=null", "planner.info_gain_dims=null"],

@@ -312,11 +312,10 @@ def test_no_task_override_undoes_an_override_of_the_method(method, tmp_path):
             assert holds[key] == value, f"{method} on {task}: {key}={holds[key]}, not {value}"
 
 
-def test_the_ablations_that_name_pushball_indices_are_refused_elsewhere(tmp_path):
+def test_the_ablations_that_name_push_task_parts_are_refused_elsewhere(tmp_path):
     for method in ("airl-notactile", "airl-pool-objig", "airl-transinv"):
-        assert compare.defined_for(method, "PushBall")
-        for task in ("PushBox", "ScrewNut"):
-            assert not compare.defined_for(method, task)
+        assert compare.defined_for(method, "PushBall") and compare.defined_for(method, "PushBox")
+        assert not compare.defined_for(method, "ScrewNut")
 
 
 @pytest.mark.parametrize("task", ["PushBall", "PushBox", "ScrewNut"])

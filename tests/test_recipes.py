@@ -279,7 +279,7 @@ def test_a_resume_compares_what_the_run_reads_and_lists_what_its_config_lacks():
     changes, _ = config_changes(saved, now)
     assert changes == [
         "value.enabled: False -> True",
-        "value.input_dims: [6, 7, 13, 14] -> [0]",
+        "value.input_dims: ['object_position', 'object_minus_tool'] -> [0]",
         "world_model.nll_beta: 0.5 -> 0.0",
     ]
     older = saved.copy()
@@ -377,6 +377,7 @@ def test_moved_transitions_make_up_the_configured_fraction_of_the_minibatches():
 
     cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml")
     cfg.world_model.oversample_moved.fraction = 0.25
+    cfg.world_model.oversample_moved.dims = [6, 7]  # PushBall's object_position
     scale = torch.full((15,), 0.1)  # normalised units -> metres
     obs = torch.zeros(100, 15)
     nxt = obs.clone()
@@ -452,7 +453,7 @@ def test_the_reflection_maps_an_episode_start_to_its_mirror_image(env_name):
     import numpy as np
     from omegaconf import OmegaConf
 
-    from recipes.common.envs import make_env, observation_reflection
+    from recipes.common.envs import make_env, observation_reflection, relative_position_pairs
     from torchrl_airl.tactile import depth_moments
 
     cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml").env
@@ -476,7 +477,7 @@ def test_the_reflection_maps_an_episode_start_to_its_mirror_image(env_name):
             obs, *_ = gym_env.step(a * np.array([1.0, sign, sign], np.float32))
         state = torch.as_tensor(obs["state"])
         touch = depth_moments(torch.as_tensor(obs["tactile_depth"]))
-        relative = torch.stack([state[a] - state[b] for a, b in cfg.relative_position])
+        relative = torch.stack([state[a] - state[b] for a, b in relative_position_pairs(env)])
         observations.append(torch.cat([state, touch, relative]).float())
     gym_env.close()
     right, left = observations

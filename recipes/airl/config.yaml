@@ -7,22 +7,19 @@
 seed: 0
 tag: ""
 
-# What depends on the task's state layout, picked by env.name (each can be overridden as usual).
-# PushBox's state has the box's yaw at index 10, so its touch features come one index later;
-# ScrewNut's state (descent, angle) has no object-tool pair, and the task is read through shear.
+# What the recipe reads of each task's observation, by the parts the task declares
+# (torchrl_airl.envs.StateLayout: the env's `state_parts`, then `touch` with each tactile
+# feature by name, then `object_minus_tool`); indices are accepted as well. The push tasks
+# share theirs (PushBox's `object` holds its yaw too); ScrewNut's state is the tool's pose
+# alone (`tool`, `descent`, `angle`), its task read through the touch.
 tasks:
-  PushBall:
+  PushBall: &push
     tactile_features: [mu_x, mu_y, sigma]
-    relative_position: [[6, 0], [7, 1]]
-    reward_input_dims: [6, 7]
-    info_gain_dims: [6, 7, 8, 9, 10, 11, 12, 13, 14]
-    value_input_dims: [6, 7, 13, 14]
-  PushBox:
-    tactile_features: [mu_x, mu_y, sigma]
-    relative_position: [[6, 0], [7, 1]]
-    reward_input_dims: [6, 7]
-    info_gain_dims: [6, 7, 8, 9, 10, 11, 12, 13, 14, 15]
-    value_input_dims: [6, 7, 14, 15]
+    relative_position: [object_position, tool_position]
+    reward_input_dims: [object_position]
+    info_gain_dims: [object, touch, object_minus_tool]
+    value_input_dims: [object_position, object_minus_tool]
+  PushBox: *push
   ScrewNut:
     tactile_features: [mu_x, mu_y, sigma, h_x, h_y]
     relative_position: null
@@ -56,8 +53,8 @@ env:
   # Depth sum at or below which the touch is no contact (mu the centre, sigma 0): 0 for the
   # simulated gel; a real sensor's depth proxy needs more (docs/hardware.md).
   tactile_min_sigma: 0.0
-  # Appended to the observation: object minus tool, plane x and y (state indices of the push
-  # tasks). Contact, and so the object's motion, depends on them.
+  # Appended to the observation as `object_minus_tool`: the difference of two parts of one
+  # width (or index pairs [[a, b], ...]). Contact, and so the object's motion, depends on it.
   relative_position: ${tasks.${env.name}.relative_position}
 
 collector:
@@ -69,7 +66,7 @@ world_model:
   hidden_size: 200
   num_hidden_layers: 3
   activation: relu
-  input_dims: null            # observation features the dynamics members read (null: all)
+  input_dims: null            # observation parts the dynamics members read (null: all)
   # Imagined rollouts set the object-minus-tool features (env.relative_position) from the
   # predicted positions after each step instead of propagating their own change and noise,
   # which drifted ~1 cm per step from the positions they stand for (modules.DerivedFeatures).
@@ -95,10 +92,11 @@ world_model:
   refit_every: 0
   refit_steps: 3000
   restore_best: false
-  # Transitions that moved the object (plane x, y, more than threshold metres in a decision)
-  # drawn as this fraction of each minibatch while they are rarer (0: uniform minibatches).
+  # Transitions that moved the object (its plane x, y, more than threshold metres in a
+  # decision) drawn as this fraction of each minibatch while they are rarer (0: uniform
+  # minibatches).
   oversample_moved:
-    dims: [6, 7]
+    dims: [object_position]
     threshold: 0.01
     fraction: 0.0
   # The task's mirror symmetry (torchrl_airl.symmetry), where the env declares one (the push
@@ -153,8 +151,10 @@ planner:
   # Score candidates on the members' mean rollouts (the authors' choice): with sampled noise
   # the best of 300 noisy scores is lucky noise, and the executed plan no better than the mean.
   sample: false
-  # Information gain on the object, the touch and their relation (observation indices 6-14):
-  # over the whole state it sent the tool to the workspace's corners, away from the ball.
+  # Parts the information gain is measured on (null: every feature). The push tasks' object,
+  # touch and their relation: with the moment-matched Gaussian, over the whole state, it sent
+  # the tool to the workspace's corners; the bounded default is measured over every feature in
+  # docs/results.md (method airl-igall).
   info_gain_dims: ${tasks.${env.name}.info_gain_dims}
   # Matmul dtype of the candidates' scoring: auto is bf16 where bf16 matmul is fast (AMX, bf16
   # GPUs), else fp32 (docs/method.md, "Planning precision").

@@ -32,7 +32,7 @@ from recipes.airl.builders import (
     moved_sample_weights,
 )
 from recipes.common.checks import COMMON_RULES, check_config, is_int, warn_if_all_random
-from recipes.common.envs import episode_frames, make_collector, make_env
+from recipes.common.envs import episode_frames, make_collector, make_env, resolve_parts
 from recipes.common.evaluation import episode_outcome, evaluate
 from recipes.common.log import EpisodeLog, episode_bar
 from recipes.common.run import (
@@ -47,6 +47,15 @@ from recipes.common.seeding import episode_seed, eval_seed, rng_state, set_rng_s
 from recipes.common.timing import Timer
 from torchrl_airl.trainers import fit_terminal_value, fit_world_model
 
+# Observation-feature lists that may name the task's parts (recipes.common.envs.resolve_parts).
+PART_KEYS = (
+    "world_model.input_dims",
+    "world_model.reward_input_dims",
+    "planner.info_gain_dims",
+    "value.input_dims",
+)
+# Read only while oversampling is on (ScrewNut has no object_position to name).
+MOVED_KEY = "world_model.oversample_moved.dims"
 RULES = {
     **COMMON_RULES,
     "collector.seed_episodes": (is_int(1), "an integer >= 1 (the first fit needs data)"),
@@ -59,6 +68,8 @@ def main(cfg: DictConfig) -> dict:
     run_dir = run_folder(cfg)
     with refusals_leave_no_folder(run_dir):
         check_config(cfg, RULES)
+        moved = cfg.world_model.oversample_moved.fraction > 0
+        resolve_parts(cfg, PART_KEYS + ((MOVED_KEY,) if moved else ()))
         buffer = make_replay_buffer(cfg)
         lock, state = open_run(cfg, run_dir, buffer)
     warn_if_all_random(cfg, "collector.seed_episodes", "planner")

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import math
 
+import gymnasium as gym
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, ListConfig, OmegaConf
 from torchrl.collectors import Collector
 from torchrl.data import Binary, Composite
 from torchrl.envs import (
@@ -30,6 +31,7 @@ from torchrl.envs.gym_like import BaseInfoDictReader
 
 import tactile_airl_envs  # noqa: F401  (registers the TactileAIRL/* ids)
 from recipes.common.checks import task_kwargs
+from torchrl_airl.envs import StateLayout
 from torchrl_airl.modules import DerivedFeatures
 from torchrl_airl.symmetry import Reflection
 from torchrl_airl.tactile import COLUMN_FLIP_CENTRES, FEATURE_NORMALIZATION
@@ -41,6 +43,10 @@ STATE_SCALE_FLOOR = 0.05
 TACTILE_POOLS = ("last", "max")
 # Random episodes, on their own seed stream, that the state's normalisation is measured on.
 STATS_EPISODES = 10
+# The parts make_env appends after the task's state: the tactile features (each also by its
+# own name, mu_x, sigma, ...) and the object-minus-tool differences (env.relative_position).
+TOUCH_PART = "touch"
+RELATIVE_PART = "object_minus_tool"
 
 
 class SuccessReader(BaseInfoDictReader):
@@ -113,15 +119,17 @@ def make_env(
             "tactile_depth", "tactile_rgb", *(["tactile_features"] if features else [])
         ),
     ]
-    if cfg.relative_position:
-        transforms.append(RelativePosition(cfg.relative_position))
+    base = make_base_env(cfg, from_pixels=from_pixels)
+    pairs = relative_pairs(cfg, StateLayout.from_env(base._env))
+    if pairs:
+        transforms.append(RelativePosition(pairs))
     transforms += [
         DoubleToFloat(),
         RewardSum(),
         StepCounter(),
         InitTracker(),  # `is_init` restarts the planner's warm start at each episode
     ]
-    env = TransformedEnv(make_base_env(cfg, from_pixels=from_pixels), Compose(*transforms))
+    env = TransformedEnv(base, Compose(*transforms))
     if obs_loc is None or obs_scale is None:
         obs_loc, obs_scale = observation_stats(env, cfg, seed)
     env.append_transform(
@@ -150,12 +158,18 @@ def observation_stats(
             [env.rollout(10_000, break_when_any_done=True)["observation"] for _ in range(episodes)]
         )
     features = tuple(cfg.tactile_features)
-    n_state = data.shape[-1] - len(features) - len(cfg.relative_position or [])
+    n_state = data.shape[-1] - len(features) - len(relative_position_pairs(env))
     loc = data.mean(0)
     scale = data.std(0).clamp_min(STATE_SCALE_FLOOR)
     for i, name in enumerate(features):
         loc[n_state + i], scale[n_state + i] = FEATURE_NORMALIZATION[name]
     return loc, scale
+
+
+def relative_position_pairs(env: TransformedEnv) -> list[tuple[int, int]]:
+    """The ``(a, b)`` pairs of :func:`make_env`'s :class:`RelativePosition` (none without it)."""
+    relative = [t for t in env.transform if isinstance(t, RelativePosition)]
+    return [tuple(pair) for pair in relative[0].pairs] if relative else []
 
 
 def relative_position_features(env: TransformedEnv) -> DerivedFeatures | None:
@@ -190,7 +204,7 @@ def observation_reflection(
             if name in COLUMN_FLIP_CENTRES:
                 dims.append(state_dim + i)
                 centres.append(COLUMN_FLIP_CENTRES[name])
-    for k, (a, b) in enumerate(cfg.relative_position or []):
+    for k, (a, b) in enumerate(relative_position_pairs(env)):
         if a in state and b in state:
             dims.append(state_dim + len(features) + k)
             centres.append(0.0)
@@ -200,6 +214,75 @@ def observation_reflection(
                 "and the other does not, so their difference has no mirror image"
             )
     return Reflection(dims, centres, mirror["action"], probability=probability)
+
+
+def state_layout(cfg: DictConfig) -> StateLayout:
+    """The named parts the task ``env.id`` declares for its state (``state_parts``, or the
+    entries of a Dict observation), read from a bare instance that is closed again."""
+    env = gym.make(cfg.id, **task_kwargs(cfg))
+    try:
+        return StateLayout.from_env(env)
+    finally:
+        env.close()
+
+
+def relative_pairs(cfg: DictConfig, layout: StateLayout) -> list[list[int]] | None:
+    """``env.relative_position`` as ``(a, b)`` index pairs of ``x_a - x_b``.
+
+    Given as two parts, ``[object_position, tool_position]``, of one width (their entries
+    paired in order), or as index pairs ``[[6, 0], [7, 1]]``.
+    """
+    rel = cfg.relative_position
+    if not rel:
+        return None
+    rel = OmegaConf.to_container(rel) if isinstance(rel, ListConfig) else list(rel)
+    if all(isinstance(x, (list, tuple)) for x in rel):
+        pairs = [layout.indices(list(pair), "env.relative_position") for pair in rel]
+        if any(len(pair) != 2 for pair in pairs):
+            raise ValueError(f"env.relative_position: each pair needs two entries, got {rel}")
+        return pairs
+    if len(rel) != 2:
+        raise ValueError(
+            "env.relative_position names two parts (the object's, then the tool's position) or "
+            f"lists index pairs, got {rel}"
+        )
+    a, b = (layout.indices(x, "env.relative_position") for x in rel)
+    if len(a) != len(b):
+        raise ValueError(
+            f"env.relative_position: {rel[0]!r} has {len(a)} entries and {rel[1]!r} {len(b)}"
+        )
+    return [[i, j] for i, j in zip(a, b, strict=True)]
+
+
+def observation_layout(cfg: DictConfig, layout: StateLayout) -> StateLayout:
+    """:func:`make_env`'s ``observation``: the state's parts, then ``touch`` (and each tactile
+    feature by name), then ``object_minus_tool``, for a resolved ``env.relative_position``."""
+    features = list(cfg.tactile_features)
+    if features:
+        layout = layout.append(TOUCH_PART, len(features), members=features)
+    if cfg.relative_position:
+        layout = layout.append(RELATIVE_PART, len(cfg.relative_position))
+    return layout
+
+
+def resolve_parts(cfg: DictConfig, keys: tuple[str, ...] = ()) -> StateLayout:
+    """Replace part names by indices in ``env.relative_position`` and in each of ``keys``
+    (dotted config keys of observation-feature lists), in place; returns the observation's
+    layout.
+
+    Each list may mix part names (``[object, touch]``) and indices; a part the task does not
+    declare, or an index outside the observation, is refused naming the key and the parts
+    the task declares, before anything is built.
+    """
+    state = state_layout(cfg.env)
+    pairs = relative_pairs(cfg.env, state)
+    cfg.env.relative_position = pairs
+    layout = observation_layout(cfg.env, state)
+    for key in keys:
+        value = OmegaConf.select(cfg, key)
+        if value is not None:
+            OmegaConf.update(cfg, key, layout.indices(list(value), key), merge=False)
+    return layout
 
 
 def episode_frames(env, action_repeat: int) -> int:

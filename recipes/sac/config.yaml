@@ -4,14 +4,13 @@
 seed: 0
 tag: ""
 
-# The observation's task-dependent parts, picked by env.name: as the AIRL recipe's.
+# The observation's task-dependent parts, picked by env.name: as the AIRL recipe's (the parts
+# are the task's own names, torchrl_airl.envs.StateLayout).
 tasks:
-  PushBall:
+  PushBall: &push
     tactile_features: [mu_x, mu_y, sigma]
-    relative_position: [[6, 0], [7, 1]]
-  PushBox:
-    tactile_features: [mu_x, mu_y, sigma]
-    relative_position: [[6, 0], [7, 1]]
+    relative_position: [object_position, tool_position]
+  PushBox: *push
   ScrewNut:
     tactile_features: [mu_x, mu_y, sigma, h_x, h_y]
     relative_position: null
