@@ -55,6 +55,11 @@ from recipes.common.run import git_commit
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"  # where --write-docs writes the report
+README = ROOT / "README.md"  # its headline table, between these lines, from results.json
+README_TABLE = (
+    "<!-- the headline table: written by python -m recipes.compare --write-docs -->",
+    "<!-- end of the headline table -->",
+)
 WINDOW = 10  # paper: sliding window of 10 episodes
 SUCCESS_LEVEL = 0.8
 SPARSE_LEVEL = 0.6  # the second level reported (`episodes to 60%`), the one for sparse reward
@@ -628,6 +633,45 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit("multiruns that failed:\n" + "\n".join(failed))
 
 
+def headline_table(results: dict) -> list[str]:
+    """The README's table: per task and reward type of ``results`` (results.json's), AIRL and
+    SAC at their defaults (on ScrewNut with the signed shear, its headline methods), per seed."""
+
+    def seeds(values) -> str:
+        return ", ".join("-" if v is None else str(v) for v in values)
+
+    lines = [
+        "| task, reward | method | episodes to 80 % success | successes |",
+        "|---|---|---|---|",
+    ]
+    for task, by_reward in results.items():
+        pair = ("airl-shear", "sac-shear") if defined_for("airl-shear", task) else ("airl", "sac")
+        label = f"{task}, {{}}" + (", signed shear" if pair[0] == "airl-shear" else "")
+        for reward, by_method in by_reward.items():
+            for method in (m for m in pair if m in by_method):
+                entry = by_method[method]
+                to_80 = seeds(entry["episodes_to_80"])
+                if reward == "sparse":
+                    to_80 += f" (60 %: {seeds(entry['episodes_to_60'])})"
+                episodes = sorted(set(entry["episodes"]))
+                of = " or ".join(str(e) for e in episodes)
+                name = "AIRL" if method.startswith("airl") else "SAC"
+                cells = [label.format(reward), name, to_80, f"{seeds(entry['successes'])} of {of}"]
+                lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def write_readme_table(results: dict, readme: Path = README) -> None:
+    """Replace the README's headline table (between :data:`README_TABLE`'s lines)."""
+    text = readme.read_text()
+    start, end = README_TABLE
+    if start not in text or end not in text:
+        raise ValueError(f"{readme} lacks the headline table's marker lines {README_TABLE}")
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
+    readme.write_text(head + "\n".join([start, *headline_table(results), end]) + tail)
+
+
 def report(args, runs_root: Path, out: Path) -> None:
     """Write ``results.md``, ``results.json`` and ``img/results_*.png`` of the grid into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
@@ -753,6 +797,9 @@ def report(args, runs_root: Path, out: Path) -> None:
     (out / "results.json").write_text(text)
     (out / "results.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out / 'results.md'} and {out / 'results.json'}")
+    if out == DOCS:
+        write_readme_table(results)
+        print(f"wrote the headline table of {README}")
 
 
 if __name__ == "__main__":

@@ -174,8 +174,10 @@ def test_imagined_states_far_outside_the_data_are_scored_as_diverged_and_counted
     planner = FEEFPlanner(
         drifting, FEEF(), Bounded(-1.0, 1.0, (1,)), planning_horizon=3, num_candidates=16, top_k=4
     )
-    with pytest.raises(ValueError, match="diverged"):
-        planner(TensorDict({"observation": start[:1]}, [1]))
+    with pytest.warns(RuntimeWarning, match="diverged"):  # a run goes on, unscored
+        out = planner(TensorDict({"observation": start[:1]}, [1]))
+    assert out["feef_diverged"].item() == 1.0 and out["action"].abs().max() <= 1.0
+    assert torch.isnan(out["feef_value"]).all()
 
 
 def noisy_known_model() -> WorldModel:

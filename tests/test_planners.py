@@ -221,7 +221,7 @@ def test_action_sequences_on_which_the_model_diverges_are_never_chosen(precision
     assert 0.3 < out["action"][0].item() <= 0.5
 
 
-def test_a_model_that_diverges_everywhere_is_named():
+def test_a_model_that_diverges_everywhere_is_named_and_the_run_goes_on():
     planner = FEEFPlanner(
         WorldModel(diverging_model(None), QuadraticReward((0.0, 0.0))),
         FEEF(),
@@ -232,5 +232,7 @@ def test_a_model_that_diverges_everywhere_is_named():
         num_candidates=16,
         top_k=4,
     )
-    with pytest.raises(ValueError, match="diverged"):
-        planner(TensorDict({"observation": torch.zeros(2)}, []))
+    with pytest.warns(RuntimeWarning, match="every imagined rollout diverged"):
+        out = planner(TensorDict({"observation": torch.zeros(2)}, []))
+    assert out["feef_diverged"].item() == 1.0  # logged, and a bounded action executed
+    assert out["action"].abs().max() <= 1.0

@@ -17,6 +17,8 @@ inner).
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -51,7 +53,9 @@ class FEEFPlanner(TensorDictModuleBase):
     present) and writes ``action`` ``[*B, A]`` within the action spec's bounds, plus the chosen
     plan's horizon-summed ``feef_value``, ``feef_extrinsic`` and ``feef_info_gain`` (``[*B, 1]``,
     unweighted terms) and ``feef_diverged``, the fraction of the decision's candidates scored as
-    diverged, for logging; ``self.spec`` declares them.
+    diverged, for logging; ``self.spec`` declares them. Where every candidate diverged (a model
+    broken at that state) it warns and executes the sampling mean, unscored (``feef_*`` NaN,
+    ``feef_diverged`` 1): the run goes on, and the next fit sees the state.
 
     Candidates are scored on the members' mean rollouts by default (``sample=False``, as the
     authors' configuration imagined): with sampled aleatoric noise the best of ``N`` noisy
@@ -268,9 +272,14 @@ class FEEFPlanner(TensorDictModuleBase):
             else:  # the elite mean was never scored: score it once
                 value, extrinsic, info_gain = self.score(obs, result.actions)
                 if not torch.isfinite(value).all():
-                    raise ValueError(
-                        "every imagined rollout diverged (non-finite states) from "
-                        f"{self.observation_key!r}: the world model is broken there"
+                    # A run must go on (the next fit sees this state): the sampling mean is
+                    # executed, unscored, and feef_diverged reads 1.
+                    warnings.warn(
+                        "every imagined rollout diverged (non-finite, or beyond the model's "
+                        f"data) from {self.observation_key!r}: executing the sampling mean "
+                        "unscored",
+                        RuntimeWarning,
+                        stacklevel=2,
                     )
         shifted = torch.cat([result.mean[:, 1:], self._initial_mean(batch)[:, :1]], 1)
         self._mean, self._mean_batch_shape = shifted, batch_shape
