@@ -35,8 +35,8 @@ class EnsembleModelEnv(ModelBasedEnvBase):
 
     Args:
         world_model: the ensemble and reward.
-        feef: the value, default ``FEEF()`` (both weights 1, the paper's sum; the recipes
-            weight the information gain by 0.01, the authors' setting).
+        feef: the value, default ``FEEF()`` (both weights 1, the paper's sum, as the recipes
+            use it with the bounded default estimator).
         action_spec: a bounded spec ``[A]``; a batched env's ``[*B, A]`` spec is taken as its
             ``[A]`` when every env has the same bounds.
         start_states: where :meth:`~torchrl.envs.EnvBase.reset` without an observation starts:
