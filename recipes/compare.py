@@ -661,8 +661,9 @@ def headline_table(results: dict) -> list[str]:
     return lines
 
 
-def write_readme_table(results: dict, readme: Path = README) -> None:
+def write_readme_table(results: dict, readme: Path | None = None) -> None:
     """Replace the README's headline table (between :data:`README_TABLE`'s lines)."""
+    readme = README if readme is None else readme
     text = readme.read_text()
     start, end = README_TABLE
     if start not in text or end not in text:
@@ -799,7 +800,7 @@ def report(args, runs_root: Path, out: Path) -> None:
     print(f"wrote {out / 'results.md'} and {out / 'results.json'}")
     if out == DOCS:
         write_readme_table(results)
-        print(f"wrote the headline table of {README}")
+        print(f"wrote the headline table into {README}")
 
 
 if __name__ == "__main__":

@@ -104,6 +104,9 @@ def test_entries_whose_runs_are_elsewhere_are_kept_with_their_curves(tmp_path):
 def test_the_report_goes_to_docs_only_with_write_docs(tmp_path, monkeypatch):
     docs, runs = tmp_path / "docs", tmp_path / "runs"
     monkeypatch.setattr(compare, "DOCS", docs)
+    readme = tmp_path / "README.md"  # the headline table goes between its marker lines
+    readme.write_text("# title\n\n" + "\nan old table\n".join(compare.README_TABLE) + "\nrest\n")
+    monkeypatch.setattr(compare, "README", readme)
     write_run(compare.run_dir(runs, "airl", "PushBall", "dense", 0), [1] * 12)
     grid = ["--runs", str(runs), "--reward-types", "dense", "--methods", "airl", "--seeds", "0"]
     compare.main(grid)
@@ -111,10 +114,22 @@ def test_the_report_goes_to_docs_only_with_write_docs(tmp_path, monkeypatch):
     assert (runs / "report" / "results.md").exists()
     assert (runs / "report" / "results.json").exists()
     assert (runs / "report" / "img" / "results_PushBall_dense.png").exists()
+    assert "an old table" in readme.read_text()
     compare.main([*grid, "--write-docs"])
     assert sorted(p.name for p in docs.iterdir()) == ["img", "results.json", "results.md"]
+    text = readme.read_text()
+    assert "an old table" not in text and text.startswith("# title") and text.endswith("rest\n")
+    assert "| PushBall, dense | AIRL | 10 | 12 of 12 |" in text
     with pytest.raises(SystemExit):
         compare.main([*grid, "--write-docs", "--out", str(tmp_path / "out")])
+
+
+def test_the_readmes_headline_table_is_the_one_results_json_gives():
+    # Written by --write-docs; a hand edit of either would part them.
+    results = json.loads((compare.DOCS / "results.json").read_text())["results"]
+    start, end = compare.README_TABLE
+    shipped = compare.README.read_text().split(start, 1)[1].split(end, 1)[0].strip()
+    assert shipped.splitlines() == compare.headline_table(results)
 
 
 def test_the_default_report_folder_is_under_runs_not_docs():

@@ -120,3 +120,8 @@ def test_relative_links_exist(page):
         if not (page.parent / path).exists():
             missing.append(target)
     assert not missing, f"{page_id(page)} links to files that do not exist: {missing}"
+
+
+def test_the_readme_stays_short():
+    # The quick start, what the project is, one figure, the headline table and links.
+    assert len((ROOT / "README.md").read_text().splitlines()) < 150
