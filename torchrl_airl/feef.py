@@ -407,11 +407,14 @@ def information_gain(
         >>> bool((information_gain(mean, var) > 0.1).all())
         True
         >>> apart = torch.arange(5.0).mul(100).view(5, 1, 1)  # five members 100 stds apart
-        >>> bounded = information_gain(apart, torch.ones(5, 1, 1), "bhattacharyya")
+        >>> bounded = information_gain(apart, torch.ones(5, 1, 1))  # the default: <= log E
         >>> round(bounded.item(), 4) == round(math.log(5), 4)
         True
-        >>> round(information_gain(apart, torch.ones(5, 1, 1)).item(), 1)  # unbounded
+        >>> round(information_gain(apart, torch.ones(5, 1, 1), "gaussian").item(), 1)  # unbounded
         5.0
+        >>> noisy = information_gain(mean, var, resolution=3.0)  # through an observation noise
+        >>> bool((noisy < information_gain(mean, var)).all())
+        True
         >>> information_gain(mean, var, estimator="disagreement").shape
         torch.Size([7])
     """
