@@ -437,14 +437,16 @@ def plot(task: str, reward_type: str, curves: dict, out: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    for method, runs in curves.items():
+    # One colour per method: the default cycle repeats after ten (AIRL and SAC drew alike).
+    palette = plt.get_cmap("tab10" if len(curves) <= 10 else "tab20").colors
+    for (method, runs), colour in zip(curves.items(), palette, strict=False):
         length = min(len(r["returns"]) for r in runs)
         for ax, key in ((ax1, "returns"), (ax2, "success")):
             smooth = np.stack([sliding_mean(r[key][:length], WINDOW) for r in runs])
             x = np.arange(1, length + 1)
             mean, std = smooth.mean(0), smooth.std(0)
-            ax.plot(x, mean, label=f"{method} ({len(runs)} seeds)")
-            ax.fill_between(x, mean - std, mean + std, alpha=0.2)
+            ax.plot(x, mean, color=colour, label=f"{method} ({len(runs)} seeds)")
+            ax.fill_between(x, mean - std, mean + std, color=colour, alpha=0.2)
     ax1.set_ylabel(f"episode return ({WINDOW}-episode mean)")
     ax2.set_ylabel(f"success rate ({WINDOW}-episode window)")
     ax2.set_ylim(-0.05, 1.05)
