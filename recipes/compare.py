@@ -75,8 +75,11 @@ METHODS = {
     # The ablations: no information gain (extrinsic value only); no tactile features (and so no
     # touch to measure the information gain on).
     "airl-noig": ("airl", [NO_IG], "-noig"),
-    # The information gain over every feature instead of the task's hand-picked ones.
+    # The information gain over every feature, the default since the bounded estimator (its
+    # runs were made with the override; airl's rows are of the code before).
     "airl-igall": ("airl", ["planner.info_gain_dims=null"], "-igall"),
+    # The information gain over the push tasks' object, touch and their relation only.
+    "airl-igobj": ("airl", ["planner.info_gain_dims=[object,touch,object_minus_tool]"], "-igobj"),
     "airl-notactile": ("airl", NO_TACTILE, "-notactile"),
     "airl-noig-noreflect": ("airl", [NO_REFLECTION, NO_IG], "-noig-noreflect"),
     "airl-notactile-noreflect": ("airl", [NO_REFLECTION, *NO_TACTILE], "-notactile-noreflect"),
@@ -130,6 +133,7 @@ DESCRIPTIONS = {
     "airl-noreflect": "airl without mirrored transitions (reflect.probability=0)",
     "airl-noig": "airl without information gain: extrinsic value only",
     "airl-igall": "airl with the information gain over every feature (info_gain_dims=null)",
+    "airl-igobj": "airl, info gain over the object, touch and relation; push tasks only",
     "airl-notactile": "airl without tactile features, state only; push tasks only",
     "airl-noig-noreflect": "airl-noig without mirrored transitions",
     "airl-notactile-noreflect": "airl-notactile without mirrored transitions; push tasks only",
@@ -158,6 +162,7 @@ METHOD_TASKS = {
     "airl-notactile": PUSH_ONLY,
     "airl-notactile-noreflect": PUSH_ONLY,
     "airl-pool-objig": PUSH_ONLY,
+    "airl-igobj": PUSH_ONLY,
     "airl-transinv": PUSH_ONLY,
 }
 # --launcher -> (its Hydra override, the launcher key that --jobs sets, the plugin's module, how
@@ -210,7 +215,7 @@ ROW_KEYS = (
 TASK_OVERRIDES = {
     "ScrewNut": {
         "env": ["env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y]", "env.relative_position=null"],
-        "airl": ["world_model.reward_input_dims=null", "planner.info_gain_dims=null"],
+        "airl": ["world_model.reward_input_dims=null"],
         "airl-value": ["value.input_dims=null"],
         "airl-shear": [SCREW_SHEAR_FEATURES],
         "sac-shear": [SCREW_SHEAR_FEATURES],

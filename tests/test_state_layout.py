@@ -165,9 +165,10 @@ def test_the_recipe_refuses_a_part_the_task_lacks_before_anything_is_built():
         with initialize_config_module("recipes.airl", version_base="1.3"):
             return compose("config", overrides=list(overrides))
 
-    cfg = config("env.name=PushBox")
+    cfg = config("env.name=PushBox", "planner.info_gain_dims=[object,touch,object_minus_tool]")
     layout = resolve_parts(cfg, PART_KEYS)
     assert cfg.planner.info_gain_dims == list(range(6, 16))  # the box's yaw at 10 included
+    assert cfg.value.input_dims == [6, 7, 14, 15] and cfg.world_model.reward_input_dims == [6, 7]
     assert cfg.env.relative_position == [[6, 0], [7, 1]]
     assert layout["object_minus_tool"] == (14, 15)
     with pytest.raises(ValueError, match=r"planner.info_gain_dims names a part 'ball'.*object \["):

@@ -17,14 +17,12 @@ tasks:
     tactile_features: [mu_x, mu_y, sigma]
     relative_position: [object_position, tool_position]
     reward_input_dims: [object_position]
-    info_gain_dims: [object, touch, object_minus_tool]
     value_input_dims: [object_position, object_minus_tool]
   PushBox: *push
   ScrewNut:
     tactile_features: [mu_x, mu_y, sigma, h_x, h_y]
     relative_position: null
     reward_input_dims: null
-    info_gain_dims: null
     value_input_dims: null
 
 env:
@@ -151,11 +149,12 @@ planner:
   # Score candidates on the members' mean rollouts (the authors' choice): with sampled noise
   # the best of 300 noisy scores is lucky noise, and the executed plan no better than the mean.
   sample: false
-  # Parts the information gain is measured on (null: every feature). The push tasks' object,
-  # touch and their relation: with the moment-matched Gaussian, over the whole state, it sent
-  # the tool to the workspace's corners; the bounded default is measured over every feature in
-  # docs/results.md (method airl-igall).
-  info_gain_dims: ${tasks.${env.name}.info_gain_dims}
+  # Parts the information gain is measured on (null: every feature). Every feature, with the
+  # bounded estimator: on PushBall (dense) it reached 80 % at 39 and 49 episodes in two seeds of
+  # three (docs/results.md, airl-igall); with the moment-matched Gaussian, over the whole state,
+  # it had sent the tool to the workspace's corners, and the push tasks had named theirs
+  # ([object, touch, object_minus_tool]).
+  info_gain_dims: null
   # Matmul dtype of the candidates' scoring: auto is bf16 where bf16 matmul is fast (AMX, bf16
   # GPUs), else fp32 (docs/method.md, "Planning precision").
   precision: auto
