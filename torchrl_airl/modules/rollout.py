@@ -46,7 +46,8 @@ class Rollout(NamedTuple):
             for all.
         in_range: ``[P]`` bool, the trajectories whose every imagined state stayed within
             :data:`OUT_OF_RANGE_STDS` standard deviations of the data the model read (its input
-            normaliser); ``None`` when not checked. Beyond that the model extrapolates far from
+            normaliser), beyond where the start state lies (:func:`states_in_range`); ``None``
+            when not checked. Beyond that the model extrapolates far from
             anything it was fitted on, and :class:`~torchrl_airl.feef.FEEF` scores such a
             trajectory as diverged.
     """
