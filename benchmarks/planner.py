@@ -127,9 +127,9 @@ def main() -> None:
     parser.add_argument("--activation", default="relu")
     parser.add_argument("--estimator", default=DEFAULT_ESTIMATOR, choices=ESTIMATORS)
     parser.add_argument("--resolution", type=float, default=DEFAULT_RESOLUTION)
-    # The AIRL recipe measures the information gain on nine features (planner.info_gain_dims);
-    # its planner: --obs-dim 15 --num-candidates 300 --planning-horizon 10 --top-k 30
-    # --noise-beta 2 --info-gain-dims 6 7 8 9 10 11 12 13 14.
+    # The AIRL recipe's planner: --obs-dim 15 --num-candidates 300 --planning-horizon 10
+    # --top-k 30 --noise-beta 2, the information gain over every feature (planner.info_gain_dims
+    # null; its former nine: --info-gain-dims 6 7 8 9 10 11 12 13 14).
     parser.add_argument("--info-gain-dims", type=int, nargs="*", default=None)
     parser.add_argument("--skip-stock", action="store_true")
     # The AIRL recipe's red-noise candidates (planner.noise_beta); TorchRL's CEMPlanner is white.
