@@ -56,6 +56,12 @@ KNN_DEFAULT_K = 3
 KNN_DEFAULT_SAMPLES_PER_MEMBER = 64
 
 
+def _check_resolution(resolution: float) -> float:
+    if not (math.isfinite(resolution) and resolution >= 0):
+        raise ValueError(f"resolution must be a finite std >= 0, got {resolution}")
+    return resolution
+
+
 def _check_mean_var(mean: Tensor, var: Tensor) -> None:
     if mean.shape != var.shape:
         raise ValueError(f"mean and var must have the same shape, got {mean.shape} and {var.shape}")
@@ -419,8 +425,7 @@ def information_gain(
         torch.Size([7])
     """
     _check_mean_var(mean, var)
-    if not (math.isfinite(resolution) and resolution >= 0):
-        raise ValueError(f"resolution must be a finite std >= 0, got {resolution}")
+    _check_resolution(resolution)
     if resolution > 0 and estimator != "disagreement":
         var, log_var = var + resolution**2, None
     if estimator in ("bhattacharyya", "kl"):
@@ -542,10 +547,7 @@ class FEEF(nn.Module):
         super().__init__()
         if estimator not in ESTIMATORS:
             raise ValueError(f"unknown estimator {estimator!r}; expected one of {ESTIMATORS}")
-        resolution = float(resolution)
-        if not (math.isfinite(resolution) and resolution >= 0):
-            raise ValueError(f"resolution must be a finite std >= 0, got {resolution}")
-        self.resolution = resolution
+        self.resolution = _check_resolution(float(resolution))
         self.reward_scale = float(reward_scale)
         self.expl_scale = float(expl_scale)
         self.estimator = estimator

@@ -166,20 +166,25 @@ def observation_stats(
     return loc, scale
 
 
+def relative_position_transform(env: TransformedEnv) -> RelativePosition | None:
+    """:func:`make_env`'s :class:`RelativePosition`, ``None`` without one."""
+    return next((t for t in env.transform if isinstance(t, RelativePosition)), None)
+
+
 def relative_position_pairs(env: TransformedEnv) -> list[tuple[int, int]]:
     """The ``(a, b)`` pairs of :func:`make_env`'s :class:`RelativePosition` (none without it)."""
-    relative = [t for t in env.transform if isinstance(t, RelativePosition)]
-    return [tuple(pair) for pair in relative[0].pairs] if relative else []
+    relative = relative_position_transform(env)
+    return [tuple(pair) for pair in relative.pairs] if relative is not None else []
 
 
 def relative_position_features(env: TransformedEnv) -> DerivedFeatures | None:
     """The env's :class:`RelativePosition` columns as an affine map of its normalised
     ``observation`` (``None`` without them), for the world model's imagined rollouts."""
-    relative = [t for t in env.transform if isinstance(t, RelativePosition)]
-    if not relative:
+    relative = relative_position_transform(env)
+    if relative is None:
         return None
     norm = next(t for t in env.transform if isinstance(t, ObservationNorm))
-    return relative[0].derived_features(norm.loc, norm.scale)
+    return relative.derived_features(norm.loc, norm.scale)
 
 
 def observation_reflection(
