@@ -109,7 +109,10 @@ world_model:
   # settings").
   rollout_steps: 4
   lr: 1.0e-3
-  batch_size: 256
+  # Windows per gradient step. 64, from the first planned episode on: a fit then costs the
+  # same at episode 75 as at 5 (benchmarks/episode_cost.py: 0.97 times; with 256 the batch
+  # grows with the data until episode ~15, and the fit cost 1.8 times more by episode 75).
+  batch_size: 64
   max_epochs: 1000
   max_steps: 150              # gradient steps per episode (their time: time/fit_s)
   holdout_fraction: 0.1       # held out for the logged validation NLL
