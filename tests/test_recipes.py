@@ -288,8 +288,15 @@ def test_a_resume_compares_what_the_run_reads_and_lists_what_its_config_lacks():
 
 
 def test_out_of_range_settings_are_refused_by_name_before_the_run_starts(tmp_path):
-    out = failed_run("airl", tmp_path / "airl", "collector.episodes=-1", "checkpoint.every=0")
+    out = failed_run(
+        "airl",
+        tmp_path / "airl",
+        "collector.episodes=-1",
+        "checkpoint.every=0",
+        "value.pessimism=-1",
+    )
     assert "collector.episodes=-1: must be an integer >= 0" in out
+    assert "value.pessimism=-1: must be a finite number >= 0" in out
     assert "checkpoint.every=0: must be an integer >= 1" in out
     assert not (tmp_path / "airl" / "episodes.csv").exists()
     out = failed_run("sac", tmp_path / "sac", "network.activation=gelu")

@@ -218,3 +218,45 @@ def test_a_terminal_value_of_the_wrong_shape_is_named():
         rollout = model.imagine(obs, actions, sample=False)
     with pytest.raises(ValueError, match="terminal value returned"):
         FEEF()(rollout, terminal_value=lambda o: o)  # [E, P, D] instead of [E, P]
+
+
+def test_value_pessimism_subtracts_the_members_spread_of_the_terminal_value():
+    # V(o) = o_0 at each member's own last state: the plain FEEF adds the members' mean, a
+    # pessimism kappa subtracts kappa times their (population) std, and nothing where the
+    # members end in the same state.
+    model = world_model(0, hidden=32)
+    obs, actions = start_and_actions(0)
+    with torch.no_grad():
+        rollout = model.imagine(obs, actions, sample=False)
+    ends = rollout.states[:, :, -1, 0]  # [E, P]
+    assert ends.std(0).min() > 0, "the members should end apart"
+
+    def value(o):
+        return o[..., 0]
+
+    terms = {
+        k: FEEF(value_pessimism=k)(model.imagine(obs, actions, sample=False), terminal_value=value)
+        for k in (0.0, 2.0)
+    }
+    no_value = FEEF()(model.imagine(obs, actions, sample=False)).extrinsic
+    torch.testing.assert_close(terms[0.0].extrinsic, no_value + ends.mean(0))
+    torch.testing.assert_close(
+        terms[2.0].extrinsic, terms[0.0].extrinsic - 2.0 * ends.std(0, correction=0)
+    )
+    assert (terms[2.0].info_gain == terms[0.0].info_gain).all()
+
+    def agreeing():
+        rollout = model.imagine(obs, actions, sample=False)
+        rollout.states[:] = rollout.states[:1].clone()  # every member at member 0's states
+        return rollout
+
+    torch.testing.assert_close(
+        FEEF(value_pessimism=2.0)(agreeing(), terminal_value=value).extrinsic,
+        FEEF()(agreeing(), terminal_value=value).extrinsic,
+    )
+
+
+@pytest.mark.parametrize("kappa", [-1.0, float("nan"), float("inf")])
+def test_a_negative_or_non_finite_value_pessimism_is_refused(kappa):
+    with pytest.raises(ValueError, match="value_pessimism must be finite and >= 0"):
+        FEEF(value_pessimism=kappa)

@@ -515,6 +515,11 @@ class FEEF(nn.Module):
             feature's typical one-decision change (the rollout's normalised units), see
             :func:`information_gain` and :data:`DEFAULT_RESOLUTION`; 0 measures the bare
             predictions.
+        value_pessimism: ``kappa`` of the terminal value's lower confidence bound over the
+            members, ``E_q[V(o_H)] - kappa * std_q[V(o_H)]`` (each member's own last imagined
+            state): a plan whose end the members disagree on is credited less, so that the
+            search cannot pick end states for the model's error there. 0 (the default) is the
+            members' mean.
 
     Shapes (the package's imagined-rollout order ``[E, P, H, D]``: members, trajectories,
     horizon, features): a :class:`~torchrl_airl.modules.Rollout` -> value, extrinsic,
@@ -543,8 +548,12 @@ class FEEF(nn.Module):
         prior_std: float = 1.0,
         info_gain_dims: Sequence[int] | None = None,
         resolution: float = DEFAULT_RESOLUTION,
+        value_pessimism: float = 0.0,
     ) -> None:
         super().__init__()
+        if not math.isfinite(value_pessimism) or value_pessimism < 0:
+            raise ValueError(f"value_pessimism must be finite and >= 0, got {value_pessimism}")
+        self.value_pessimism = float(value_pessimism)
         if estimator not in ESTIMATORS:
             raise ValueError(f"unknown estimator {estimator!r}; expected one of {ESTIMATORS}")
         self.resolution = _check_resolution(float(resolution))
@@ -636,7 +645,8 @@ class FEEF(nn.Module):
             rollout: a :class:`~torchrl_airl.modules.Rollout` with its ``reward``. Diverged
                 trajectories are zeroed in place in its tensors before they are scored.
             terminal_value: ``V(o) -> [...]`` (a :class:`~torchrl_airl.modules.TerminalValue`)
-                evaluated at each member's last imagined state, in reward units. With a reward
+                evaluated at each member's last imagined state, in reward units, and
+                aggregated over the members as ``value_pessimism`` says. With a reward
                 prior (``prior_mean``) the extrinsic term is a KL, to which adding ``V`` is not
                 meaningful.
             generator: random source of the ``"knn"`` estimator.
@@ -675,7 +685,10 @@ class FEEF(nn.Module):
                 raise ValueError(
                     f"terminal value returned {value_h.shape}, expected {last.shape[:-1]}"
                 )
+            # [E, P] -> [P]: the members' mean, less kappa of their spread (value_pessimism).
             extrinsic = extrinsic + value_h.mean(0)
+            if self.value_pessimism > 0 and value_h.shape[0] > 1:
+                extrinsic = extrinsic - self.value_pessimism * value_h.std(0, correction=0)
         mean, var, log_var = rollout.mean, rollout.var, rollout.log_var
         if mean.stride(-1) == 1:
             info_gain = self.info_gain(

@@ -166,6 +166,7 @@ def make_planner(
             estimator=p.estimator,
             info_gain_dims=p.info_gain_dims,
             resolution=p.resolution,
+            value_pessimism=cfg.value.pessimism,
         ),
         env.action_spec_unbatched,
         terminal_value=terminal_value,

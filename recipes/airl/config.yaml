@@ -171,6 +171,10 @@ value:
   num_hidden_layers: 2
   discount: 0.9               # per decision: ~10 decisions, one horizon, beyond it
   expectile: 0.8
+  # The planner adds the members' mean of V at their last imagined states less this many of
+  # their std (FEEF(value_pessimism=)): an end state the members disagree on is where the
+  # model errs, and a search would pick it for that.
+  pessimism: 0.0
   lr: 1.0e-3
   steps: 200                  # gradient steps per episode
   batch_size: 256

@@ -60,6 +60,7 @@ RULES = {
     **COMMON_RULES,
     "collector.seed_episodes": (is_int(1), "an integer >= 1 (the first fit needs data)"),
     "world_model.holdout_fraction": (lambda v: 0 <= v < 1, "in [0, 1)"),
+    "value.pessimism": (lambda v: 0 <= v < float("inf"), "a finite number >= 0"),
 }
 
 
