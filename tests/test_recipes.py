@@ -118,10 +118,14 @@ def test_a_resumed_sac_run_continues_as_an_uninterrupted_one(tmp_path):
 
 def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     run_dir = tmp_path / "airl"
-    value = ["value.enabled=true", "value.hidden_size=16", "value.steps=5"]
+    value = ["value.enabled=true", "value.hidden_size=16", "value.steps=5", "value.pessimism=1"]
+    prior = ["prior.enabled=true", "prior.hidden_size=16", "prior.num_samples=4"]
     # The default eval.every evaluates once, at the end, with a video.
-    run("airl", run_dir, "collector.episodes=3", *TINY_AIRL, *value)
+    run("airl", run_dir, "collector.episodes=3", *TINY_AIRL, *value, *prior)
     rows = episodes(run_dir)
+    # The prior's proposals planned; with no success to clone it was never fitted.
+    assert "losses/prior_action_error" in rows[0] and rows[-1]["losses/prior_action_error"] == ""
+    assert "prior_loss" in torch.load(run_dir / "checkpoint.pt", weights_only=True)
     assert [int(r["episode"]) for r in rows] == [0, 1, 2]
     assert rows[-1]["eval/return"] != ""
     assert (run_dir / "videos" / "eval_00003.mp4").stat().st_size > 1000
@@ -684,3 +688,22 @@ def test_a_checkpoint_cannot_run_code(tmp_path):
     torch.save({"episode": 1, "buffer_dir": "../elsewhere"}, tmp_path / "checkpoint.pt")
     with pytest.raises(SystemExit, match="outside its run folder"):
         load_checkpoint(tmp_path, buffer)
+
+
+def test_the_prior_clones_the_successful_episodes_up_to_their_end():
+    from recipes.airl.builders import success_weights
+
+    def batch(success_at: int | None, done_at: int | None) -> TensorDict:
+        done = torch.zeros(4, 1, dtype=torch.bool)
+        success = torch.zeros(4, 1, dtype=torch.bool)
+        if done_at is not None:
+            done[done_at] = True
+        if success_at is not None:
+            success[success_at:] = True
+        return TensorDict({"next": {"done": done, "is_success": success}}, [4])
+
+    # Episode 0 fails, 1 succeeds at its time limit, 2 ends early in the goal at step 1 and
+    # its batch runs on into a new episode (steps 2-3, not its own).
+    data = torch.cat([batch(None, None), batch(3, 3), batch(1, 1)])
+    assert success_weights(data, 4).tolist() == [0] * 4 + [1] * 4 + [1, 1, 0, 0]
+    assert success_weights(batch(None, None), 4) is None

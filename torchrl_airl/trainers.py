@@ -2,8 +2,9 @@
 
 :func:`fit_world_model` trains a :class:`~torchrl_airl.objectives.WorldModelLoss` with a held-out
 split, early stopping and per-member best snapshots (mbrl-lib's ``ModelTrainer``);
-:func:`fit_terminal_value` takes gradient steps of a
-:class:`~torchrl_airl.objectives.TerminalValueLoss`.
+:func:`fit_terminal_value` and :func:`fit_policy_prior` take gradient steps of a
+:class:`~torchrl_airl.objectives.TerminalValueLoss` and a
+:class:`~torchrl_airl.objectives.PolicyPriorLoss`.
 """
 
 from __future__ import annotations
@@ -18,9 +19,9 @@ from torch import Tensor
 from torchrl.data import ReplayBuffer
 from torchrl.objectives.utils import TargetNetUpdater
 
-from torchrl_airl.objectives import TerminalValueLoss, WorldModelLoss
+from torchrl_airl.objectives import PolicyPriorLoss, TerminalValueLoss, WorldModelLoss
 
-__all__ = ["fit_terminal_value", "fit_world_model", "window_starts"]
+__all__ = ["fit_policy_prior", "fit_terminal_value", "fit_world_model", "window_starts"]
 
 # PETS / mbrl-lib ModelTrainer defaults: Adam lr 1e-3, batch 256, 10% held out, stop after
 # 5 epochs without a 1% relative improvement of any member's held-out loss.
@@ -340,4 +341,78 @@ def fit_terminal_value(
         "steps": steps,
         "loss_value": total / max(steps, 1),
         "value_mean": mean_value / max(steps, 1),
+    }
+
+
+def fit_policy_prior(
+    loss: PolicyPriorLoss,
+    data: TensorDictBase | ReplayBuffer,
+    *,
+    optimizer: torch.optim.Optimizer,
+    steps: int,
+    batch_size: int = FIT_BATCH_SIZE,
+    weights: Tensor | None = None,
+    update_normalizers: bool = True,
+    generator: torch.Generator | None = None,
+) -> dict:
+    """``steps`` gradient steps of a ``PolicyPriorLoss`` on minibatches of ``data``.
+
+    Minibatches are drawn with replacement, in proportion to ``weights`` (``[n]``, >= 0, one
+    per transition; uniform without): what to clone is the caller's choice, a zero weight
+    leaves a transition out. The policy's input normaliser is recomputed from the weighted-in
+    transitions first.
+
+    Returns:
+        a dict with ``steps``, ``loss_policy`` and ``action_error`` (means over the steps).
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_airl.modules import PolicyPrior
+        >>> from torchrl_airl.objectives import PolicyPriorLoss
+        >>> obs = torch.randn(200, 2)
+        >>> data = TensorDict({"observation": obs, "action": obs[:, :1].tanh()}, [200])
+        >>> loss = PolicyPriorLoss(PolicyPrior(2, -torch.ones(1), torch.ones(1), hidden_size=32))
+        >>> opt = torch.optim.Adam(loss.parameters(), lr=1e-2)
+        >>> g = torch.Generator().manual_seed(0)
+        >>> first = fit_policy_prior(loss, data, optimizer=opt, steps=5, generator=g)
+        >>> last = fit_policy_prior(loss, data, optimizer=opt, steps=300, generator=g)
+        >>> bool(last["action_error"] < first["action_error"])
+        True
+    """
+    data = _transitions(data)
+    n = data.shape[0]
+    if steps < 0:
+        raise ValueError(f"steps must be >= 0, got {steps}")
+    if weights is not None:
+        weights = torch.as_tensor(weights, dtype=torch.float32).reshape(-1)
+        if weights.shape[0] != n:
+            raise ValueError(
+                f"weights must hold one value per transition ({n}), got {weights.shape[0]}"
+            )
+        if not (torch.isfinite(weights).all() and (weights >= 0).all() and weights.sum() > 0):
+            raise ValueError("weights must be finite, >= 0 and not all zero")
+    keys = loss.tensor_keys
+    if update_normalizers:
+        obs = data.get(keys.observation)
+        loss.policy.input_normalizer.reset()
+        loss.policy.update_normalizers(obs if weights is None else obs[weights.to(obs.device) > 0])
+    device = data.device if data.device is not None else loss.policy.log_std.device
+    total = error = 0.0
+    size = min(batch_size, n)
+    for _ in range(steps):
+        if weights is None:
+            rows = torch.randint(n, (size,), generator=generator)
+        else:
+            rows = torch.multinomial(weights, size, True, generator=generator)
+        out = loss(data[rows.to(device)])
+        optimizer.zero_grad(set_to_none=True)
+        out["loss_policy"].backward()
+        optimizer.step()
+        total += out["loss_policy"].item()
+        error += out["action_error"].item()
+    return {
+        "steps": steps,
+        "loss_policy": total / max(steps, 1),
+        "action_error": error / max(steps, 1),
     }

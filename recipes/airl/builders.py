@@ -16,12 +16,13 @@ from recipes.common.envs import observation_reflection, relative_position_featur
 from recipes.common.run import config_changes, load_checkpoint, run_commits
 from torchrl_airl.feef import FEEF
 from torchrl_airl.modules import (
+    PolicyPrior,
     ProbabilisticEnsemble,
     RewardModel,
     TerminalValue,
     WorldModel,
 )
-from torchrl_airl.objectives import TerminalValueLoss, WorldModelLoss
+from torchrl_airl.objectives import PolicyPriorLoss, TerminalValueLoss, WorldModelLoss
 from torchrl_airl.planners import FEEFPlanner
 from torchrl_airl.symmetry import Reflection
 
@@ -153,8 +154,51 @@ def make_value_loss(cfg: DictConfig, env) -> tuple[TerminalValueLoss, SoftUpdate
     return loss, SoftUpdate(loss, tau=v.tau)
 
 
+def make_policy_prior(cfg: DictConfig, env) -> PolicyPriorLoss | None:
+    """The policy prior's loss (its ``.policy`` is the planner's), ``None`` when
+    ``prior.enabled`` is off."""
+    p = cfg.prior
+    if not p.enabled:
+        return None
+    spec = env.action_spec_unbatched
+    policy = PolicyPrior(
+        env.observation_spec["observation"].shape[-1],
+        spec.space.low.reshape(-1),
+        spec.space.high.reshape(-1),
+        hidden_size=p.hidden_size,
+        num_hidden_layers=p.num_hidden_layers,
+        activation=cfg.world_model.activation,
+    )
+    return PolicyPriorLoss(policy)
+
+
+def success_weights(data: TensorDictBase, frames_per_episode: int) -> torch.Tensor | None:
+    """1 on the transitions of every successful episode in ``data``, 0 elsewhere; ``None`` when
+    none succeeded. What the policy prior clones.
+
+    ``data`` is the buffer in the recipe's order, one collector batch of ``frames_per_episode``
+    transitions per logged episode; an episode that ended early is cut at its end, as
+    :func:`recipes.common.evaluation.episode_outcome` reads it.
+    """
+    n = data.shape[0]
+    weights = torch.zeros(n)
+    for start in range(0, n - frames_per_episode + 1, frames_per_episode):
+        batch = data[start : start + frames_per_episode]
+        done = batch["next", "done"].reshape(frames_per_episode, -1).any(-1).nonzero()
+        end = int(done[0]) + 1 if len(done) else frames_per_episode
+        if bool(batch["next", "is_success"][end - 1].all()):
+            weights[start : start + end] = 1.0
+    return weights if weights.sum() > 0 else None
+
+
 def make_planner(
-    cfg: DictConfig, env, ensemble, reward_model, seed: int, terminal_value=None
+    cfg: DictConfig,
+    env,
+    ensemble,
+    reward_model,
+    seed: int,
+    terminal_value=None,
+    policy_prior: PolicyPrior | None = None,
 ) -> FEEFPlanner:
     """The FEEF planner of ``planner.*``, imagining with ``ensemble`` and ``reward_model``."""
     p = cfg.planner
@@ -170,6 +214,8 @@ def make_planner(
         ),
         env.action_spec_unbatched,
         terminal_value=terminal_value,
+        policy_prior=policy_prior,
+        num_prior_samples=cfg.prior.num_samples,
         planning_horizon=p.planning_horizon,
         optim_steps=p.optim_steps,
         num_candidates=p.num_candidates,

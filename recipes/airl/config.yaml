@@ -180,6 +180,20 @@ value:
   batch_size: 256
   tau: 0.01                   # target network's Polyak rate per step
 
+# Policy prior (torchrl_airl.modules.PolicyPrior): a Gaussian policy cloned, after each fit,
+# from the actions of every successful episode so far; num_samples of its sequences, rolled out
+# closed-loop in the model, join each CEM step's candidates (TD-MPC2 mixes 24 into 512). Until
+# the first success it is not fitted, and its proposals are near-random candidates. Off by
+# default.
+prior:
+  enabled: false
+  num_samples: 24             # of planner.num_candidates
+  hidden_size: 200
+  num_hidden_layers: 2
+  lr: 1.0e-3
+  steps: 200                  # gradient steps per episode
+  batch_size: 256
+
 replay_buffer:
   size: 100000                # transitions; 100 episodes are 4k
 

@@ -25,11 +25,13 @@ from recipes.airl.builders import (
     episode_fit_settings,
     make_loss_module,
     make_planner,
+    make_policy_prior,
     make_reflection,
     make_replay_buffer,
     make_value_loss,
     make_world_model,
     moved_sample_weights,
+    success_weights,
 )
 from recipes.common.checks import COMMON_RULES, check_config, is_int, warn_if_all_random
 from recipes.common.envs import episode_frames, make_collector, make_env, resolve_parts
@@ -45,7 +47,7 @@ from recipes.common.run import (
 )
 from recipes.common.seeding import episode_seed, eval_seed, rng_state, set_rng_state, set_seed
 from recipes.common.timing import Timer
-from torchrl_airl.trainers import fit_terminal_value, fit_world_model
+from torchrl_airl.trainers import fit_policy_prior, fit_terminal_value, fit_world_model
 
 # Observation-feature lists that may name the task's parts (recipes.common.envs.resolve_parts).
 PART_KEYS = (
@@ -61,6 +63,7 @@ RULES = {
     "collector.seed_episodes": (is_int(1), "an integer >= 1 (the first fit needs data)"),
     "world_model.holdout_fraction": (lambda v: 0 <= v < 1, "in [0, 1)"),
     "value.pessimism": (lambda v: 0 <= v < float("inf"), "a finite number >= 0"),
+    "prior.num_samples": (is_int(1), "an integer >= 1, below planner.num_candidates - 1"),
 }
 
 
@@ -95,14 +98,19 @@ def main(cfg: DictConfig) -> dict:
     value_optimizer = (
         torch.optim.Adam(terminal_value.parameters(), lr=cfg.value.lr) if value_loss else None
     )
+    # Optional policy prior: cloned from the successful episodes, proposes CEM candidates.
+    prior_loss = make_policy_prior(cfg, env)
+    policy_prior = prior_loss.policy if prior_loss is not None else None
+    prior_optimizer = (
+        torch.optim.Adam(prior_loss.parameters(), lr=cfg.prior.lr) if prior_loss else None
+    )
     # With world_model.fit_while_acting the planner acts on copies while the next fit runs.
     overlap = cfg.world_model.fit_while_acting
-    plan_ensemble, plan_reward, plan_value = (
-        (copy.deepcopy(m) for m in (ensemble, reward_model, terminal_value))
-        if overlap
-        else (ensemble, reward_model, terminal_value)
+    live = (ensemble, reward_model, terminal_value, policy_prior)
+    plan_ensemble, plan_reward, plan_value, plan_prior = (
+        (copy.deepcopy(m) for m in live) if overlap else live
     )
-    planner = make_planner(cfg, env, plan_ensemble, plan_reward, cfg.seed, plan_value)
+    planner = make_planner(cfg, env, plan_ensemble, plan_reward, cfg.seed, plan_value, plan_prior)
     start_episode, frames, wall = 0, 0, 0.0
     if resume:
         loss.load_state_dict(state["loss"])
@@ -110,6 +118,9 @@ def main(cfg: DictConfig) -> dict:
         if value_loss is not None:
             value_loss.load_state_dict(state["value_loss"])
             value_optimizer.load_state_dict(state["value_optimizer"])
+        if prior_loss is not None:
+            prior_loss.load_state_dict(state["prior_loss"])
+            prior_optimizer.load_state_dict(state["prior_optimizer"])
         start_episode, frames, wall = state["episode"], state["frames"], state["wall_s"]
 
     reflection = make_reflection(cfg, env)
@@ -135,11 +146,24 @@ def main(cfg: DictConfig) -> dict:
                 batch_size=cfg.value.batch_size,
                 generator=fit_generator,
             )
+        weights = success_weights(data[:], frames_per_episode) if prior_loss else None
+        if weights is not None:  # nothing to clone before the first success
+            info["prior"] = fit_policy_prior(
+                prior_loss,
+                data,
+                optimizer=prior_optimizer,
+                steps=cfg.prior.steps,
+                batch_size=cfg.prior.batch_size,
+                weights=weights,
+                generator=fit_generator,
+            )
         return info
 
     pairs = [(ensemble, plan_ensemble), (reward_model, plan_reward)]
     if value_loss is not None:
         pairs.append((terminal_value, plan_value))
+    if prior_loss is not None:
+        pairs.append((policy_prior, plan_prior))
     background = BackgroundFit(fit, pairs)
     background.copy_weights()  # a resumed run's planner acts on the checkpointed fit
     if resume:  # the checkpointed fit's losses, not logged yet when the run was killed
@@ -148,6 +172,8 @@ def main(cfg: DictConfig) -> dict:
     fields += ["charts/extrinsic", "charts/info_gain", "charts/diverged", "losses/val_nll"]
     fields += ["losses/val_reward_mse"]
     fields += ["losses/value", "charts/value", "time/fit_s", "time/act_s"]
+    if prior_loss is not None:  # the cloned actions' mean error, in half action ranges
+        fields += ["losses/prior_action_error"]
     log = EpisodeLog(run_dir, cfg, fields, resume_episode=start_episode if resume else None)
     OmegaConf.save(cfg, run_dir / "config.yaml")
     record_commit(run_dir, resume)
@@ -201,6 +227,8 @@ def main(cfg: DictConfig) -> dict:
                 if "value" in info:
                     row["losses/value"] = round(info["value"]["loss_value"], 5)
                     row["charts/value"] = round(info["value"]["value_mean"], 4)
+                if "prior" in info:
+                    row["losses/prior_action_error"] = round(info["prior"]["action_error"], 4)
         buffer.extend(data.reshape(-1))
         frames += data.numel()
         ep_return, success = episode_outcome(data)
@@ -249,6 +277,14 @@ def main(cfg: DictConfig) -> dict:
                             "value_optimizer": value_optimizer.state_dict(),
                         }
                         if value_loss is not None
+                        else {}
+                    ),
+                    **(
+                        {
+                            "prior_loss": prior_loss.state_dict(),
+                            "prior_optimizer": prior_optimizer.state_dict(),
+                        }
+                        if prior_loss is not None
                         else {}
                     ),
                     "fit_generator": fit_generator.get_state(),

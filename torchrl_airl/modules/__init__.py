@@ -8,6 +8,7 @@
 - :mod:`~torchrl_airl.modules.world_model`: :class:`WorldModel`, ensemble plus reward.
 - :mod:`~torchrl_airl.modules.packed`: :class:`PackedWorldModel`, the planner's bf16/fp32 backend.
 - :mod:`~torchrl_airl.modules.value`: :class:`TerminalValue`.
+- :mod:`~torchrl_airl.modules.policy`: :class:`PolicyPrior`, the planner's proposals.
 
 None of these imports the FEEF (:mod:`torchrl_airl.feef`): a model imagines, the FEEF scores.
 """
@@ -23,6 +24,7 @@ from torchrl_airl.modules.packed import (
     fast_bf16_available,
     resolve_precision,
 )
+from torchrl_airl.modules.policy import PRIOR_LOG_STD_BOUNDS, PolicyPrior
 from torchrl_airl.modules.reward import REWARD_INPUTS, RewardModel
 from torchrl_airl.modules.rollout import (
     OUT_OF_RANGE_STDS,
@@ -39,10 +41,12 @@ __all__ = [
     "OUT_OF_RANGE_STDS",
     "PRECISIONS",
     "PRECISION_DTYPES",
+    "PRIOR_LOG_STD_BOUNDS",
     "REWARD_INPUTS",
     "DerivedFeatures",
     "PackedMLP",
     "PackedWorldModel",
+    "PolicyPrior",
     "ProbabilisticEnsemble",
     "RewardFn",
     "RewardModel",

@@ -52,7 +52,10 @@ class CEMOptimizer:
     noise is coloured along the horizon (iCEM, Pinneri et al. 2020;
     :func:`torchrl_airl.planners.noise.colored_noise`): each candidate's deviation from the mean
     keeps its sign for several steps. With ``keep_mean`` the current mean is candidate 0, so a
-    warm start is never discarded unevaluated. The best candidate seen is returned.
+    warm start is never discarded unevaluated. ``proposals`` (sequences from elsewhere, a policy
+    prior's) take the next candidate slots in every iteration, so they are scored beside the
+    samples and become elites where they score best (TD-MPC2's policy trajectories). The best
+    candidate seen is returned.
 
     The settings are named as TorchRL's :class:`~torchrl.modules.CEMPlanner` names them, from
     the recipes' config to here.
@@ -119,12 +122,31 @@ class CEMOptimizer:
         low: Tensor,
         high: Tensor,
         generator: torch.Generator | None = None,
+        proposals: Tensor | None = None,
     ) -> CEMResult:
-        """Maximise ``objective`` from the search distribution ``mean, std [B, H, A]``."""
+        """Maximise ``objective`` from the search distribution ``mean, std [B, H, A]``.
+
+        ``proposals`` (``[B, M, H, A]``, optional) are scored as candidates in every iteration,
+        after the kept mean; they are clipped to the bounds. ``M`` must leave room for at least
+        one sampled candidate.
+        """
         if mean.dim() != 3 or std.shape != mean.shape:
             raise ValueError(f"mean and std must both be [B, H, A], got {mean.shape}, {std.shape}")
         batch, horizon, adim = mean.shape
         n = self.num_candidates
+        first = int(self.keep_mean)
+        if proposals is not None:
+            if proposals.dim() != 4 or proposals.shape[:1] + proposals.shape[2:] != mean.shape:
+                raise ValueError(
+                    f"proposals must be [B, M, H, A] with [B, H, A] = {tuple(mean.shape)}, got "
+                    f"{tuple(proposals.shape)}"
+                )
+            if first + proposals.shape[1] >= n:
+                raise ValueError(
+                    f"{proposals.shape[1]} proposals leave no sampled candidate of {n}"
+                    + (" (one is the kept mean)" if first else "")
+                )
+            proposals = torch.minimum(torch.maximum(proposals, low), high)
         mean = torch.minimum(torch.maximum(mean, low), high)
         std = std.clone()
         min_std = self.min_std * (high - low)
@@ -143,6 +165,8 @@ class CEMOptimizer:
             actions = torch.addcmul(mean.unsqueeze(1), std.unsqueeze(1), eps)
             if self.keep_mean:
                 actions[:, 0] = mean
+            if proposals is not None:
+                actions[:, first : first + proposals.shape[1]] = proposals
             actions = torch.minimum(torch.maximum(actions, low), high)
             values = objective(actions)
             if values.shape != (batch, n):

@@ -31,6 +31,7 @@ from torchrl_airl.modules import (
     PRECISION_DTYPES,
     PRECISIONS,
     PackedWorldModel,
+    PolicyPrior,
     WorldModel,
     resolve_precision,
 )
@@ -73,6 +74,11 @@ class FEEFPlanner(TensorDictModuleBase):
         terminal_value: optional ``V(o) -> [...]`` (a
             :class:`~torchrl_airl.modules.TerminalValue`) added to the extrinsic value at each
             member's last imagined state (:meth:`FEEF.forward <torchrl_airl.feef.FEEF.forward>`).
+        policy_prior: optional :class:`~torchrl_airl.modules.PolicyPrior`: at each decision
+            ``num_prior_samples`` sequences are drawn from it closed-loop through the members'
+            mean prediction from the current state, and join the candidates of every CEM
+            iteration (:meth:`propose`).
+        num_prior_samples: ``M``, the prior's sequences per decision (TD-MPC2: 24 of 512).
         planning_horizon: ``H``.
         optim_steps: CEM iterations.
         num_candidates: ``N``.
@@ -125,6 +131,8 @@ class FEEFPlanner(TensorDictModuleBase):
         action_spec: Bounded,
         *,
         terminal_value=None,
+        policy_prior: PolicyPrior | None = None,
+        num_prior_samples: int = 24,
         planning_horizon: int = 15,
         optim_steps: int = 5,
         num_candidates: int = 400,
@@ -150,6 +158,22 @@ class FEEFPlanner(TensorDictModuleBase):
         if precision not in PRECISIONS:
             raise ValueError(f"unknown precision {precision!r}; expected one of {PRECISIONS}")
         feef.check_features(world_model.obs_dim)
+        if policy_prior is not None:
+            if not isinstance(policy_prior, PolicyPrior):
+                raise ValueError(
+                    f"policy_prior must be a PolicyPrior, got {type(policy_prior).__name__}"
+                )
+            dims = (policy_prior.obs_dim, policy_prior.action_dim)
+            if dims != (world_model.obs_dim, world_model.action_dim):
+                raise ValueError(
+                    f"policy_prior maps {dims[0]} observation features to {dims[1]} actions; "
+                    f"the world model has {world_model.obs_dim} and {world_model.action_dim}"
+                )
+            if not 1 <= num_prior_samples < num_candidates - 1:
+                raise ValueError(
+                    f"num_prior_samples must be in [1, num_candidates - 1) = [1, "
+                    f"{num_candidates - 1}), got {num_prior_samples}"
+                )
         action_spec = check_action_spec(action_spec, world_model.action_dim)
         super().__init__()
         # is_init is read where present (TorchRL's InitTracker); the rest of the tensordict of
@@ -160,6 +184,8 @@ class FEEFPlanner(TensorDictModuleBase):
         self.world_model = world_model
         self.feef = feef
         self.terminal_value = terminal_value
+        self.policy_prior = policy_prior
+        self.num_prior_samples = num_prior_samples
         self.sample = sample
         self.planning_horizon = planning_horizon
         device = world_model.device
@@ -215,6 +241,28 @@ class FEEFPlanner(TensorDictModuleBase):
             workspace=self._workspace,
         )
 
+    @torch.no_grad()
+    def propose(self, obs: Tensor) -> Tensor:
+        """The policy prior's sequences ``[B, M, H, A]`` from ``obs [B, D]``.
+
+        Each step draws ``a ~ pi(. | o)`` and moves ``o`` to the members' mean prediction
+        (derived features set from it), so a sequence follows what the prior would do in the
+        model rather than repeating one action. A non-finite draw (a state the model diverged
+        to) is replaced by the centre of the bounds.
+        """
+        prior, ensemble = self.policy_prior, self.world_model.ensemble
+        batch, m = obs.shape[0], self.num_prior_samples
+        state = obs.repeat_interleave(m, 0)  # [B * M, D]
+        centre = 0.5 * (self.low + self.high)
+        actions = []
+        for _ in range(self.planning_horizon):
+            action = prior.sample(state, generator=self.generator)
+            action = torch.where(torch.isfinite(action), action, centre)
+            actions.append(action)
+            next_mean, _ = ensemble.predict_next(state, action)  # [E, B * M, D]
+            state = ensemble.derive(next_mean.mean(0))
+        return torch.stack(actions, 1).view(batch, m, self.planning_horizon, -1)
+
     def _initial_mean(self, batch: int) -> Tensor:
         centre = 0.5 * (self.low + self.high)
         return centre.expand(batch, self.planning_horizon, -1).clone()
@@ -261,8 +309,15 @@ class FEEFPlanner(TensorDictModuleBase):
         mean = self._warm_start(tensordict, batch_shape)
         std = (self.init_std * (self.high - self.low)).expand_as(mean).clone()
         with torch.no_grad():
+            proposals = None if self.policy_prior is None else self.propose(obs)
             result = self.cem.optimize(
-                objective, mean, std, self.low, self.high, generator=self.generator
+                objective,
+                mean,
+                std,
+                self.low,
+                self.high,
+                generator=self.generator,
+                proposals=proposals,
             )
             if (result.iteration >= 0).all():
                 rows = torch.arange(batch, device=obs.device)
