@@ -10,8 +10,10 @@ defaults:
 # being refused for the folder it left.
 resume: true
 
+# 35 episodes: the first successes come at about 20-30 on PushBall dense (docs/results.md), and
+# the whole demo stays within a quarter of an hour on two cores, the venv's install included.
 collector:
-  episodes: 60
+  episodes: 35
 
 logger:
   run_dir: runs/demo/airl-${env.name}-${env.kwargs.reward_type}
