@@ -76,7 +76,7 @@ METHODS = {
     # touch to measure the information gain on).
     "airl-noig": ("airl", [NO_IG], "-noig"),
     # The information gain over every feature, the default since the bounded estimator (its
-    # runs were made with the override; airl's rows are of the code before).
+    # runs were made with the override, before the fit's batch of 64 windows).
     "airl-igall": ("airl", ["planner.info_gain_dims=null"], "-igall"),
     # The information gain over the push tasks' object, touch and their relation only.
     "airl-igobj": ("airl", ["planner.info_gain_dims=[object,touch,object_minus_tool]"], "-igobj"),
@@ -120,6 +120,15 @@ METHODS = {
     ),
     # The terminal value V(o_H) in the planner's extrinsic term (torchrl_airl.value).
     "airl-value": ("airl", [NO_REFLECTION, "value.enabled=true"], "-value"),
+    # Issue-22 levers on top of the defaults: a policy prior cloned from the successful
+    # episodes, whose sequences join the CEM candidates; a calibrated terminal value read as a
+    # lower confidence bound over the members.
+    "airl-prior": ("airl", ["prior.enabled=true"], "-prior"),
+    "airl-vpess": (
+        "airl",
+        ["value.enabled=true", "value.expectile=0.5", "value.pessimism=1.0"],
+        "-vpess",
+    ),
     "sac": ("sac", [], ""),
     # ScrewNut with the gel's signed shear (torchrl_airl.tactile.SHEAR_FEATURES) added to the
     # paper's features, for both learners: the entropies alone cannot tell the tool running
@@ -142,6 +151,8 @@ DESCRIPTIONS = {
     "airl-pool-objig": "airl-pool, info gain on object features only; push tasks only",
     "airl-transinv": "airl-noreflect, dynamics blind to absolute positions; push tasks only",
     "airl-value": "airl-noreflect with a terminal value V(o_H) in the extrinsic term",
+    "airl-prior": "airl with a policy prior cloned from its successful episodes",
+    "airl-vpess": "airl with a terminal value (expectile 0.5) less one std over the members",
     "sac": "SAC with the recipe's defaults (recipes/sac/config.yaml)",
     "airl-shear": "airl with the gel's signed shear as a feature; ScrewNut only",
     "sac-shear": "sac with the gel's signed shear as a feature; ScrewNut only",
