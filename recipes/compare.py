@@ -61,6 +61,7 @@ README_TABLE = (
     "<!-- end of the headline table -->",
 )
 WINDOW = 10  # paper: sliding window of 10 episodes
+HOLD_WINDOW = 20  # "holds": the success rate over a run's last 20 episodes (issue 22's measure)
 SUCCESS_LEVEL = 0.8
 SPARSE_LEVEL = 0.6  # the second level reported (`episodes to 60%`), the one for sparse reward
 
@@ -209,6 +210,7 @@ ROW_KEYS = (
     "wall_to_80_s",
     "episodes_to_60",
     "final_success",
+    "holds",
     "best_success",
     "successes",
     "final_return",
@@ -428,6 +430,7 @@ def read_run(path: Path) -> dict | None:
         # Wall time (resumes included) at the end of that episode: the "80 % in 10 minutes" aim.
         "wall_to_80_s": float(rows[reached - 1]["wall_s"]) if reached else None,
         "final_success": float(success[-WINDOW:].mean()),
+        "holds": holds(success),
         "best_success": float(rate[WINDOW - 1 :].max()) if len(rate) >= WINDOW else None,
         "successes": int(success.sum()),
         "final_return": float(returns[-WINDOW:].mean()),
@@ -437,6 +440,11 @@ def read_run(path: Path) -> dict | None:
         "commit": summary.get("commit"),
         "config": config,
     }
+
+
+def holds(success) -> float:
+    """The success rate over the last :data:`HOLD_WINDOW` episodes (all, in a shorter run)."""
+    return round(float(np.asarray(success, dtype=float)[-HOLD_WINDOW:].mean()), 4)
 
 
 def per_seed(infos: list[dict], key: str, fmt: str = "{}", scale: float | None = None) -> str:
@@ -710,7 +718,9 @@ def report(args, runs_root: Path, out: Path) -> None:
         f"until the {WINDOW}-episode success rate first reaches 80% (- where it never does);",
         "`min to 80%`: the run's wall time until then (it grows with the number of runs",
         "that shared the machine);",
-        "`episodes to 60%`: as `episodes to 80%` at 60% (the level for sparse reward).",
+        "`episodes to 60%`: as `episodes to 80%` at 60% (the level for sparse reward);",
+        f"`holds`: the success rate over each run's last {HOLD_WINDOW} episodes; `final success`:",
+        f"over the last {WINDOW}, the mean of the seeds.",
         "",
     ]
     if (out / "method.md").exists():
@@ -744,6 +754,8 @@ def report(args, runs_root: Path, out: Path) -> None:
                     if curve is not None:
                         info["returns"] = np.array(curve["return"], dtype=float)
                         info["success"] = np.array(curve["success"], dtype=float)
+                        if info["holds"] is None:  # an entry from before the column
+                            info["holds"] = holds(info["success"])
                     info["config"] = entry["config"]
                 found[m] = list(zip(entry["seeds"], infos, strict=True))
             found = {m: found[m] for m in methods if m in found}
@@ -752,9 +764,10 @@ def report(args, runs_root: Path, out: Path) -> None:
             lines += [f"## {t}, {r} reward", ""]
             lines += [
                 "| method | seeds | episodes | episodes to 80% | min to 80% | episodes to 60% "
-                "| successes | best 10-ep rate | final success | final return | wall time (min) |"
+                "| successes | best 10-ep rate | holds (last 20) | final success | final return "
+                "| wall time (min) |"
             ]
-            lines += ["|---|---|---|---|---|---|---|---|---|---|---|"]
+            lines += ["|---|---|---|---|---|---|---|---|---|---|---|---|"]
             for m, runs in found.items():
                 infos = [info for _, info in runs]
                 if all("returns" in i for i in infos):
@@ -787,7 +800,8 @@ def report(args, runs_root: Path, out: Path) -> None:
                 cells += [per_seed(infos, "episodes_to_80")]
                 cells += [per_seed(infos, "wall_to_80_s", "{:.1f}", scale=1 / 60)]
                 cells += [per_seed(infos, "episodes_to_60"), per_seed(infos, "successes")]
-                cells += [per_seed(infos, "best_success", "{:.1f}"), f"{final:.2f}"]
+                cells += [per_seed(infos, "best_success", "{:.1f}")]
+                cells += [per_seed(infos, "holds", "{:.2f}"), f"{final:.2f}"]
                 cells += [f"{final_ret:.1f}", f"{wall:.1f}"]
                 lines.append("| " + " | ".join(cells) + " |")
             name, caption = f"results_{t}_{r}.png", f"{t} {r}"

@@ -42,6 +42,12 @@ def test_episodes_to_80_is_the_first_full_window_at_80_percent(tmp_path):
     assert info["episodes_to_60"] == 10  # episodes 0-9 already hold 6
     assert info["successes"] == sum(successes)
     assert info["final_success"] == 0.2 and info["best_success"] == 0.8
+    assert info["holds"] == 8 / 20  # the run is 20 episodes long: all of them
+
+
+def test_holds_is_the_success_rate_of_the_last_20_episodes(tmp_path):
+    write_run(tmp_path / "run", [1] * 10 + [1] * 5 + [0] * 15)
+    assert compare.read_run(tmp_path / "run")["holds"] == 5 / 20
 
 
 def test_a_run_that_never_gets_there_reports_null(tmp_path):
