@@ -720,7 +720,8 @@ def report(args, runs_root: Path, out: Path) -> None:
         "that shared the machine);",
         "`episodes to 60%`: as `episodes to 80%` at 60% (the level for sparse reward);",
         f"`holds`: the success rate over each run's last {HOLD_WINDOW} episodes; `final success`:",
-        f"over the last {WINDOW}, the mean of the seeds.",
+        f"over the last {WINDOW}, the mean of the seeds; `commit`: the commits the row's runs",
+        "started from.",
         "",
     ]
     if (out / "method.md").exists():
@@ -765,9 +766,9 @@ def report(args, runs_root: Path, out: Path) -> None:
             lines += [
                 "| method | seeds | episodes | episodes to 80% | min to 80% | episodes to 60% "
                 "| successes | best 10-ep rate | holds (last 20) | final success | final return "
-                "| wall time (min) |"
+                "| wall time (min) | commit |"
             ]
-            lines += ["|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            lines += ["|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
             for m, runs in found.items():
                 infos = [info for _, info in runs]
                 if all("returns" in i for i in infos):
@@ -803,6 +804,8 @@ def report(args, runs_root: Path, out: Path) -> None:
                 cells += [per_seed(infos, "best_success", "{:.1f}")]
                 cells += [per_seed(infos, "holds", "{:.2f}"), f"{final:.2f}"]
                 cells += [f"{final_ret:.1f}", f"{wall:.1f}"]
+                commits = dict.fromkeys(str(i["commit"] or "-") for i in infos)
+                cells.append(", ".join(commits))
                 lines.append("| " + " | ".join(cells) + " |")
             name, caption = f"results_{t}_{r}.png", f"{t} {r}"
             headline = {m: c for m, c in curves.items() if m in HEADLINE}
