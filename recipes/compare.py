@@ -69,6 +69,7 @@ SPARSE_LEVEL = 0.6  # the second level reported (`episodes to 60%`), the one for
 NO_REFLECTION = "world_model.reflect.probability=0"
 NO_IG = "planner.expl_scale=0"
 NO_TACTILE = ["env.tactile_features=[]", "planner.info_gain_dims=[object,object_minus_tool]"]
+PESSIMISTIC_VALUE = ["value.enabled=true", "value.expectile=0.5", "value.pessimism=1.0"]
 METHODS = {
     "airl": ("airl", [], ""),
     # The world model fitted on the transitions as they are (no mirrored copies).
@@ -125,11 +126,8 @@ METHODS = {
     # episodes, whose sequences join the CEM candidates; a calibrated terminal value read as a
     # lower confidence bound over the members.
     "airl-prior": ("airl", ["prior.enabled=true"], "-prior"),
-    "airl-vpess": (
-        "airl",
-        ["value.enabled=true", "value.expectile=0.5", "value.pessimism=1.0"],
-        "-vpess",
-    ),
+    "airl-vpess": ("airl", PESSIMISTIC_VALUE, "-vpess"),
+    "airl-prior-vpess": ("airl", ["prior.enabled=true", *PESSIMISTIC_VALUE], "-prior-vpess"),
     "sac": ("sac", [], ""),
     # ScrewNut with the gel's signed shear (torchrl_airl.tactile.SHEAR_FEATURES) added to the
     # paper's features, for both learners: the entropies alone cannot tell the tool running
@@ -154,6 +152,7 @@ DESCRIPTIONS = {
     "airl-value": "airl-noreflect with a terminal value V(o_H) in the extrinsic term",
     "airl-prior": "airl with a policy prior cloned from its successful episodes",
     "airl-vpess": "airl with a terminal value (expectile 0.5) less one std over the members",
+    "airl-prior-vpess": "airl with both the policy prior and airl-vpess's terminal value",
     "sac": "SAC with the recipe's defaults (recipes/sac/config.yaml)",
     "airl-shear": "airl with the gel's signed shear as a feature; ScrewNut only",
     "sac-shear": "sac with the gel's signed shear as a feature; ScrewNut only",
