@@ -666,8 +666,8 @@ def headline_table(results: dict) -> list[str]:
         return ", ".join("-" if v is None else str(v) for v in values)
 
     lines = [
-        "| task, reward | method | episodes to 80 % success | successes |",
-        "|---|---|---|---|",
+        "| task, reward | method | episodes to 80 % success | holds (last 20) | successes |",
+        "|---|---|---|---|---|",
     ]
     for task, by_reward in results.items():
         pair = ("airl-shear", "sac-shear") if defined_for("airl-shear", task) else ("airl", "sac")
@@ -681,7 +681,12 @@ def headline_table(results: dict) -> list[str]:
                 episodes = sorted(set(entry["episodes"]))
                 of = " or ".join(str(e) for e in episodes)
                 name = "AIRL" if method.startswith("airl") else "SAC"
-                cells = [label.format(reward), name, to_80, f"{seeds(entry['successes'])} of {of}"]
+                held = seeds(
+                    None if h is None else f"{h:.2f}"
+                    for h in entry.get("holds", [None] * len(entry["seeds"]))
+                )
+                cells = [label.format(reward), name, to_80, held]
+                cells.append(f"{seeds(entry['successes'])} of {of}")
                 lines.append("| " + " | ".join(cells) + " |")
     return lines
 

@@ -125,7 +125,7 @@ def test_the_report_goes_to_docs_only_with_write_docs(tmp_path, monkeypatch):
     assert sorted(p.name for p in docs.iterdir()) == ["img", "results.json", "results.md"]
     text = readme.read_text()
     assert "an old table" not in text and text.startswith("# title") and text.endswith("rest\n")
-    assert "| PushBall, dense | AIRL | 10 | 12 of 12 |" in text
+    assert "| PushBall, dense | AIRL | 10 | 1.00 | 12 of 12 |" in text
     with pytest.raises(SystemExit):
         compare.main([*grid, "--write-docs", "--out", str(tmp_path / "out")])
 
