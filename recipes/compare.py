@@ -128,6 +128,8 @@ METHODS = {
     "airl-prior": ("airl", ["prior.enabled=true"], "-prior"),
     "airl-vpess": ("airl", PESSIMISTIC_VALUE, "-vpess"),
     "airl-prior-vpess": ("airl", ["prior.enabled=true", *PESSIMISTIC_VALUE], "-prior-vpess"),
+    # A longer effective horizon: 15 decisions, 60 of the episode's 80 steps.
+    "airl-h15": ("airl", ["planner.planning_horizon=15"], "-h15"),
     "sac": ("sac", [], ""),
     # ScrewNut with the gel's signed shear (torchrl_airl.tactile.SHEAR_FEATURES) added to the
     # paper's features, for both learners: the entropies alone cannot tell the tool running
@@ -153,6 +155,7 @@ DESCRIPTIONS = {
     "airl-prior": "airl with a policy prior cloned from its successful episodes",
     "airl-vpess": "airl with a terminal value (expectile 0.5) less one std over the members",
     "airl-prior-vpess": "airl with both the policy prior and airl-vpess's terminal value",
+    "airl-h15": "airl planning 15 decisions ahead instead of 10",
     "sac": "SAC with the recipe's defaults (recipes/sac/config.yaml)",
     "airl-shear": "airl with the gel's signed shear as a feature; ScrewNut only",
     "sac-shear": "sac with the gel's signed shear as a feature; ScrewNut only",
