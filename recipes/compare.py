@@ -128,6 +128,21 @@ METHODS = {
     "airl-prior": ("airl", ["prior.enabled=true"], "-prior"),
     "airl-vpess": ("airl", PESSIMISTIC_VALUE, "-vpess"),
     "airl-prior-vpess": ("airl", ["prior.enabled=true", *PESSIMISTIC_VALUE], "-prior-vpess"),
+    # The defaults before the bounded information gain and the fit's 64 windows: the
+    # moment-matched Gaussian over the object, touch and relation with the authors' weight,
+    # sampled imagination, 256 windows per step (the runs of commits 3e0e481-8637f4c).
+    "airl-gaussian": (
+        "airl",
+        [
+            "planner.estimator=gaussian",
+            "planner.resolution=0",
+            "planner.expl_scale=0.01",
+            "planner.info_gain_dims=[object,touch,object_minus_tool]",
+            "planner.sample=true",
+            "world_model.batch_size=256",
+        ],
+        "-gaussian",
+    ),
     # A longer effective horizon: 15 decisions, 60 of the episode's 80 steps.
     "airl-h15": ("airl", ["planner.planning_horizon=15"], "-h15"),
     "sac": ("sac", [], ""),
@@ -156,6 +171,7 @@ DESCRIPTIONS = {
     "airl-vpess": "airl with a terminal value (expectile 0.5) less one std over the members",
     "airl-prior-vpess": "airl with both the policy prior and airl-vpess's terminal value",
     "airl-h15": "airl planning 15 decisions ahead instead of 10",
+    "airl-gaussian": "the former defaults: Gaussian gain on object, touch, relation; 256 windows",
     "sac": "SAC with the recipe's defaults (recipes/sac/config.yaml)",
     "airl-shear": "airl with the gel's signed shear as a feature; ScrewNut only",
     "sac-shear": "sac with the gel's signed shear as a feature; ScrewNut only",
@@ -177,6 +193,7 @@ METHOD_TASKS = {
     "airl-notactile-noreflect": PUSH_ONLY,
     "airl-pool-objig": PUSH_ONLY,
     "airl-igobj": PUSH_ONLY,
+    "airl-gaussian": PUSH_ONLY,
     "airl-transinv": PUSH_ONLY,
 }
 # --launcher -> (its Hydra override, the launcher key that --jobs sets, the plugin's module, how
