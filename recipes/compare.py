@@ -750,7 +750,8 @@ def report(args, runs_root: Path, out: Path) -> None:
     ]
     if (out / "method.md").exists():
         lines += ["The recommended settings and what the ablations showed: "]
-        lines += ['[method.md](method.md), "Recommended settings".', ""]
+        lines += ['[method.md](method.md), "Recommended settings"; where the defaults fall short']
+        lines += ['of the goal, and why: "Today\'s defaults, and what holds them back".', ""]
     # This call's grid, plus whatever the previous report holds beyond it (kept as it was).
     # The previous report's order first, so that adding to it leaves its layout as it was.
     for t in dict.fromkeys([*previous, *args.tasks]):
