@@ -153,10 +153,10 @@ planner:
   # the best of 300 noisy scores is lucky noise, and the executed plan no better than the mean.
   sample: false
   # Parts the information gain is measured on (null: every feature). Every feature, with the
-  # bounded estimator: on PushBall (dense) it reached 80 % at 39 and 49 episodes in two seeds of
-  # three (docs/results.md, airl-igall); with the moment-matched Gaussian, over the whole state,
-  # it had sent the tool to the workspace's corners, and the push tasks had named theirs
-  # ([object, touch, object_minus_tool]).
+  # bounded estimator: on PushBall (dense) it reached 80 % at 40 and 50 episodes in two seeds of
+  # three (docs/results.md, airl), later than the former Gaussian gain on the push tasks' own
+  # choice, [object, touch, object_minus_tool] (36, 22, 47: airl-gaussian); with the Gaussian
+  # over the whole state it had sent the tool to the workspace's corners.
   info_gain_dims: null
   # Matmul dtype of the candidates' scoring: auto is bf16 where bf16 matmul is fast (AMX, bf16
   # GPUs), else fp32 (docs/method.md, "Planning precision").
