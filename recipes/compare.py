@@ -61,7 +61,7 @@ README_TABLE = (
     "<!-- end of the headline table -->",
 )
 WINDOW = 10  # paper: sliding window of 10 episodes
-HOLD_WINDOW = 20  # "holds": the success rate over a run's last 20 episodes (issue 22's measure)
+HOLD_WINDOW = 20  # "holds": the success rate over a run's last 20 episodes, the skill kept
 SUCCESS_LEVEL = 0.8
 SPARSE_LEVEL = 0.6  # the second level reported (`episodes to 60%`), the one for sparse reward
 
@@ -122,9 +122,9 @@ METHODS = {
     ),
     # The terminal value V(o_H) in the planner's extrinsic term (torchrl_airl.value).
     "airl-value": ("airl", [NO_REFLECTION, "value.enabled=true"], "-value"),
-    # Issue-22 levers on top of the defaults: a policy prior cloned from the successful
-    # episodes, whose sequences join the CEM candidates; a calibrated terminal value read as a
-    # lower confidence bound over the members.
+    # Levers for holding the skill, on top of the defaults: a policy prior cloned from the
+    # successful episodes, whose sequences join the CEM candidates; a calibrated terminal value
+    # read as a lower confidence bound over the members.
     "airl-prior": ("airl", ["prior.enabled=true"], "-prior"),
     "airl-vpess": ("airl", PESSIMISTIC_VALUE, "-vpess"),
     "airl-prior-vpess": ("airl", ["prior.enabled=true", *PESSIMISTIC_VALUE], "-prior-vpess"),
