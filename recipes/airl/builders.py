@@ -13,6 +13,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import SoftUpdate
 
 from recipes.common.envs import observation_reflection, relative_position_features
+from recipes.common.evaluation import first_episode
 from recipes.common.run import config_changes, load_checkpoint, run_commits
 from torchrl_airl.feef import FEEF
 from torchrl_airl.modules import (
@@ -177,17 +178,15 @@ def success_weights(data: TensorDictBase, frames_per_episode: int) -> torch.Tens
     none succeeded. What the policy prior clones.
 
     ``data`` is the buffer in the recipe's order, one collector batch of ``frames_per_episode``
-    transitions per logged episode; an episode that ended early is cut at its end, as
-    :func:`recipes.common.evaluation.episode_outcome` reads it.
+    transitions per logged episode; an episode that ended early is cut at its end
+    (:func:`recipes.common.evaluation.first_episode`), as its logged success reads it.
     """
     n = data.shape[0]
     weights = torch.zeros(n)
     for start in range(0, n - frames_per_episode + 1, frames_per_episode):
-        batch = data[start : start + frames_per_episode]
-        done = batch["next", "done"].reshape(frames_per_episode, -1).any(-1).nonzero()
-        end = int(done[0]) + 1 if len(done) else frames_per_episode
-        if bool(batch["next", "is_success"][end - 1].all()):
-            weights[start : start + end] = 1.0
+        episode = first_episode(data[start : start + frames_per_episode])
+        if bool(episode["next", "is_success"][-1].all()):
+            weights[start : start + len(episode)] = 1.0
     return weights if weights.sum() > 0 else None
 
 

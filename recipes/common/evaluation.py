@@ -12,9 +12,8 @@ from recipes.common.seeding import rng_state, set_rng_state
 VIDEO_FPS = 10
 
 
-def episode_outcome(batch) -> tuple[float, bool]:
-    """Return and success of the episode a batch starts with (success: the object in the goal
-    region at the episode's end).
+def first_episode(batch):
+    """The transitions of the episode a collector batch starts with, up to its first done.
 
     A collector batch holds one episode's worth of steps. When the episode ends early (the
     object fell off the slope's low edge) the collector resets and the batch runs on into a
@@ -22,7 +21,13 @@ def episode_outcome(batch) -> tuple[float, bool]:
     """
     batch = batch.reshape(-1)
     done = batch["next", "done"].reshape(len(batch), -1).any(-1).nonzero()
-    episode = batch[: int(done[0]) + 1] if len(done) else batch
+    return batch[: int(done[0]) + 1] if len(done) else batch
+
+
+def episode_outcome(batch) -> tuple[float, bool]:
+    """Return and success of the episode a batch starts with (success: the object in the goal
+    region at the episode's end), :func:`first_episode`'s steps only."""
+    episode = first_episode(batch)
     return episode["next", "reward"].sum().item(), bool(episode["next", "is_success"][-1].all())
 
 
