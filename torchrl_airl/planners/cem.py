@@ -127,8 +127,8 @@ class CEMOptimizer:
         """Maximise ``objective`` from the search distribution ``mean, std [B, H, A]``.
 
         ``proposals`` (``[B, M, H, A]``, optional) are scored as candidates in every iteration,
-        after the kept mean; they are clipped to the bounds. ``M`` must leave room for at least
-        one sampled candidate.
+        after the kept mean, clipped to the bounds as the samples are. ``M`` must leave room for
+        at least one sampled candidate.
         """
         if mean.dim() != 3 or std.shape != mean.shape:
             raise ValueError(f"mean and std must both be [B, H, A], got {mean.shape}, {std.shape}")
@@ -146,7 +146,6 @@ class CEMOptimizer:
                     f"{proposals.shape[1]} proposals leave no sampled candidate of {n}"
                     + (" (one is the kept mean)" if first else "")
                 )
-            proposals = torch.minimum(torch.maximum(proposals, low), high)
         mean = torch.minimum(torch.maximum(mean, low), high)
         std = std.clone()
         min_std = self.min_std * (high - low)
