@@ -29,12 +29,18 @@ its grid, or whose runs are on another machine) are kept as they were, with thei
 it holds them, a method's seeds all kept or all replaced; ``--no-keep`` drops them. Figures: per
 task and reward type, ``results_<task>_<reward>.png`` compares the learners (``HEADLINE``: AIRL
 and SAC with their defaults), ``results_<task>_<reward>_all.png`` has every method reported.
+
+Each task's first table holds the rows of today's code (:func:`earlier_because`): every run of
+the row started from a commit whose run code (:data:`RUN_CODE`) is HEAD's, with the settings
+that today's command for it would give. The other rows follow in a table of their own, each
+with what sets it apart.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import importlib.util
 import json
 import os
@@ -51,7 +57,7 @@ import yaml
 from hydra.core.override_parser.overrides_parser import OverridesParser
 
 from recipes.common.plots import sliding_mean
-from recipes.common.run import git_commit
+from recipes.common.run import config_changes, git_commit
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"  # where --write-docs writes the report
@@ -59,6 +65,17 @@ README = ROOT / "README.md"  # its headline table, between these lines, from res
 README_TABLE = (
     "<!-- the headline table: written by python -m recipes.compare --write-docs -->",
     "<!-- end of the headline table -->",
+)
+# What a run computes: the code of these paths at the commit it started from, and its settings.
+# The report and the diagnosis scripts do not run in a run; the recipes' configs are compared
+# as the settings each run saved (a default changed since leaves the runs that set it as before).
+RUN_CODE = ("torchrl_airl", "envs", "recipes")
+NOT_RUN_CODE = (
+    "recipes/compare.py",
+    "recipes/airl/diagnose.py",
+    "recipes/airl/prequential.py",
+    "recipes/airl/starts.py",
+    "recipes/**/*.yaml",
 )
 WINDOW = 10  # paper: sliding window of 10 episodes
 HOLD_WINDOW = 20  # "holds": the success rate over a run's last 20 episodes, the skill kept
@@ -301,6 +318,63 @@ def command(method, task, reward_type, seed, episodes, runs: Path, extra) -> lis
         *method_overrides,
         *extra,
     ]
+
+
+@functools.cache
+def code_changed(commit: str) -> str | None:
+    """Whether the run code (:data:`RUN_CODE` less :data:`NOT_RUN_CODE`) at ``commit``
+    differs from HEAD's: None where it does not, else what git says of it."""
+    spec = [*RUN_CODE, *(f":(glob,exclude){p}" for p in NOT_RUN_CODE)]
+    done = subprocess.run(
+        ["git", "diff", "--quiet", commit, "HEAD", "--", *spec], cwd=ROOT, capture_output=True
+    )
+    if done.returncode == 0:
+        return None
+    return "run code changed since" if done.returncode == 1 else "a commit git does not know"
+
+
+@functools.cache
+def todays_settings(method: str, task: str, reward_type: str, seed: int, extra) -> dict:
+    """The settings today's command for a run would save: the recipe's config with the run's
+    overrides, its parts' names resolved to indices as the recipe resolves them."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from recipes.airl.train import MOVED_KEY, PART_KEYS
+    from recipes.common.envs import resolve_parts
+
+    recipe = METHODS[method][0]
+    line = command(method, task, reward_type, seed, 1, ROOT / "runs", extra)
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / recipe), version_base="1.3"):
+        cfg = compose("config", overrides=line[len(recipe_command(recipe)) :])
+    keys: tuple[str, ...] = ()
+    if recipe == "airl":
+        moved = cfg.world_model.oversample_moved.fraction > 0
+        keys = PART_KEYS + ((MOVED_KEY,) if moved else ())
+    resolve_parts(cfg, keys)
+    return OmegaConf.to_container(cfg)
+
+
+def earlier_because(method, task, reward_type, seed, commit, saved: dict, extra=()) -> str | None:
+    """Why a run is not one of today's code (None where it is): the commit its run code
+    differs from HEAD's at, or the settings in which it differs from today's command."""
+    from omegaconf import OmegaConf
+
+    if not commit:
+        return "no commit recorded"
+    if commit.endswith("-dirty"):
+        return "started beside uncommitted changes"
+    if code_changed(commit):
+        return code_changed(commit)
+    if not saved:
+        return "no saved settings"
+    # A kept entry holds its first seed's settings only: compared as that seed's.
+    seed = saved.get("seed", seed)
+    today = OmegaConf.create(todays_settings(method, task, reward_type, seed, tuple(extra)))
+    changes, missing = config_changes(OmegaConf.create(saved), today)
+    if changes or missing:
+        return "settings " + "; ".join([*changes, *(f"without {m}" for m in missing)])
+    return None
 
 
 def quoted(path: Path) -> str:
@@ -701,6 +775,8 @@ def headline_table(results: dict) -> list[str]:
                 episodes = sorted(set(entry["episodes"]))
                 of = " or ".join(str(e) for e in episodes)
                 name = "AIRL" if method.startswith("airl") else "SAC"
+                if any(entry.get("earlier", [])):
+                    name += " (earlier code)"
                 held = seeds(
                     None if h is None else f"{h:.2f}"
                     for h in entry.get("holds", [None] * len(entry["seeds"]))
@@ -788,12 +864,7 @@ def report(args, runs_root: Path, out: Path) -> None:
             if not found:
                 continue  # nothing run for this task and reward type
             lines += [f"## {t}, {r} reward", ""]
-            lines += [
-                "| method | seeds | episodes | episodes to 80% | min to 80% | episodes to 60% "
-                "| successes | best 10-ep rate | holds (last 20) | final success | final return "
-                "| wall time (min) | commit |"
-            ]
-            lines += ["|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            rows, earlier = [], []  # today's code, and the rest with what sets each apart
             for m, runs in found.items():
                 infos = [info for _, info in runs]
                 if all("returns" in i for i in infos):
@@ -831,7 +902,30 @@ def report(args, runs_root: Path, out: Path) -> None:
                 cells += [f"{final_ret:.1f}", f"{wall:.1f}"]
                 commits = dict.fromkeys(str(i["commit"] or "-") for i in infos)
                 cells.append(", ".join(commits))
-                lines.append("| " + " | ".join(cells) + " |")
+                because = [
+                    earlier_because(m, t, r, s, i["commit"], i["config"], args.extra)
+                    for s, i in runs
+                ]
+                entry["earlier"] = because
+                if any(because):
+                    apart = dict.fromkeys(b for b in because if b)
+                    earlier.append("| " + " | ".join([*cells, "; ".join(apart)]) + " |")
+                else:
+                    rows.append("| " + " | ".join(cells) + " |")
+            header = (
+                "| method | seeds | episodes | episodes to 80% | min to 80% | episodes to 60% "
+                "| successes | best 10-ep rate | holds (last 20) | final success | final return "
+                "| wall time (min) | commit |"
+            )
+            rule = "|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+            if rows:
+                lines += [header, rule, *rows]
+            else:
+                lines += ["No run of today's code and settings yet."]
+            if earlier:
+                lines += ["", "Runs of earlier code or settings, kept to compare (not today's):"]
+                lines += [""]
+                lines += [header + " apart from today's |", rule + "---|", *earlier]
             name, caption = f"results_{t}_{r}.png", f"{t} {r}"
             headline = {m: c for m, c in curves.items() if m in HEADLINE}
             if len(curves) < len(found) and (out / "img" / name).exists():

@@ -4,6 +4,7 @@ paper counts them."""
 import csv
 import json
 import shlex
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -125,9 +126,61 @@ def test_the_report_goes_to_docs_only_with_write_docs(tmp_path, monkeypatch):
     assert sorted(p.name for p in docs.iterdir()) == ["img", "results.json", "results.md"]
     text = readme.read_text()
     assert "an old table" not in text and text.startswith("# title") and text.endswith("rest\n")
-    assert "| PushBall, dense | AIRL | 10 | 1.00 | 12 of 12 |" in text
+    # The run's commit ("abc") is none git knows: not today's code, and the row says so.
+    assert "| PushBall, dense | AIRL (earlier code) | 10 | 1.00 | 12 of 12 |" in text
     with pytest.raises(SystemExit):
         compare.main([*grid, "--write-docs", "--out", str(tmp_path / "out")])
+
+
+def head_commit() -> str:
+    return subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
+
+
+def write_todays_run(runs: Path, method: str, seed: int, **changes) -> None:
+    """A run of today's code: HEAD's commit and the settings today's command saves, less
+    ``changes`` (dotted keys with "__" for "."), and 12 successes."""
+    path = compare.run_dir(runs, method, "PushBall", "dense", seed)
+    write_run(path, [1] * 12)
+    settings = OmegaConf.create(compare.todays_settings(method, "PushBall", "dense", seed, ()))
+    for key, value in changes.items():
+        OmegaConf.update(settings, key.replace("__", "."), value)
+    OmegaConf.save(settings, path / "config.yaml")
+    (path / "summary.json").write_text(json.dumps({"commit": head_commit()}))
+
+
+def test_the_first_table_holds_only_runs_of_todays_code_and_settings(tmp_path):
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    write_todays_run(runs, "airl", 0)
+    write_todays_run(runs, "airl-noig", 0, planner__expl_scale=0.5)  # not what -noig runs
+    write_run(compare.run_dir(runs, "airl-h15", "PushBall", "dense", 0), [1] * 12)  # "abc"
+    methods = ["--methods", "airl", "airl-noig", "airl-h15"]
+    report(runs, out, "--reward-types", "dense", *methods, "--seeds", "0")
+    text = (out / "results.md").read_text()
+    today, earlier = text.split("Runs of earlier code or settings")
+    assert "| airl | 1 |" in today and "airl-noig" not in today and "airl-h15" not in today
+    assert "planner.expl_scale: 0.5 -> 0" in earlier and "a commit git does not know" in earlier
+    results = json.loads((out / "results.json").read_text())["results"]["PushBall"]["dense"]
+    assert results["airl"]["earlier"] == [None]
+    assert results["airl-h15"]["earlier"] == ["a commit git does not know"]
+
+
+def test_a_dirty_or_changed_commit_is_not_todays_code():
+    assert compare.code_changed(head_commit()) is None
+    assert compare.earlier_because("airl", "PushBall", "dense", 0, "x-dirty", {"seed": 0}) == (
+        "started beside uncommitted changes"
+    )
+    # The first commit: its run code is not HEAD's (a shallow clone has no history to ask).
+    shallow = subprocess.run(
+        ["git", "rev-parse", "--is-shallow-repository"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
+    if shallow == "true":
+        pytest.skip("a shallow clone holds no earlier commit")
+    first = subprocess.run(
+        ["git", "rev-list", "--max-parents=0", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.split()[0]
+    assert compare.code_changed(first) == "run code changed since"
 
 
 def test_the_readmes_headline_table_is_the_one_results_json_gives():
