@@ -173,10 +173,13 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
 
     # Success by start position: the starts read back in metres, where tool and object share
     # one lateral y0 ~ U(-0.4, 0.4) (state indices 1 and 7).
-    from recipes.airl.starts import start_positions
+    from recipes.airl.starts import MOVED_M, read_episodes, start_positions
 
     first, success = start_positions(run_dir)
     assert first.shape == (3, 15) and success.tolist() == [int(r["success"]) for r in rows]
+    # How far each episode's object got: metres on the slope, at least what it shows at the end.
+    _, _, farthest = read_episodes(run_dir)
+    assert farthest.shape == (3,) and bool(((farthest >= 0) & (farthest < 1.0)).all())
     torch.testing.assert_close(first[:, 1], first[:, 7], atol=1e-4, rtol=0)
     assert first[:, 7].abs().max() <= 0.4 and first[:, 7].std() > 0.01
     out = subprocess.run(
@@ -192,6 +195,8 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     report = json.loads([line for line in out.splitlines() if line.startswith('{"after"')][0])
     assert [b["abs_y0"] for b in report["pooled"]] == [[0, 0.2], [0.2, 0.41]]
     assert sum(b["episodes"] for b in report["pooled"]) == 3
+    moved = sum((b["moved"] or 0) * b["episodes"] for b in report["pooled"])
+    assert moved == pytest.approx(float((farthest >= MOVED_M).sum()))
     assert (tmp_path / "starts.png").stat().st_size > 1000
 
 

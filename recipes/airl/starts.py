@@ -10,8 +10,9 @@ observation, un-normalised with the run's own ``obs_loc`` and ``obs_scale``) and
 from ``episodes.csv``. Episodes from ``--after`` on (the skill, not the exploration) are binned
 by |y0| at ``--edges`` (metres; the default splits U(-0.4, 0.4) into thirds).
 
-Prints one JSON object: per run and pooled over the runs, the episodes and the success rate in
-each bin; ``--plot PATH`` also draws them (bars: pooled, dots: each run).
+Prints one JSON object: per run and pooled over the runs, the episodes, the success rate and
+the fraction of episodes whose object moved at all (1 cm or more from its start) in each bin;
+``--plot PATH`` also draws the success rates (bars: pooled, dots: each run).
 """
 
 from __future__ import annotations
@@ -29,8 +30,10 @@ from recipes.airl.diagnose import OBJECT_X
 OBJECT_Y = OBJECT_X + 1  # state index of the object's plane y in the push tasks
 
 
-def start_positions(run_dir: Path) -> tuple[torch.Tensor, torch.Tensor]:
-    """Every episode's first observation in env units ``[episodes, obs_dim]``, and its success.
+def read_episodes(run_dir: Path) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Every episode's first observation in env units ``[episodes, obs_dim]``, its success,
+    and how far its object got from where it started (the largest plane distance over the
+    episode's steps, metres).
 
     A start whose steps do not end done is skipped: when an episode ends early (the object
     fell off the slope) its collector batch runs on into a reset that is stored but never
@@ -43,7 +46,13 @@ def start_positions(run_dir: Path) -> tuple[torch.Tensor, torch.Tensor]:
     first = torch.nonzero(data["step_count"].squeeze(-1) == 0).squeeze(-1)
     last = torch.cat([first[1:], torch.tensor([len(data)])]) - 1
     finished = data["next", "done"].squeeze(-1)[last]
-    starts = data["observation"][first[finished]] * state["obs_scale"] + state["obs_loc"]
+    scale, loc = state["obs_scale"], state["obs_loc"]
+    starts = data["observation"][first[finished]] * scale + loc
+    after = data["next", "observation"] * scale + loc  # [T, obs_dim]
+    episode = torch.cumsum(data["step_count"].squeeze(-1) == 0, 0) - 1  # [T]
+    start_xy = (data["observation"][first] * scale + loc)[:, OBJECT_X : OBJECT_Y + 1]
+    away = (after[:, OBJECT_X : OBJECT_Y + 1] - start_xy[episode]).norm(dim=-1)  # [T]
+    farthest = torch.zeros(len(first)).scatter_reduce(0, episode, away, "amax")[finished]
     with (run_dir / "episodes.csv").open() as f:
         success = torch.tensor([int(row["success"]) for row in csv.DictReader(f)])
     if len(starts) != len(success):
@@ -51,6 +60,13 @@ def start_positions(run_dir: Path) -> tuple[torch.Tensor, torch.Tensor]:
             f"{run_dir}: the replay buffer holds {len(starts)} episode starts but episodes.csv "
             f"logs {len(success)} episodes; this script needs one start per logged episode"
         )
+    return starts, success, farthest
+
+
+def start_positions(run_dir: Path) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every episode's first observation in env units ``[episodes, obs_dim]``, and its success
+    (:func:`read_episodes`)."""
+    starts, success, _ = read_episodes(run_dir)
     return starts, success
 
 
@@ -75,6 +91,18 @@ def success_by_bin(y0: torch.Tensor, success: torch.Tensor, edges: list[float]) 
     return mean_by_bin(y0, success, edges, "success")
 
 
+# An object that got this far from its start was pushed (metres; the ball coasts 1-2 cm).
+MOVED_M = 0.01
+
+
+def outcome_by_bin(y0, success, farthest, edges: list[float]) -> list[dict]:
+    """Per bin of ``|y0|``: the episodes, their success rate, and the fraction whose object
+    moved at all (:data:`MOVED_M`): a start the planner never pushes from is not a failed push."""
+    rows = success_by_bin(y0, success, edges)
+    moved = mean_by_bin(y0, farthest >= MOVED_M, edges, "moved")
+    return [{**row, "moved": m["moved"]} for row, m in zip(rows, moved, strict=True)]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dirs", type=Path, nargs="+")
@@ -87,14 +115,16 @@ def main() -> None:
         parser.error(f"--edges must be at least two increasing values, got {args.edges}")
 
     report = {"after": args.after, "runs": {}}
-    pooled_y0, pooled_success = [], []
+    pooled = []
     for run_dir in args.run_dirs:
-        starts, success = start_positions(run_dir)
-        y0, success = starts[args.after :, OBJECT_Y], success[args.after :]
-        report["runs"][str(run_dir)] = success_by_bin(y0, success, args.edges)
-        pooled_y0.append(y0)
-        pooled_success.append(success)
-    report["pooled"] = success_by_bin(torch.cat(pooled_y0), torch.cat(pooled_success), args.edges)
+        starts, success, farthest = read_episodes(run_dir)
+        y0 = starts[args.after :, OBJECT_Y]
+        kept = (y0, success[args.after :], farthest[args.after :])
+        report["runs"][str(run_dir)] = outcome_by_bin(*kept, args.edges)
+        pooled.append(kept)
+    report["pooled"] = outcome_by_bin(
+        *(torch.cat(p) for p in zip(*pooled, strict=True)), args.edges
+    )
     print(json.dumps(report))
     if args.plot is not None:
         plot(report, args.plot, args.title)
