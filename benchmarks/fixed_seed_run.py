@@ -11,7 +11,12 @@ records a new reference (``--record``), and says so in its commit. The values de
 (``precision="auto"`` plans in bf16 where bf16 matmul is fast, fp32 elsewhere): a reference of
 another CPU model is reported as such (``same_cpu``), not compared blindly.
 
-Usage: ``python benchmarks/fixed_seed_run.py [--record] [--episodes 8]``.
+``--mark`` adds this commit (with its CPU) to the reference's ``matched`` list when the run
+matches: the commits whose default path is known to compute what the reference's commit did.
+``recipes/compare.py`` counts a run of the defaults as today's code where its commit's run code
+and today's are both among them.
+
+Usage: ``python benchmarks/fixed_seed_run.py [--record | --mark] [--episodes 8]``.
 """
 
 from __future__ import annotations
@@ -88,7 +93,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=8)
     parser.add_argument("--record", action="store_true", help="write the reference from this run")
+    parser.add_argument(
+        "--mark", action="store_true", help="on a match, add this commit to the reference's list"
+    )
     args = parser.parse_args()
+    if args.record and args.mark:
+        parser.error("--record writes a new reference, --mark adds to one: give one of them")
+    if args.mark and commit().endswith("-dirty"):
+        parser.error(f"--mark needs a clean checkout: {commit()} has uncommitted changes")
     rows, wall = run(args.episodes)
     here = {"commit": commit(), "cpu": cpu_model(), "episodes": args.episodes}
     if args.record:
@@ -117,6 +129,11 @@ def main() -> None:
         **here,
         "reference": {"commit": ref["commit"], "cpu": ref["cpu"]},
     }
+    if args.mark and not differences and result["same_cpu"]:
+        matched = [m for m in ref.get("matched", []) if m["commit"] != here["commit"]]
+        ref["matched"] = [*matched, {"commit": here["commit"], "cpu": here["cpu"]}]
+        REFERENCE.write_text(json.dumps(ref, indent=1))
+        result["marked"] = str(REFERENCE.relative_to(ROOT))
     print(json.dumps(result))
     if differences:
         sys.exit(1)
