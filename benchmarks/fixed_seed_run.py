@@ -14,9 +14,10 @@ another CPU model is reported as such (``same_cpu``), not compared blindly.
 ``--mark`` adds this commit (with its CPU) to the reference's ``matched`` list when the run
 matches: the commits whose default path is known to compute what the reference's commit did.
 ``recipes/compare.py`` counts a run of the defaults as today's code where its commit's run code
-and today's are both among them.
+and today's are both among them. ``--checkout DIR`` runs the recipe of another checkout (a
+``git worktree`` of an earlier commit) against this checkout's reference.
 
-Usage: ``python benchmarks/fixed_seed_run.py [--record | --mark] [--episodes 8]``.
+Usage: ``python benchmarks/fixed_seed_run.py [--record | --mark] [--checkout DIR] [--episodes 8]``.
 """
 
 from __future__ import annotations
@@ -57,15 +58,18 @@ def cpu_model() -> str:
     return platform.processor()
 
 
-def commit() -> str:
+def commit(checkout: Path = ROOT) -> str:
     out = subprocess.run(
-        ["git", "-C", str(ROOT), "describe", "--always", "--dirty"], capture_output=True, text=True
+        ["git", "-C", str(checkout), "describe", "--always", "--dirty"],
+        capture_output=True,
+        text=True,
     )
     return out.stdout.strip() or "unknown"
 
 
-def run(episodes: int) -> tuple[list[dict], float]:
-    """The recipe's logged rows for ``episodes`` episodes, and its wall time."""
+def run(episodes: int, checkout: Path = ROOT) -> tuple[list[dict], float]:
+    """The recipe's logged rows for ``episodes`` episodes, run from ``checkout``'s code, and
+    its wall time."""
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "run"
         cmd = [
@@ -80,7 +84,7 @@ def run(episodes: int) -> tuple[list[dict], float]:
         ]
         env = {**os.environ, "OMP_NUM_THREADS": "1"}
         start = time.perf_counter()
-        done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+        done = subprocess.run(cmd, cwd=checkout, env=env, capture_output=True, text=True)
         wall = time.perf_counter() - start
         if done.returncode != 0:
             raise SystemExit(f"the recipe failed:\n{done.stderr[-3000:]}")
@@ -96,13 +100,25 @@ def main() -> None:
     parser.add_argument(
         "--mark", action="store_true", help="on a match, add this commit to the reference's list"
     )
+    parser.add_argument(
+        "--checkout",
+        type=Path,
+        default=ROOT,
+        help="run the recipe of another checkout (a git worktree of an earlier commit) against "
+        "this one's reference",
+    )
     args = parser.parse_args()
     if args.record and args.mark:
         parser.error("--record writes a new reference, --mark adds to one: give one of them")
-    if args.mark and commit().endswith("-dirty"):
-        parser.error(f"--mark needs a clean checkout: {commit()} has uncommitted changes")
-    rows, wall = run(args.episodes)
-    here = {"commit": commit(), "cpu": cpu_model(), "episodes": args.episodes}
+    if not (args.checkout / "recipes" / "airl" / "train.py").is_file():
+        parser.error(f"--checkout {args.checkout}: no recipes/airl/train.py there")
+    if args.record and args.checkout != ROOT:
+        parser.error("--record writes this checkout's reference from its own code: no --checkout")
+    if args.mark and commit(args.checkout).endswith("-dirty"):
+        parser.error(f"--mark needs a clean checkout: {commit(args.checkout)} has changes")
+    # The commit before the run: the code it runs, whatever changes beside it meanwhile.
+    here = {"commit": commit(args.checkout), "cpu": cpu_model(), "episodes": args.episodes}
+    rows, wall = run(args.episodes, args.checkout)
     if args.record:
         REFERENCE.parent.mkdir(parents=True, exist_ok=True)
         REFERENCE.write_text(json.dumps({**here, "overrides": OVERRIDES, "rows": rows}, indent=1))
