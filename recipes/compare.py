@@ -77,6 +77,10 @@ NOT_RUN_CODE = (
     "recipes/airl/starts.py",
     "recipes/**/*.yaml",
 )
+# The fixed-seed reference run of the defaults: a run of a method here whose commit's code
+# and today's both matched it counts as today's code (matched_reference).
+FIXED_SEED_REFERENCE = ROOT / "benchmarks" / "reference" / "airl_fixed_seed.json"
+FIXED_SEED_METHODS = ("airl",)
 WINDOW = 10  # paper: sliding window of 10 episodes
 HOLD_WINDOW = 20  # "holds": the success rate over a run's last 20 episodes, the skill kept
 SUCCESS_LEVEL = 0.8
@@ -321,16 +325,28 @@ def command(method, task, reward_type, seed, episodes, runs: Path, extra) -> lis
 
 
 @functools.cache
-def code_changed(commit: str) -> str | None:
+def code_changed(commit: str, since: str = "HEAD") -> str | None:
     """Whether the run code (:data:`RUN_CODE` less :data:`NOT_RUN_CODE`) at ``commit``
-    differs from HEAD's: None where it does not, else what git says of it."""
+    differs from ``since``'s: None where it does not, else what git says of it."""
     spec = [*RUN_CODE, *(f":(glob,exclude){p}" for p in NOT_RUN_CODE)]
     done = subprocess.run(
-        ["git", "diff", "--quiet", commit, "HEAD", "--", *spec], cwd=ROOT, capture_output=True
+        ["git", "diff", "--quiet", commit, since, "--", *spec], cwd=ROOT, capture_output=True
     )
     if done.returncode == 0:
         return None
     return "run code changed since" if done.returncode == 1 else "a commit git does not know"
+
+
+def matched_reference(commit: str) -> bool:
+    """Whether the defaults at ``commit`` compute what today's do by the fixed-seed run
+    (:data:`FIXED_SEED_REFERENCE`): its run code and HEAD's are each that of a commit whose
+    run matched the reference value by value (``benchmarks/fixed_seed_run.py --mark``)."""
+    if not FIXED_SEED_REFERENCE.exists():
+        return False
+    matched = [m["commit"] for m in json.loads(FIXED_SEED_REFERENCE.read_text()).get("matched", [])]
+    return any(code_changed(commit, m) is None for m in matched) and any(
+        code_changed(m) is None for m in matched
+    )
 
 
 @functools.cache
@@ -364,7 +380,7 @@ def earlier_because(method, task, reward_type, seed, commit, saved: dict, extra=
         return "no commit recorded"
     if commit.endswith("-dirty"):
         return "started beside uncommitted changes"
-    if code_changed(commit):
+    if code_changed(commit) and not (method in FIXED_SEED_METHODS and matched_reference(commit)):
         return code_changed(commit)
     if not saved:
         return "no saved settings"
@@ -372,6 +388,9 @@ def earlier_because(method, task, reward_type, seed, commit, saved: dict, extra=
     seed = saved.get("seed", seed)
     today = OmegaConf.create(todays_settings(method, task, reward_type, seed, tuple(extra)))
     changes, missing = config_changes(OmegaConf.create(saved), today)
+    # Settings added since the run, of a part that is off today (the policy prior): the run's
+    # code had no such part, so it ran without it, as today's does.
+    missing = [m for m in missing if today.get(m.split(".", 1)[0], {}).get("enabled") is not False]
     if changes or missing:
         return "settings " + "; ".join([*changes, *(f"without {m}" for m in missing)])
     return None
@@ -822,6 +841,13 @@ def report(args, runs_root: Path, out: Path) -> None:
         f"`holds`: the success rate over each run's last {HOLD_WINDOW} episodes; `final success`:",
         f"over the last {WINDOW}, the mean of the seeds; `commit`: the commits the row's runs",
         "started from.",
+        "",
+        "Each section's first table holds the runs of today's code: each started from a commit",
+        "whose run code (`torchrl_airl`, `envs`, `recipes` less this report and the diagnosis",
+        "scripts) is today's, with the settings today's command for it gives; for the defaults",
+        "(`airl`) also a commit whose code, like today's, matched the fixed-seed reference run",
+        "value by value (`benchmarks/fixed_seed_run.py --mark`). The runs of earlier code or",
+        "settings follow in a second table, each with what sets it apart.",
         "",
     ]
     if (out / "method.md").exists():

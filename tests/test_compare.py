@@ -166,21 +166,55 @@ def test_the_first_table_holds_only_runs_of_todays_code_and_settings(tmp_path):
     assert results["airl-h15"]["earlier"] == ["a commit git does not know"]
 
 
+def first_commit() -> str:
+    shallow = subprocess.run(
+        ["git", "rev-parse", "--is-shallow-repository"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
+    if shallow == "true":
+        pytest.skip("a shallow clone holds no earlier commit")
+    return subprocess.run(
+        ["git", "rev-list", "--max-parents=0", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.split()[0][:7]
+
+
+def test_the_defaults_of_a_commit_that_matched_the_fixed_seed_run_are_todays(tmp_path, monkeypatch):
+    earlier, head = first_commit(), head_commit()
+    saved = compare.todays_settings("airl", "PushBall", "dense", 0, ())
+    reference = tmp_path / "reference.json"
+    monkeypatch.setattr(compare, "FIXED_SEED_REFERENCE", reference)
+
+    def because(method="airl", commit=earlier):
+        return compare.earlier_because(method, "PushBall", "dense", 0, commit, saved)
+
+    assert because() == "run code changed since"  # no reference
+    reference.write_text(json.dumps({"matched": [{"commit": head}]}))
+    assert because() == "run code changed since"  # today's matched, the run's did not
+    reference.write_text(json.dumps({"matched": [{"commit": earlier}, {"commit": head}]}))
+    assert because() is None
+    # The reference runs the defaults: a method with other settings is not vouched for.
+    assert because("airl-noig") == "run code changed since"
+    reference.write_text(json.dumps({"matched": [{"commit": earlier}]}))
+    assert because() == "run code changed since"  # the run's matched, today's did not
+
+
+def test_a_part_added_since_and_off_today_is_not_a_difference():
+    saved = compare.todays_settings("airl", "PushBall", "dense", 0, ())
+    older = {k: v for k, v in saved.items() if k != "prior"}  # before the policy prior
+    assert compare.earlier_because("airl", "PushBall", "dense", 0, head_commit(), older) is None
+    older["value"] = {k: v for k, v in saved["value"].items() if k != "pessimism"}
+    assert compare.earlier_because("airl", "PushBall", "dense", 0, head_commit(), older) is None
+    older["planner"] = {k: v for k, v in saved["planner"].items() if k != "estimator"}
+    because = compare.earlier_because("airl", "PushBall", "dense", 0, head_commit(), older)
+    assert because == "settings without planner.estimator = 'bhattacharyya'"
+
+
 def test_a_dirty_or_changed_commit_is_not_todays_code():
     assert compare.code_changed(head_commit()) is None
     assert compare.earlier_because("airl", "PushBall", "dense", 0, "x-dirty", {"seed": 0}) == (
         "started beside uncommitted changes"
     )
     # The first commit: its run code is not HEAD's (a shallow clone has no history to ask).
-    shallow = subprocess.run(
-        ["git", "rev-parse", "--is-shallow-repository"], cwd=ROOT, capture_output=True, text=True
-    ).stdout.strip()
-    if shallow == "true":
-        pytest.skip("a shallow clone holds no earlier commit")
-    first = subprocess.run(
-        ["git", "rev-list", "--max-parents=0", "HEAD"], cwd=ROOT, capture_output=True, text=True
-    ).stdout.split()[0]
-    assert compare.code_changed(first) == "run code changed since"
+    assert compare.code_changed(first_commit()) == "run code changed since"
 
 
 def test_the_readmes_headline_table_is_the_one_results_json_gives():
