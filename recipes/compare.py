@@ -90,6 +90,9 @@ SPARSE_LEVEL = 0.6  # the second level reported (`episodes to 60%`), the one for
 NO_REFLECTION = "world_model.reflect.probability=0"
 NO_IG = "planner.expl_scale=0"
 NO_TACTILE = ["env.tactile_features=[]", "planner.info_gain_dims=[object,object_minus_tool]"]
+POSITION_BLIND = (
+    "world_model.input_dims=[tool_yaw,tool_velocity,object_velocity,touch,object_minus_tool]"
+)
 PESSIMISTIC_VALUE = ["value.enabled=true", "value.expectile=0.5", "value.pessimism=1.0"]
 METHODS = {
     "airl": ("airl", [], ""),
@@ -137,7 +140,7 @@ METHODS = {
         "airl",
         [
             NO_REFLECTION,
-            "world_model.input_dims=[tool_yaw,tool_velocity,object_velocity,touch,object_minus_tool]",
+            POSITION_BLIND,
         ],
         "-transinv",
     ),
@@ -149,6 +152,14 @@ METHODS = {
     "airl-prior": ("airl", ["prior.enabled=true"], "-prior"),
     "airl-vpess": ("airl", PESSIMISTIC_VALUE, "-vpess"),
     "airl-prior-vpess": ("airl", ["prior.enabled=true", *PESSIMISTIC_VALUE], "-prior-vpess"),
+    # That, with members blind to where on the slope tool and object are (their relation,
+    # velocities, the tool's yaw and the touch only): a push learnt near the centre line then
+    # predicts one at the sides, where today's runs seldom push at all.
+    "airl-prior-vpess-posinv": (
+        "airl",
+        ["prior.enabled=true", *PESSIMISTIC_VALUE, POSITION_BLIND],
+        "-prior-vpess-posinv",
+    ),
     # The defaults before the bounded information gain and the fit's 64 windows: the
     # moment-matched Gaussian over the object, touch and relation with the authors' weight,
     # sampled imagination, 256 windows per step (the runs of commits 3e0e481-8637f4c).
@@ -191,6 +202,7 @@ DESCRIPTIONS = {
     "airl-prior": "airl with a policy prior cloned from its successful episodes",
     "airl-vpess": "airl with a terminal value (expectile 0.5) less one std over the members",
     "airl-prior-vpess": "airl with both the policy prior and airl-vpess's terminal value",
+    "airl-prior-vpess-posinv": "airl-prior-vpess, dynamics blind to positions; push tasks only",
     "airl-h15": "airl planning 15 decisions ahead instead of 10",
     "airl-gaussian": "the former defaults: Gaussian gain on object, touch, relation; 256 windows",
     "sac": "SAC with the recipe's defaults (recipes/sac/config.yaml)",
@@ -216,6 +228,7 @@ METHOD_TASKS = {
     "airl-igobj": PUSH_ONLY,
     "airl-gaussian": PUSH_ONLY,
     "airl-transinv": PUSH_ONLY,
+    "airl-prior-vpess-posinv": PUSH_ONLY,
 }
 # --launcher -> (its Hydra override, the launcher key that --jobs sets, the plugin's module, how
 # to install it). "slurm" is the recipes' own hydra/launcher/slurm.yaml (submitit_slurm).
