@@ -121,7 +121,10 @@ def main() -> None:
     rows, wall = run(args.episodes, args.checkout)
     if args.record:
         REFERENCE.parent.mkdir(parents=True, exist_ok=True)
-        REFERENCE.write_text(json.dumps({**here, "overrides": OVERRIDES, "rows": rows}, indent=1))
+        # The recording commit is the first that matches it (``--mark`` adds the others).
+        matched = [] if here["commit"].endswith("-dirty") else [dict(here)]
+        record = {**here, "overrides": OVERRIDES, "rows": rows, "matched": matched}
+        REFERENCE.write_text(json.dumps(record, indent=1))
         print(json.dumps({"recorded": str(REFERENCE.relative_to(ROOT)), **here, "wall_s": wall}))
         return
     if not REFERENCE.exists():

@@ -93,7 +93,8 @@ NO_TACTILE = ["env.tactile_features=[]", "planner.info_gain_dims=[object,object_
 POSITION_BLIND = (
     "world_model.input_dims=[tool_yaw,tool_velocity,object_velocity,touch,object_minus_tool]"
 )
-PESSIMISTIC_VALUE = ["value.enabled=true", "value.expectile=0.5", "value.pessimism=1.0"]
+LEVERS_OFF = ["prior.enabled=false", "value.enabled=false"]
+OPTIMISTIC_VALUE = ["value.expectile=0.8", "value.pessimism=0"]
 METHODS = {
     "airl": ("airl", [], ""),
     # The world model fitted on the transitions as they are (no mirrored copies).
@@ -144,22 +145,19 @@ METHODS = {
         ],
         "-transinv",
     ),
-    # The terminal value V(o_H) in the planner's extrinsic term (torchrl_airl.value).
-    "airl-value": ("airl", [NO_REFLECTION, "value.enabled=true"], "-value"),
-    # Levers for holding the skill, on top of the defaults: a policy prior cloned from the
-    # successful episodes, whose sequences join the CEM candidates; a calibrated terminal value
-    # read as a lower confidence bound over the members.
-    "airl-prior": ("airl", ["prior.enabled=true"], "-prior"),
-    "airl-vpess": ("airl", PESSIMISTIC_VALUE, "-vpess"),
-    "airl-prior-vpess": ("airl", ["prior.enabled=true", *PESSIMISTIC_VALUE], "-prior-vpess"),
-    # That, with members blind to where on the slope tool and object are (their relation,
-    # velocities, the tool's yaw and the touch only): a push learnt near the centre line then
-    # predicts one at the sides, where today's runs seldom push at all.
-    "airl-prior-vpess-posinv": (
-        "airl",
-        ["prior.enabled=true", *PESSIMISTIC_VALUE, POSITION_BLIND],
-        "-prior-vpess-posinv",
-    ),
+    # The terminal value V(o_H) alone, read at an optimistic expectile and without the members'
+    # spread (the runs before the value's pessimism and the policy prior).
+    "airl-value": ("airl", [NO_REFLECTION, *LEVERS_OFF[:1], *OPTIMISTIC_VALUE], "-value"),
+    # The levers that hold the skill, each switched off: the policy prior cloned from the
+    # successful episodes (its sequences join the CEM candidates), the terminal value read as a
+    # lower confidence bound over the members; and both (the defaults of commit d95e296).
+    "airl-noprior": ("airl", LEVERS_OFF[:1], "-noprior"),
+    "airl-novalue": ("airl", LEVERS_OFF[1:], "-novalue"),
+    "airl-noprior-novalue": ("airl", LEVERS_OFF, "-noprior-novalue"),
+    # Members blind to where on the slope tool and object are (their relation, velocities, the
+    # tool's yaw and the touch only): a push learnt near the centre line then predicts one at
+    # the sides, where the skill fails most.
+    "airl-posinv": ("airl", [POSITION_BLIND], "-posinv"),
     # The defaults before the bounded information gain and the fit's 64 windows: the
     # moment-matched Gaussian over the object, touch and relation with the authors' weight,
     # sampled imagination, 256 windows per step (the runs of commits 3e0e481-8637f4c).
@@ -172,6 +170,7 @@ METHODS = {
             "planner.info_gain_dims=[object,touch,object_minus_tool]",
             "planner.sample=true",
             "world_model.batch_size=256",
+            *LEVERS_OFF,
         ],
         "-gaussian",
     ),
@@ -198,11 +197,11 @@ DESCRIPTIONS = {
     "airl-pool": "airl-noreflect with the touch max-pooled over the repeated steps",
     "airl-pool-objig": "airl-pool, info gain on object features only; push tasks only",
     "airl-transinv": "airl-noreflect, dynamics blind to absolute positions; push tasks only",
-    "airl-value": "airl-noreflect with a terminal value V(o_H) in the extrinsic term",
-    "airl-prior": "airl with a policy prior cloned from its successful episodes",
-    "airl-vpess": "airl with a terminal value (expectile 0.5) less one std over the members",
-    "airl-prior-vpess": "airl with both the policy prior and airl-vpess's terminal value",
-    "airl-prior-vpess-posinv": "airl-prior-vpess, dynamics blind to positions; push tasks only",
+    "airl-value": "airl-noreflect, no prior, value at expectile 0.8 without pessimism",
+    "airl-noprior": "airl without the policy prior (the terminal value alone)",
+    "airl-novalue": "airl without the terminal value (the policy prior alone)",
+    "airl-noprior-novalue": "airl with neither: the defaults of commit d95e296",
+    "airl-posinv": "airl, dynamics blind to positions; push tasks only",
     "airl-h15": "airl planning 15 decisions ahead instead of 10",
     "airl-gaussian": "the former defaults: Gaussian gain on object, touch, relation; 256 windows",
     "sac": "SAC with the recipe's defaults (recipes/sac/config.yaml)",
@@ -228,7 +227,7 @@ METHOD_TASKS = {
     "airl-igobj": PUSH_ONLY,
     "airl-gaussian": PUSH_ONLY,
     "airl-transinv": PUSH_ONLY,
-    "airl-prior-vpess-posinv": PUSH_ONLY,
+    "airl-posinv": PUSH_ONLY,
 }
 # --launcher -> (its Hydra override, the launcher key that --jobs sets, the plugin's module, how
 # to install it). "slurm" is the recipes' own hydra/launcher/slurm.yaml (submitit_slurm).
@@ -389,6 +388,8 @@ def earlier_because(method, task, reward_type, seed, commit, saved: dict, extra=
     differs from HEAD's at, or the settings in which it differs from today's command."""
     from omegaconf import OmegaConf
 
+    if method not in METHODS:
+        return "a method no longer defined"
     if not commit:
         return "no commit recorded"
     if commit.endswith("-dirty"):
@@ -914,12 +915,15 @@ def report(args, runs_root: Path, out: Path) -> None:
                 # Today's command for the method's settings (also for runs kept from
                 # results.json, made at the commits it names); the episodes the runs have,
                 # which can differ from this call's budget.
-                entry["command"] = " ".join(
-                    "python" if c == sys.executable else str(c).replace(f"{ROOT}/", "")
-                    for c in command(
-                        m, t, r, runs[0][0], infos[0]["episodes"], runs_root, args.extra
+                if m in METHODS:
+                    entry["command"] = " ".join(
+                        "python" if c == sys.executable else str(c).replace(f"{ROOT}/", "")
+                        for c in command(
+                            m, t, r, runs[0][0], infos[0]["episodes"], runs_root, args.extra
+                        )
                     )
-                )
+                else:  # a method no longer defined: the command its entry was made with
+                    entry["command"] = before[m].get("command", "")
                 if m in curves:  # per episode, so a later report can plot runs it lacks
                     entry["curves"] = [
                         {

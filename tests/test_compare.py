@@ -198,14 +198,25 @@ def test_the_defaults_of_a_commit_that_matched_the_fixed_seed_run_are_todays(tmp
 
 
 def test_a_part_added_since_and_off_today_is_not_a_difference():
-    saved = compare.todays_settings("airl", "PushBall", "dense", 0, ())
+    # The defaults of commit d95e296: neither the policy prior nor the terminal value.
+    method = "airl-noprior-novalue"
+    saved = compare.todays_settings(method, "PushBall", "dense", 0, ())
+
+    def because(settings):
+        return compare.earlier_because(method, "PushBall", "dense", 0, head_commit(), settings)
+
     older = {k: v for k, v in saved.items() if k != "prior"}  # before the policy prior
-    assert compare.earlier_because("airl", "PushBall", "dense", 0, head_commit(), older) is None
+    assert because(older) is None
     older["value"] = {k: v for k, v in saved["value"].items() if k != "pessimism"}
-    assert compare.earlier_because("airl", "PushBall", "dense", 0, head_commit(), older) is None
+    assert because(older) is None
     older["planner"] = {k: v for k, v in saved["planner"].items() if k != "estimator"}
-    because = compare.earlier_because("airl", "PushBall", "dense", 0, head_commit(), older)
-    assert because == "settings without planner.estimator = 'bhattacharyya'"
+    assert because(older) == "settings without planner.estimator = 'bhattacharyya'"
+    # The prior is on in today's defaults: a run without its settings ran without it.
+    older = {k: v for k, v in compare.todays_settings("airl", "PushBall", "dense", 0, ()).items()}
+    del older["prior"]
+    assert "without prior.enabled = True" in compare.earlier_because(
+        "airl", "PushBall", "dense", 0, head_commit(), older
+    )
 
 
 def test_a_dirty_or_changed_commit_is_not_todays_code():

@@ -30,6 +30,12 @@ TINY_AIRL = [
     "checkpoint.every=1",
     "logger.plot=false",
     f"replay_buffer.size={BUFFER_SIZE}",
+    # The terminal value and the policy prior (on by default), as small as the rest.
+    "value.hidden_size=16",
+    "value.steps=5",
+    "prior.hidden_size=16",
+    "prior.steps=5",
+    "prior.num_samples=4",
 ]
 TINY_SAC = [
     "collector.init_random_episodes=1",
@@ -278,6 +284,7 @@ def test_a_resume_compares_what_the_run_reads_and_lists_what_its_config_lacks():
 
     saved = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml")
     saved.pop("hydra", None)
+    saved.value.enabled = False  # a part off in both runs: its settings are not read
     now = saved.copy()
     now.collector.episodes, now.tag = 500, "-longer"  # extending, renaming: allowed
     now.tasks.ScrewNut.tactile_features = ["h_y"]  # another task's entry: not read here

@@ -162,19 +162,26 @@ planner:
   # GPUs), else fp32 (docs/method.md, "Planning precision").
   precision: auto
 
-# Terminal value V(o) at the horizon's end (torchrl_airl.modules.TerminalValue), fitted by expectile TD on the
-# buffer after each world-model fit: extrinsic = imagined rewards + E[V(o_H)]. Off by default.
+# Terminal value V(o) at the horizon's end (torchrl_airl.modules.TerminalValue), fitted by
+# expectile TD on the buffer after each world-model fit: extrinsic = imagined rewards + the
+# members' lower bound of V(o_H). On with the policy prior below: on PushBall, three seeds each,
+# the pair held 0.70, 0.65, 0.70 of the last 20 dense episodes against 0.70, 0.55, 0.25 without
+# (the same starts), reached 60 % sooner in every seed of both reward types, and cost no more per
+# episode (docs/method.md, "Today's defaults, and what holds them back"). Off: the method
+# airl-noprior-novalue.
 value:
-  enabled: false
+  enabled: true
   input_dims: ${tasks.${env.name}.value_input_dims}  # object x, y and object minus tool
   hidden_size: 200
   num_hidden_layers: 2
   discount: 0.9               # per decision: ~10 decisions, one horizon, beyond it
-  expectile: 0.8
+  # 0.5: the value of the data's own behaviour (its mean), not an optimistic upper expectile
+  # that the members' spread would then have to undo.
+  expectile: 0.5
   # The planner adds the members' mean of V at their last imagined states less this many of
   # their std (FEEF(value_pessimism=)): an end state the members disagree on is where the
   # model errs, and a search would pick it for that.
-  pessimism: 0.0
+  pessimism: 1.0
   lr: 1.0e-3
   steps: 200                  # gradient steps per episode
   batch_size: 256
@@ -183,10 +190,10 @@ value:
 # Policy prior (torchrl_airl.modules.PolicyPrior): a Gaussian policy cloned, after each fit,
 # from the actions of every successful episode so far; num_samples of its sequences, rolled out
 # closed-loop in the model, join each CEM step's candidates (TD-MPC2 mixes 24 into 512). Until
-# the first success it is not fitted, and its proposals are near-random candidates. Off by
-# default.
+# the first success it is not fitted, and its proposals are near-random candidates. On with the
+# terminal value above, for the same measurements.
 prior:
-  enabled: false
+  enabled: true
   num_samples: 24             # of planner.num_candidates
   hidden_size: 200
   num_hidden_layers: 2
