@@ -785,6 +785,59 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit("multiruns that failed:\n" + "\n".join(failed))
 
 
+# The goal per reward type: 80 % success within this many episodes, then held at HOLD_LEVEL
+# over the last HOLD_WINDOW, in every seed; with SAC_RATIO times fewer episodes to 80 % than SAC.
+GOAL_EPISODES = {"dense": 50, "sparse": 100}
+HOLD_LEVEL = 0.9
+SAC_RATIO = 5
+
+
+def headline_pair(task: str) -> tuple[str, str]:
+    """The learners the headline compares on ``task``: with the signed shear on ScrewNut."""
+    return ("airl-shear", "sac-shear") if defined_for("airl-shear", task) else ("airl", "sac")
+
+
+def goal_table(results: dict) -> list[str]:
+    """Per task and reward type, AIRL's defaults against the goal, per seed: 80 % within
+    :data:`GOAL_EPISODES`, the last :data:`HOLD_WINDOW` episodes held at :data:`HOLD_LEVEL`,
+    and SAC's episodes to 80 % over AIRL's (- where either never got there)."""
+
+    def mark(ok: bool | None) -> str:
+        return "-" if ok is None else ("yes" if ok else "no")
+
+    lines = ["## The goal", ""]
+    lines += [
+        f"AIRL's defaults per seed: 80 % within {GOAL_EPISODES['dense']} episodes (dense) or "
+        f"{GOAL_EPISODES['sparse']} (sparse); holds >= {HOLD_LEVEL} over its last "
+        f"{HOLD_WINDOW} episodes; SAC's episodes to 80 % over AIRL's (the goal: "
+        f">= {SAC_RATIO}). `(earlier code)`: a row of the second table of its section.",
+        "",
+        "| task, reward | 80 % within | holds | SAC / AIRL to 80 % | code |",
+        "|---|---|---|---|---|",
+    ]
+    for task, by_reward in results.items():
+        airl, sac = headline_pair(task)
+        for reward, by_method in by_reward.items():
+            entry = by_method.get(airl)
+            label = f"{task}, {reward}" + (", signed shear" if airl == "airl-shear" else "")
+            if entry is None:
+                lines.append(f"| {label} | - | - | - | no run of the defaults |")
+                continue
+            within = [
+                mark(e is not None and e <= GOAL_EPISODES[reward]) for e in entry["episodes_to_80"]
+            ]
+            held = [mark(None if h is None else h >= HOLD_LEVEL) for h in entry["holds"]]
+            theirs = by_method.get(sac, {}).get("episodes_to_80", [])
+            ratios = [
+                "-" if a is None or b is None else f"{b / a:.1f}"
+                for a, b in zip(entry["episodes_to_80"], theirs, strict=False)
+            ]
+            code = "earlier code" if any(entry.get("earlier", [])) else "today's"
+            cells = [label, ", ".join(within), ", ".join(held), ", ".join(ratios) or "-", code]
+            lines.append("| " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
 def headline_table(results: dict) -> list[str]:
     """The README's table: per task and reward type of ``results`` (results.json's), AIRL and
     SAC at their defaults (on ScrewNut with the signed shear, its headline methods), per seed."""
@@ -797,7 +850,7 @@ def headline_table(results: dict) -> list[str]:
         "|---|---|---|---|---|",
     ]
     for task, by_reward in results.items():
-        pair = ("airl-shear", "sac-shear") if defined_for("airl-shear", task) else ("airl", "sac")
+        pair = headline_pair(task)
         label = f"{task}, {{}}" + (", signed shear" if pair[0] == "airl-shear" else "")
         for reward, by_method in by_reward.items():
             for method in (m for m in pair if m in by_method):
@@ -868,6 +921,7 @@ def report(args, runs_root: Path, out: Path) -> None:
         lines += ["The recommended settings and what the ablations showed: "]
         lines += ['[method.md](method.md), "Recommended settings"; where the defaults fall short']
         lines += ['of the goal, and why: "Today\'s defaults, and what holds them back".', ""]
+    goal_at = len(lines)  # the goal's table goes here, once every section is read
     # This call's grid, plus whatever the previous report holds beyond it (kept as it was).
     # The previous report's order first, so that adding to it leaves its layout as it was.
     for t in dict.fromkeys([*previous, *args.tasks]):
@@ -988,6 +1042,7 @@ def report(args, runs_root: Path, out: Path) -> None:
                 lines += [f"- `{m}` (seed 0; the others change `seed=`): "]
                 lines += [f"  `{results[t][r][m]['command']}`"]
             lines.append("")
+    lines[goal_at:goal_at] = goal_table(results)
     text = json.dumps({"results": results}, indent=2)
     # Lists of numbers on one line each: the per-episode curves would otherwise take a line
     # per episode.

@@ -465,3 +465,19 @@ def test_every_method_sets_only_keys_its_recipe_has_on_every_task_it_is_defined_
                     if not o.key_or_group.startswith("hydra"):
                         OmegaConf.update(cfg, o.key_or_group, o.value(), merge=False)
                 assert cfg.env.name == task and cfg.collector.episodes == 3
+
+
+def test_the_goal_table_checks_each_seed_against_the_goal_and_sac():
+    airl = {"episodes_to_80": [40, 60, None], "holds": [0.95, 0.9, 0.2], "earlier": [None] * 3}
+    sac = {"episodes_to_80": [400, 250, 300]}
+    results = {
+        "PushBall": {"dense": {"airl": airl, "sac": sac}, "sparse": {"sac": sac}},
+        "ScrewNut": {"dense": {"airl-shear": {**airl, "earlier": ["run code changed since"]}}},
+    }
+    rows = [line for line in compare.goal_table(results) if line.startswith("| PushBall, dense")]
+    # 60 episodes is past the dense goal's 50; 0.9 holds; SAC took 10x and 4.2x as many.
+    assert rows == ["| PushBall, dense | yes, no, no | yes, yes, no | 10.0, 4.2, - | today's |"]
+    text = "\n".join(compare.goal_table(results))
+    assert "| PushBall, sparse | - | - | - | no run of the defaults |" in text
+    screw = "| ScrewNut, dense, signed shear | yes, no, no | yes, yes, no | - | earlier code |"
+    assert screw in text
