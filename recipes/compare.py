@@ -810,7 +810,7 @@ def goal_table(results: dict) -> list[str]:
         f"AIRL's defaults per seed: 80 % within {GOAL_EPISODES['dense']} episodes (dense) or "
         f"{GOAL_EPISODES['sparse']} (sparse); holds >= {HOLD_LEVEL} over its last "
         f"{HOLD_WINDOW} episodes; SAC's episodes to 80 % over AIRL's (the goal: "
-        f">= {SAC_RATIO}). `(earlier code)`: a row of the second table of its section.",
+        f">= {SAC_RATIO}). `earlier code`: the row is in the second table of its section.",
         "",
         "| task, reward | 80 % within | holds | SAC / AIRL to 80 % | code |",
         "|---|---|---|---|---|",
@@ -827,12 +827,17 @@ def goal_table(results: dict) -> list[str]:
                 mark(e is not None and e <= GOAL_EPISODES[reward]) for e in entry["episodes_to_80"]
             ]
             held = [mark(None if h is None else h >= HOLD_LEVEL) for h in entry["holds"]]
-            theirs = by_method.get(sac, {}).get("episodes_to_80", [])
+            baseline = by_method.get(sac, {})
+            theirs = baseline.get("episodes_to_80", [])
             ratios = [
                 "-" if a is None or b is None else f"{b / a:.1f}"
                 for a, b in zip(entry["episodes_to_80"], theirs, strict=False)
             ]
-            code = "earlier code" if any(entry.get("earlier", [])) else "today's"
+            code = "AIRL " + ("earlier code" if any(entry.get("earlier", [])) else "today's")
+            if baseline:
+                code += ", SAC " + (
+                    "earlier code" if any(baseline.get("earlier", [])) else "today's"
+                )
             cells = [label, ", ".join(within), ", ".join(held), ", ".join(ratios) or "-", code]
             lines.append("| " + " | ".join(cells) + " |")
     return [*lines, ""]

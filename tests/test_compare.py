@@ -469,15 +469,17 @@ def test_every_method_sets_only_keys_its_recipe_has_on_every_task_it_is_defined_
 
 def test_the_goal_table_checks_each_seed_against_the_goal_and_sac():
     airl = {"episodes_to_80": [40, 60, None], "holds": [0.95, 0.9, 0.2], "earlier": [None] * 3}
-    sac = {"episodes_to_80": [400, 250, 300]}
+    sac = {"episodes_to_80": [400, 250, 300], "earlier": ["run code changed since"] * 3}
     results = {
         "PushBall": {"dense": {"airl": airl, "sac": sac}, "sparse": {"sac": sac}},
         "ScrewNut": {"dense": {"airl-shear": {**airl, "earlier": ["run code changed since"]}}},
     }
     rows = [line for line in compare.goal_table(results) if line.startswith("| PushBall, dense")]
     # 60 episodes is past the dense goal's 50; 0.9 holds; SAC took 10x and 4.2x as many.
-    assert rows == ["| PushBall, dense | yes, no, no | yes, yes, no | 10.0, 4.2, - | today's |"]
+    row = "| PushBall, dense | yes, no, no | yes, yes, no | 10.0, 4.2, - "
+    row += "| AIRL today's, SAC earlier code |"
+    assert rows == [row]
     text = "\n".join(compare.goal_table(results))
     assert "| PushBall, sparse | - | - | - | no run of the defaults |" in text
-    screw = "| ScrewNut, dense, signed shear | yes, no, no | yes, yes, no | - | earlier code |"
+    screw = "| ScrewNut, dense, signed shear | yes, no, no | yes, yes, no | - | AIRL earlier code |"
     assert screw in text
