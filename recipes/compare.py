@@ -797,6 +797,18 @@ def headline_pair(task: str) -> tuple[str, str]:
     return ("airl-shear", "sac-shear") if defined_for("airl-shear", task) else ("airl", "sac")
 
 
+def headline_label(task: str, reward: str) -> str:
+    """A row's task and reward type, saying so where the headline reads the signed shear."""
+    return f"{task}, {reward}" + (
+        ", signed shear" if headline_pair(task)[0] == "airl-shear" else ""
+    )
+
+
+def is_earlier(entry: dict) -> bool:
+    """Whether a results.json entry has a run of earlier code or settings (its `earlier`)."""
+    return any(entry.get("earlier", []))
+
+
 def goal_table(results: dict) -> list[str]:
     """Per task and reward type, AIRL's defaults against the goal, per seed: 80 % within
     :data:`GOAL_EPISODES`, the last :data:`HOLD_WINDOW` episodes held at :data:`HOLD_LEVEL`,
@@ -819,7 +831,7 @@ def goal_table(results: dict) -> list[str]:
         airl, sac = headline_pair(task)
         for reward, by_method in by_reward.items():
             entry = by_method.get(airl)
-            label = f"{task}, {reward}" + (", signed shear" if airl == "airl-shear" else "")
+            label = headline_label(task, reward)
             if entry is None:
                 lines.append(f"| {label} | - | - | - | no run of the defaults |")
                 continue
@@ -833,11 +845,9 @@ def goal_table(results: dict) -> list[str]:
                 "-" if a is None or b is None else f"{b / a:.1f}"
                 for a, b in zip(entry["episodes_to_80"], theirs, strict=False)
             ]
-            code = "AIRL " + ("earlier code" if any(entry.get("earlier", [])) else "today's")
+            code = "AIRL " + ("earlier code" if is_earlier(entry) else "today's")
             if baseline:
-                code += ", SAC " + (
-                    "earlier code" if any(baseline.get("earlier", [])) else "today's"
-                )
+                code += ", SAC " + ("earlier code" if is_earlier(baseline) else "today's")
             cells = [label, ", ".join(within), ", ".join(held), ", ".join(ratios) or "-", code]
             lines.append("| " + " | ".join(cells) + " |")
     return [*lines, ""]
@@ -856,7 +866,6 @@ def headline_table(results: dict) -> list[str]:
     ]
     for task, by_reward in results.items():
         pair = headline_pair(task)
-        label = f"{task}, {{}}" + (", signed shear" if pair[0] == "airl-shear" else "")
         for reward, by_method in by_reward.items():
             for method in (m for m in pair if m in by_method):
                 entry = by_method[method]
@@ -866,13 +875,13 @@ def headline_table(results: dict) -> list[str]:
                 episodes = sorted(set(entry["episodes"]))
                 of = " or ".join(str(e) for e in episodes)
                 name = "AIRL" if method.startswith("airl") else "SAC"
-                if any(entry.get("earlier", [])):
+                if is_earlier(entry):
                     name += " (earlier code)"
                 held = seeds(
                     None if h is None else f"{h:.2f}"
                     for h in entry.get("holds", [None] * len(entry["seeds"]))
                 )
-                cells = [label.format(reward), name, to_80, held]
+                cells = [headline_label(task, reward), name, to_80, held]
                 cells.append(f"{seeds(entry['successes'])} of {of}")
                 lines.append("| " + " | ".join(cells) + " |")
     return lines
