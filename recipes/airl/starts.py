@@ -47,10 +47,11 @@ def read_episodes(run_dir: Path) -> tuple[torch.Tensor, torch.Tensor, torch.Tens
     last = torch.cat([first[1:], torch.tensor([len(data)])]) - 1
     finished = data["next", "done"].squeeze(-1)[last]
     scale, loc = state["obs_scale"], state["obs_loc"]
-    starts = data["observation"][first[finished]] * scale + loc
+    first_obs = data["observation"][first] * scale + loc  # [episodes stored, obs_dim]
+    starts = first_obs[finished]
     after = data["next", "observation"] * scale + loc  # [T, obs_dim]
     episode = torch.cumsum(data["step_count"].squeeze(-1) == 0, 0) - 1  # [T]
-    start_xy = (data["observation"][first] * scale + loc)[:, OBJECT_X : OBJECT_Y + 1]
+    start_xy = first_obs[:, OBJECT_X : OBJECT_Y + 1]
     away = (after[:, OBJECT_X : OBJECT_Y + 1] - start_xy[episode]).norm(dim=-1)  # [T]
     farthest = torch.zeros(len(first)).scatter_reduce(0, episode, away, "amax")[finished]
     with (run_dir / "episodes.csv").open() as f:
