@@ -114,10 +114,10 @@ def main() -> None:
         parser.error(f"--checkout {args.checkout}: no recipes/airl/train.py there")
     if args.record and args.checkout != ROOT:
         parser.error("--record writes this checkout's reference from its own code: no --checkout")
-    if args.mark and commit(args.checkout).endswith("-dirty"):
-        parser.error(f"--mark needs a clean checkout: {commit(args.checkout)} has changes")
     # The commit before the run: the code it runs, whatever changes beside it meanwhile.
     here = {"commit": commit(args.checkout), "cpu": cpu_model(), "episodes": args.episodes}
+    if args.mark and here["commit"].endswith("-dirty"):
+        parser.error(f"--mark needs a clean checkout: {here['commit']} has changes")
     rows, wall = run(args.episodes, args.checkout)
     if args.record:
         REFERENCE.parent.mkdir(parents=True, exist_ok=True)
