@@ -853,6 +853,65 @@ def goal_table(results: dict) -> list[str]:
     return [*lines, ""]
 
 
+def goal_plot(results: dict, out: Path) -> bool:
+    """Per task and reward type, each seed's :data:`WINDOW`-episode success of AIRL's
+    defaults and of SAC (the goal table's pair) against the goal's lines: 80 %, the
+    :data:`HOLD_LEVEL` and the episode budget of :data:`GOAL_EPISODES`. False where no entry
+    has curves (nothing drawn)."""
+    cells = [
+        (task, reward, by_method)
+        for task, by_reward in results.items()
+        for reward, by_method in by_reward.items()
+        if any("curves" in by_method.get(m, {}) for m in headline_pair(task))
+    ]
+    if not cells:
+        return False
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    columns = 2
+    rows = -(-len(cells) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(11, 3.2 * rows), squeeze=False)
+    styles = {"airl": ("tab:blue", "-"), "sac": ("tab:orange", "--")}
+    for ax, (task, reward, by_method) in zip(axes.flat, cells, strict=False):
+        for method in headline_pair(task):
+            entry = by_method.get(method)
+            if entry is None or "curves" not in entry:
+                continue
+            colour, line = styles[method.split("-")[0]]
+            code = "earlier code" if is_earlier(entry) else "today's code"
+            for i, (seed, curve) in enumerate(zip(entry["seeds"], entry["curves"], strict=True)):
+                rate = sliding_mean(np.asarray(curve["success"], dtype=float), WINDOW)
+                label = f"{method} ({code})" if i == 0 else None
+                x = np.arange(1, len(rate) + 1)
+                ax.plot(
+                    x, rate, color=colour, linestyle=line, alpha=0.5 + 0.25 * (i % 3), label=label
+                )
+                ax.annotate(f"s{seed}", (x[-1], rate[-1]), fontsize=7, color=colour)
+        ax.axhline(0.8, color="grey", linewidth=0.8, linestyle="--")
+        ax.axhline(HOLD_LEVEL, color="grey", linewidth=0.8, linestyle=":")
+        ax.axvline(GOAL_EPISODES[reward], color="black", linewidth=0.8, linestyle=":")
+        ax.set_title(headline_label(task, reward), fontsize=10)
+        ax.set_xscale("log")
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_xlabel("episode")
+        ax.set_ylabel(f"success ({WINDOW}-episode window)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper left")
+    for ax in list(axes.flat)[len(cells) :]:
+        ax.set_visible(False)
+    fig.suptitle(
+        f"The goal per seed: 80 % (dashed) within {GOAL_EPISODES['dense']} / "
+        f"{GOAL_EPISODES['sparse']} episodes (dotted, dense / sparse), then >= {HOLD_LEVEL}"
+    )
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return True
+
+
 def headline_table(results: dict) -> list[str]:
     """The README's table: per task and reward type of ``results`` (results.json's), AIRL and
     SAC at their defaults (on ScrewNut with the signed shear, its headline methods), per seed."""
@@ -1056,7 +1115,10 @@ def report(args, runs_root: Path, out: Path) -> None:
                 lines += [f"- `{m}` (seed 0; the others change `seed=`): "]
                 lines += [f"  `{results[t][r][m]['command']}`"]
             lines.append("")
-    lines[goal_at:goal_at] = goal_table(results)
+    goal = goal_table(results)
+    if goal_plot(results, out / "img" / "results_goal.png"):
+        goal += ["![The goal per seed](img/results_goal.png)", ""]
+    lines[goal_at:goal_at] = goal
     text = json.dumps({"results": results}, indent=2)
     # Lists of numbers on one line each: the per-episode curves would otherwise take a line
     # per episode.

@@ -483,3 +483,16 @@ def test_the_goal_table_checks_each_seed_against_the_goal_and_sac():
     assert "| PushBall, sparse | - | - | - | no run of the defaults |" in text
     screw = "| ScrewNut, dense, signed shear | yes, no, no | yes, yes, no | - | AIRL earlier code |"
     assert screw in text
+
+
+def test_the_goal_plot_draws_each_seed_of_the_pair_and_nothing_without_curves(tmp_path):
+    curve = {"return": [0.0] * 30, "success": [0] * 10 + [1] * 20}
+    airl = {"seeds": [0, 1], "curves": [curve, curve], "earlier": [None, None]}
+    sac = {"seeds": [0], "curves": [curve], "earlier": ["run code changed since"]}
+    out = tmp_path / "goal.png"
+    assert compare.goal_plot({"PushBall": {"dense": {"airl": airl, "sac": sac}}}, out)
+    assert out.stat().st_size > 0
+    # An entry of summaries alone (no per-episode curves) has nothing to draw.
+    bare = {k: v for k, v in airl.items() if k != "curves"}
+    assert not compare.goal_plot({"PushBall": {"dense": {"airl": bare}}}, tmp_path / "no.png")
+    assert not (tmp_path / "no.png").exists()
