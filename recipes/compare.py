@@ -392,10 +392,14 @@ def earlier_because(method, task, reward_type, seed, commit, saved: dict, extra=
         return "a method no longer defined"
     if not commit:
         return "no commit recorded"
-    if commit.endswith("-dirty"):
-        return "started beside uncommitted changes"
-    if code_changed(commit) and not (method in FIXED_SEED_METHODS and matched_reference(commit)):
-        return code_changed(commit)
+    # A resumed run names each start's commit, joined by "+" (recipes.common.run.run_commits):
+    # every part it ran must be today's code.
+    for part in commit.split("+"):
+        if part.endswith("-dirty"):
+            return "started beside uncommitted changes"
+        vouched = method in FIXED_SEED_METHODS and matched_reference(part)
+        if code_changed(part) and not vouched:
+            return code_changed(part)
     if not saved:
         return "no saved settings"
     # A kept entry holds its first seed's settings only: compared as that seed's.

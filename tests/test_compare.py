@@ -228,6 +228,19 @@ def test_a_dirty_or_changed_commit_is_not_todays_code():
     assert compare.code_changed(first_commit()) == "run code changed since"
 
 
+def test_a_resumed_run_is_todays_code_only_where_every_start_was():
+    # recipes.common.run.run_commits joins each start's commit with "+".
+    saved = compare.todays_settings("airl-noig", "PushBall", "dense", 0, ())
+
+    def because(commit):
+        return compare.earlier_because("airl-noig", "PushBall", "dense", 0, commit, saved)
+
+    head = head_commit()
+    assert because(f"{head}+{head}") is None
+    assert because(f"{first_commit()}+{head}") == "run code changed since"
+    assert because(f"{head}+{head}-dirty") == "started beside uncommitted changes"
+
+
 def test_the_readmes_headline_table_is_the_one_results_json_gives():
     # Written by --write-docs; a hand edit of either would part them.
     results = json.loads((compare.DOCS / "results.json").read_text())["results"]
