@@ -397,9 +397,10 @@ def earlier_because(method, task, reward_type, seed, commit, saved: dict, extra=
     for part in commit.split("+"):
         if part.endswith("-dirty"):
             return "started beside uncommitted changes"
-        vouched = method in FIXED_SEED_METHODS and matched_reference(part)
-        if code_changed(part) and not vouched:
-            return code_changed(part)
+        changed = code_changed(part)
+        # The reference is read only for a part whose code changed: it vouches for no other.
+        if changed and not (method in FIXED_SEED_METHODS and matched_reference(part)):
+            return changed
     if not saved:
         return "no saved settings"
     # A kept entry holds its first seed's settings only: compared as that seed's.
