@@ -17,6 +17,9 @@ processes on this machine; ``slurm``: the submitit launcher, an array job per mu
 the seeds and reward types whose runs are missing or unfinished (``seed=0,1,2
 env.kwargs.reward_type=dense,sparse``); each run resumes its folder (``resume=true``), so a
 killed sweep started again continues where it stopped and finished runs are not started again.
+The SAC runs go in stages (:data:`SAC_STAGES`, then ``--episodes-sac``): a run that has held
+80 % for :data:`SAC_HELD` episodes in a row ends at the stage where it had, the others resume
+to the next (the goal's rule: SAC runs up to 1000 episodes, or until it has held 80 % for 50).
 Run folders are ``<runs>/<recipe>/<Task>-<reward><tag>/seed<N>`` (``logger.run_dir``); the
 launcher's own files and each multirun's output (``sweep.log``) are under
 ``<runs>/multirun/<method>/<Task>/``.
@@ -85,6 +88,10 @@ WINDOW = 10  # paper: sliding window of 10 episodes
 HOLD_WINDOW = 20  # "holds": the success rate over a run's last 20 episodes, the skill kept
 SUCCESS_LEVEL = 0.8
 SPARSE_LEVEL = 0.6  # the second level reported (`episodes to 60%`), the one for sparse reward
+# A SAC run is done once its WINDOW-episode success has stayed at SUCCESS_LEVEL this many
+# episodes in a row; --run checks at these episode counts on the way to --episodes-sac.
+SAC_HELD = 50
+SAC_STAGES = (150, 300, 450, 600, 800)
 
 # method -> (recipe, hydra overrides, run-folder tag).
 NO_REFLECTION = "world_model.reflect.probability=0"
@@ -259,6 +266,7 @@ NUMBER_LIST = re.compile(rf"\[\n\s*({_SCALAR}(?:,\n\s*{_SCALAR})*)\n\s*\]")
 # Per-seed lists of results.json that a table row is made from (a kept entry's row too).
 ROW_KEYS = (
     "episodes_to_80",
+    "held_at",
     "wall_to_80_s",
     "episodes_to_60",
     "final_success",
@@ -462,14 +470,27 @@ def multirun_command(
     ]
 
 
-def unfinished(grid, runs: Path) -> list[tuple]:
-    """The (method, task, reward type, seed) of ``grid`` whose run is missing or unfinished."""
+def unfinished(grid, runs: Path, episodes: dict | None = None) -> list[tuple]:
+    """The (method, task, reward type, seed) of ``grid`` whose run is missing or unfinished,
+    or, for a method given in ``episodes`` (method -> episodes), a SAC run shorter than that
+    which has not yet held 80 % (``held_at``)."""
     out = []
     for key in grid:
         info = read_run(run_dir(runs, *key))
         if info is None or not info["finished"]:
             out.append(key)
+        elif key[0] in (episodes or {}) and info["held_at"] is None:
+            if info["episodes"] < episodes[key[0]]:
+                out.append(key)
     return out
+
+
+def stages(method: str, episodes: int) -> list[int]:
+    """The episode counts a run of ``method`` is taken to, one stage after another: SAC's
+    :data:`SAC_STAGES` below ``episodes``, then ``episodes``; the AIRL methods' ``episodes``."""
+    if METHODS[method][0] != "sac":
+        return [episodes]
+    return [s for s in SAC_STAGES if s < episodes] + [episodes]
 
 
 def sweeps(keys) -> list[tuple[str, str, list[str], list[int]]]:
@@ -545,6 +566,10 @@ def read_run(path: Path) -> dict | None:
         return hits[0] if hits else None
 
     reached = first_at(SUCCESS_LEVEL)
+    # The episode by which the rate had stayed at SUCCESS_LEVEL SAC_HELD episodes in a row.
+    long_enough = len(rate) >= SAC_HELD
+    streak = np.convolve(rate >= SUCCESS_LEVEL, np.ones(SAC_HELD), "valid") if long_enough else []
+    full = [i + SAC_HELD for i, n in enumerate(streak) if n == SAC_HELD and i >= WINDOW - 1]
     summary = (
         json.loads((path / "summary.json").read_text()) if (path / "summary.json").exists() else {}
     )
@@ -558,6 +583,7 @@ def read_run(path: Path) -> dict | None:
         "success": success,
         "episodes_to_80": reached,
         "episodes_to_60": first_at(SPARSE_LEVEL),
+        "held_at": full[0] if full else None,
         # Wall time (resumes included) at the end of that episode: the "80 % in 10 minutes" aim.
         "wall_to_80_s": float(rows[reached - 1]["wall_s"]) if reached else None,
         "final_success": float(success[-WINDOW:].mean()),
@@ -732,28 +758,46 @@ def episodes_of(method: str, args) -> int:
 
 
 def run_grid(args, grid, runs: Path) -> list[str]:
-    """``--run``: the multiruns of the grid's unfinished runs, printed or run; the failed ones."""
+    """``--run``: the multiruns of the grid's unfinished runs, printed or run, stage after
+    stage (:func:`stages`); the failed ones (none of a later stage starts after a failure)."""
     jobs = args.jobs
     if jobs is None and args.launcher == "joblib":
         jobs = JOBLIB_JOBS
-    lines: dict = {}  # (method, task) -> multirun command lines
-    for m, t, rewards, seeds in sweeps(unfinished(grid, runs)):
-        lines.setdefault((m, t), []).append(
-            multirun_command(
-                m, t, rewards, seeds, episodes_of(m, args), runs, args.extra, args.launcher, jobs
+    plan = {m: stages(m, episodes_of(m, args)) for m in {key[0] for key in grid}}
+    started = False
+    for stage in range(max(map(len, plan.values()), default=0)):
+        episodes = {m: counts[stage] for m, counts in plan.items() if stage < len(counts)}
+        keys = [key for key in grid if key[0] in episodes]
+        sac = {m: e for m, e in episodes.items() if METHODS[m][0] == "sac"}
+        lines: dict = {}  # (method, task) -> multirun command lines
+        for m, t, rewards, seeds in sweeps(unfinished(keys, runs, sac)):
+            lines.setdefault((m, t), []).append(
+                multirun_command(
+                    m, t, rewards, seeds, episodes[m], runs, args.extra, args.launcher, jobs
+                )
             )
-        )
-    if not lines:
+        if not lines:
+            continue
+        if args.dry_run:
+            for line in (line for group in lines.values() for line in group):
+                print(shlex.join(line))
+            later = sorted({c for counts in plan.values() for c in counts[stage + 1 :]})
+            if later:
+                print(
+                    f"# then the SAC runs that have not held 80 % for {SAC_HELD} episodes "
+                    f"resume to {', '.join(map(str, later))} episodes, one stage after another"
+                )
+            return []
+        problem = launcher_missing(args.launcher)
+        if problem is not None:
+            raise SystemExit(problem)
+        started = True
+        failed = run_sweeps(lines, args.launcher, runs)
+        if failed:
+            return failed
+    if not started:
         print("every run of the grid has finished: nothing to run")
-        return []
-    if args.dry_run:
-        for line in (line for group in lines.values() for line in group):
-            print(shlex.join(line))
-        return []
-    problem = launcher_missing(args.launcher)
-    if problem is not None:
-        raise SystemExit(problem)
-    return run_sweeps(lines, args.launcher, runs)
+    return []
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -987,6 +1031,11 @@ def report(args, runs_root: Path, out: Path) -> None:
         f"`holds`: the success rate over each run's last {HOLD_WINDOW} episodes; `final success`:",
         f"over the last {WINDOW}, the mean of the seeds; `commit`: the commits the row's runs",
         "started from.",
+        f"SAC runs to {args.episodes_sac} episodes, or until it has held 80% for {SAC_HELD} "
+        "episodes in a row: `--run` stops at",
+        f"{', '.join(map(str, SAC_STAGES))} episodes, where a run that has held ends "
+        "(`held_at` in results.json: the",
+        "episode by which it had); a run started without the stages ran its whole budget.",
         "",
         "Each section's first table holds the runs of today's code: each started (and each",
         "resumed) from a commit whose run code (`torchrl_airl`, `envs`, `recipes` less this",

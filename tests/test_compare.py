@@ -344,7 +344,7 @@ def test_a_slurm_sweep_is_the_same_multirun_with_the_submitit_launcher(tmp_path)
 
 def test_run_starts_only_the_unfinished_runs(tmp_path, capsys):
     runs = tmp_path / "runs"
-    write_run(compare.run_dir(runs, "sac", "PushBall", "dense", 0), [0] * 3)
+    write_run(compare.run_dir(runs, "sac", "PushBall", "dense", 0), [0] * 4)
     write_run(compare.run_dir(runs, "sac", "PushBall", "dense", 1), [0] * 3, finished=False)
     grid = ["--runs", str(runs), "--methods", "sac", "airl", "--seeds", "0", "1"]
     compare.main([*grid, "--run", "--dry-run", "--episodes-sac", "4"])
@@ -367,10 +367,65 @@ def test_run_starts_only_the_unfinished_runs(tmp_path, capsys):
     assert all("resume=true" in a for a in lines)
     assert not (runs / "report").exists()  # a dry run reports nothing either
     for r, s in [("dense", 1), ("sparse", 0), ("sparse", 1)]:
-        write_run(compare.run_dir(runs, "sac", "PushBall", r, s), [0] * 3)
-    compare.main(
-        ["--runs", str(runs), "--methods", "sac", "--seeds", "0", "1", "--run", "--dry-run"]
-    )
+        write_run(compare.run_dir(runs, "sac", "PushBall", r, s), [0] * 4)
+    sac_grid = ["--runs", str(runs), "--methods", "sac", "--seeds", "0", "1", "--run"]
+    compare.main([*sac_grid, "--dry-run", "--episodes-sac", "4"])
+    assert "nothing to run" in capsys.readouterr().out
+    # a finished SAC run shorter than asked, which has not held 80 %, resumes to it
+    compare.main([*sac_grid, "--dry-run", "--episodes-sac", "5"])
+    assert "seed=0,1" in capsys.readouterr().out
+
+
+def test_held_at_is_the_episode_by_which_80_percent_held_50_episodes(tmp_path):
+    # 8 of every 10 episodes succeed from episode 21 on: windows at 80 % from the one that
+    # ends at episode 29 (episodes 20-29 hold 8), so the 50th in a row ends at episode 78.
+    successes = [0] * 20 + [1, 1, 1, 1, 0, 1, 1, 1, 1, 0] * 7
+    write_run(tmp_path / "run", successes)
+    info = compare.read_run(tmp_path / "run")
+    assert info["episodes_to_80"] == 29 and info["held_at"] == 78
+    write_run(tmp_path / "short", successes[:77])
+    assert compare.read_run(tmp_path / "short")["held_at"] is None
+    # one window below 80 % breaks the streak
+    broken = successes[:60] + [0, 0] + successes[62:]
+    write_run(tmp_path / "broken", broken)
+    assert compare.read_run(tmp_path / "broken")["held_at"] is None
+
+
+def test_sac_runs_go_in_stages_and_end_once_they_have_held(tmp_path, monkeypatch, capsys):
+    assert compare.stages("sac", 1000) == [*compare.SAC_STAGES, 1000]
+    assert compare.stages("sac", 200) == [150, 200] and compare.stages("airl", 100) == [100]
+    runs = tmp_path / "runs"
+    held = [0] * 10 + [1] * 140  # held 80 % for 50 episodes by episode 68
+    never = [0] * 150
+    started = []
+
+    def fake_sweeps(lines, launcher, runs_root):
+        # Each run of a multirun "runs" to its collector.episodes: held ones succeed throughout.
+        for line in (line for group in lines.values() for line in group):
+            args = dict(a.split("=", 1) for a in line if "=" in a and not a.startswith("-"))
+            episodes = int(args["collector.episodes"])
+            for seed in args["seed"].split(","):
+                started.append((seed, episodes))
+                path = compare.run_dir(runs_root, "sac", "PushBall", "dense", seed)
+                write_run(path, (held if seed == "0" else never * 10)[:episodes])
+        return []
+
+    monkeypatch.setattr(compare, "run_sweeps", fake_sweeps)
+    monkeypatch.setattr(compare, "launcher_missing", lambda launcher: None)
+    grid = ["--runs", str(runs), "--methods", "sac", "--reward-types", "dense", "--seeds", "0", "1"]
+    compare.main([*grid, "--run", "--dry-run", "--episodes-sac", "300"])
+    out = capsys.readouterr().out
+    assert "collector.episodes=150" in out and "resume to 300 episodes" in out
+    assert started == []  # a dry run starts nothing
+    compare.main([*grid, "--run", "--episodes-sac", "300"])
+    # seed 0 held by 150 and ended there; seed 1 went on to 300
+    assert started == [("0", 150), ("1", 150), ("1", 300)]
+    assert [
+        compare.read_run(compare.run_dir(runs, "sac", "PushBall", "dense", s))["episodes"]
+        for s in (0, 1)
+    ] == [150, 300]
+    capsys.readouterr()
+    compare.main([*grid, "--run", "--dry-run", "--episodes-sac", "300"])
     assert "nothing to run" in capsys.readouterr().out
 
 
