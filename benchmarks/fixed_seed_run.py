@@ -1,8 +1,10 @@
-"""A fixed-seed AIRL run, compared with a recorded reference: does a change keep what runs compute?
+"""A fixed-seed run, compared with a recorded reference: does a change keep what runs compute?
 
-Runs the AIRL recipe for 8 episodes (PushBall, dense reward, seed 0, no evaluation, one thread)
-in a temporary folder, reads its ``episodes.csv`` and compares every logged value of
-:data:`COLUMNS` with ``benchmarks/reference/airl_fixed_seed.json``. Prints ONE JSON object:
+Runs a method's recipe at its defaults (``--method``, :data:`CASES`: ``airl`` 8 episodes of
+PushBall with dense reward; ``sac`` the same task, 14 episodes, the last 4 of them learning;
+``sac-shear`` 14 of ScrewNut with the signed shear; seed 0, no evaluation, one thread) in a
+temporary folder, reads its ``episodes.csv`` and compares every logged value of the case's
+columns with ``benchmarks/reference/<method>_fixed_seed.json``. Prints ONE JSON object:
 ``match`` (all equal), ``differences`` (the first episode and column that differ, with both
 values), ``wall_s``, the commit and CPU of this run and of the reference. Exits 1 on a mismatch.
 
@@ -17,7 +19,8 @@ matches: the commits whose default path is known to compute what the reference's
 and today's are both among them. ``--checkout DIR`` runs the recipe of another checkout (a
 ``git worktree`` of an earlier commit) against this checkout's reference.
 
-Usage: ``python benchmarks/fixed_seed_run.py [--record | --mark] [--checkout DIR] [--episodes 8]``.
+Usage: ``python benchmarks/fixed_seed_run.py [--method airl|sac|sac-shear] [--record | --mark]
+[--checkout DIR] [--episodes N]``.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-REFERENCE = ROOT / "benchmarks" / "reference" / "airl_fixed_seed.json"
+REFERENCES = ROOT / "benchmarks" / "reference"  # <method>_fixed_seed.json
 COLUMNS = (
     "return",
     "success",
@@ -43,7 +46,27 @@ COLUMNS = (
     "losses/val_nll",
     "losses/val_reward_mse",
 )
+SAC_COLUMNS = ("return", "success", "losses/actor", "losses/qvalue", "losses/alpha", "charts/alpha")
 OVERRIDES = ("env.name=PushBall", "env.kwargs.reward_type=dense", "seed=0", "eval.every=0")
+# ScrewNut with the gel's signed shear, as recipes.compare's sac-shear runs it.
+SHEAR = (
+    "env.name=ScrewNut",
+    "env.kwargs.reward_type=dense",
+    "seed=0",
+    "eval.every=0",
+    "env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y,shear_y]",
+)
+# method -> (recipe, overrides, columns, default episodes). SAC's first 10 episodes are random
+# (collector.init_random_episodes): 14 give 4 of gradient steps, 160 of them.
+CASES = {
+    "airl": ("airl", OVERRIDES, COLUMNS, 8),
+    "sac": ("sac", OVERRIDES, SAC_COLUMNS, 14),
+    "sac-shear": ("sac", SHEAR, SAC_COLUMNS, 14),
+}
+
+
+def reference_path(method: str) -> Path:
+    return REFERENCES / f"{method}_fixed_seed.json"
 
 
 def cpu_model() -> str:
@@ -67,16 +90,17 @@ def commit(checkout: Path = ROOT) -> str:
     return out.stdout.strip() or "unknown"
 
 
-def run(episodes: int, checkout: Path = ROOT) -> tuple[list[dict], float]:
-    """The recipe's logged rows for ``episodes`` episodes, run from ``checkout``'s code, and
-    its wall time."""
+def run(method: str, episodes: int, checkout: Path = ROOT) -> tuple[list[dict], float]:
+    """The recipe's logged rows of ``method`` for ``episodes`` episodes, run from
+    ``checkout``'s code, and its wall time."""
+    recipe, overrides, columns, _ = CASES[method]
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "run"
         cmd = [
             sys.executable,
             "-m",
-            "recipes.airl.train",
-            *OVERRIDES,
+            f"recipes.{recipe}.train",
+            *overrides,
             f"collector.episodes={episodes}",
             f"logger.run_dir={run_dir}",
             "logger.plot=false",
@@ -89,13 +113,14 @@ def run(episodes: int, checkout: Path = ROOT) -> tuple[list[dict], float]:
         if done.returncode != 0:
             raise SystemExit(f"the recipe failed:\n{done.stderr[-3000:]}")
         with open(run_dir / "episodes.csv", newline="") as f:
-            rows = [{k: row.get(k, "") for k in ("episode", *COLUMNS)} for row in csv.DictReader(f)]
+            rows = [{k: row.get(k, "") for k in ("episode", *columns)} for row in csv.DictReader(f)]
     return rows, wall
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=8)
+    parser.add_argument("--method", choices=list(CASES), default="airl")
+    parser.add_argument("--episodes", type=int, default=None, help="default: the method's")
     parser.add_argument("--record", action="store_true", help="write the reference from this run")
     parser.add_argument(
         "--mark", action="store_true", help="on a match, add this commit to the reference's list"
@@ -110,31 +135,35 @@ def main() -> None:
     args = parser.parse_args()
     if args.record and args.mark:
         parser.error("--record writes a new reference, --mark adds to one: give one of them")
-    if not (args.checkout / "recipes" / "airl" / "train.py").is_file():
-        parser.error(f"--checkout {args.checkout}: no recipes/airl/train.py there")
+    recipe, overrides, columns, default_episodes = CASES[args.method]
+    if args.episodes is None:
+        args.episodes = default_episodes
+    if not (args.checkout / "recipes" / recipe / "train.py").is_file():
+        parser.error(f"--checkout {args.checkout}: no recipes/{recipe}/train.py there")
+    reference = reference_path(args.method)
     if args.record and args.checkout != ROOT:
         parser.error("--record writes this checkout's reference from its own code: no --checkout")
     # The commit before the run: the code it runs, whatever changes beside it meanwhile.
     here = {"commit": commit(args.checkout), "cpu": cpu_model(), "episodes": args.episodes}
     if args.mark and here["commit"].endswith("-dirty"):
         parser.error(f"--mark needs a clean checkout: {here['commit']} has changes")
-    rows, wall = run(args.episodes, args.checkout)
+    rows, wall = run(args.method, args.episodes, args.checkout)
     if args.record:
-        REFERENCE.parent.mkdir(parents=True, exist_ok=True)
+        reference.parent.mkdir(parents=True, exist_ok=True)
         # The recording commit is the first that matches it (``--mark`` adds the others).
         matched = [] if here["commit"].endswith("-dirty") else [dict(here)]
-        record = {**here, "overrides": OVERRIDES, "rows": rows, "matched": matched}
-        REFERENCE.write_text(json.dumps(record, indent=1))
-        print(json.dumps({"recorded": str(REFERENCE.relative_to(ROOT)), **here, "wall_s": wall}))
+        record = {**here, "overrides": list(overrides), "rows": rows, "matched": matched}
+        reference.write_text(json.dumps(record, indent=1))
+        print(json.dumps({"recorded": str(reference.relative_to(ROOT)), **here, "wall_s": wall}))
         return
-    if not REFERENCE.exists():
-        raise SystemExit(f"no reference at {REFERENCE}: record one with --record")
-    ref = json.loads(REFERENCE.read_text())
+    if not reference.exists():
+        raise SystemExit(f"no reference at {reference}: record one with --record")
+    ref = json.loads(reference.read_text())
     expected = ref["rows"][: args.episodes]
     differences = [
         {"episode": i, "column": k, "reference": r[k], "now": n[k]}
         for i, (r, n) in enumerate(zip(expected, rows, strict=False))
-        for k in COLUMNS
+        for k in columns
         if r[k] != n[k]
     ]
     if len(expected) < len(rows):
@@ -151,8 +180,8 @@ def main() -> None:
     if args.mark and not differences and result["same_cpu"]:
         matched = [m for m in ref.get("matched", []) if m["commit"] != here["commit"]]
         ref["matched"] = [*matched, {"commit": here["commit"], "cpu": here["cpu"]}]
-        REFERENCE.write_text(json.dumps(ref, indent=1))
-        result["marked"] = str(REFERENCE.relative_to(ROOT))
+        reference.write_text(json.dumps(ref, indent=1))
+        result["marked"] = str(reference.relative_to(ROOT))
     print(json.dumps(result))
     if differences:
         sys.exit(1)

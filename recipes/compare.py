@@ -80,10 +80,11 @@ NOT_RUN_CODE = (
     "recipes/airl/starts.py",
     "recipes/**/*.yaml",
 )
-# The fixed-seed reference run of the defaults: a run of a method here whose commit's code
-# and today's both matched it counts as today's code (matched_reference).
-FIXED_SEED_REFERENCE = ROOT / "benchmarks" / "reference" / "airl_fixed_seed.json"
-FIXED_SEED_METHODS = ("airl",)
+# The fixed-seed reference runs (benchmarks/fixed_seed_run.py --method M): a run of such a
+# method whose commit's code and today's both matched its reference counts as today's code
+# (matched_reference).
+FIXED_SEED_REFERENCES = ROOT / "benchmarks" / "reference"  # <method>_fixed_seed.json
+FIXED_SEED_METHODS = ("airl", "sac", "sac-shear")
 WINDOW = 10  # paper: sliding window of 10 episodes
 HOLD_WINDOW = 20  # "holds": the success rate over a run's last 20 episodes, the skill kept
 SUCCESS_LEVEL = 0.8
@@ -357,13 +358,15 @@ def code_changed(commit: str, since: str = "HEAD") -> str | None:
     return "run code changed since" if done.returncode == 1 else "a commit git does not know"
 
 
-def matched_reference(commit: str) -> bool:
-    """Whether the defaults at ``commit`` compute what today's do by the fixed-seed run
-    (:data:`FIXED_SEED_REFERENCE`): its run code and HEAD's are each that of a commit whose
-    run matched the reference value by value (``benchmarks/fixed_seed_run.py --mark``)."""
-    if not FIXED_SEED_REFERENCE.exists():
+def matched_reference(commit: str, method: str = "airl") -> bool:
+    """Whether ``method`` at ``commit`` computes what today's does by its fixed-seed run
+    (``<method>_fixed_seed.json`` in :data:`FIXED_SEED_REFERENCES`): its run code and HEAD's
+    are each that of a commit whose run matched the reference value by value
+    (``benchmarks/fixed_seed_run.py --method METHOD --mark``)."""
+    reference = FIXED_SEED_REFERENCES / f"{method}_fixed_seed.json"
+    if not reference.exists():
         return False
-    matched = [m["commit"] for m in json.loads(FIXED_SEED_REFERENCE.read_text()).get("matched", [])]
+    matched = [m["commit"] for m in json.loads(reference.read_text()).get("matched", [])]
     return any(code_changed(commit, m) is None for m in matched) and any(
         code_changed(m) is None for m in matched
     )
@@ -407,7 +410,7 @@ def earlier_because(method, task, reward_type, seed, commit, saved: dict, extra=
             return "started beside uncommitted changes"
         changed = code_changed(part)
         # The reference is read only for a part whose code changed: it vouches for no other.
-        if changed and not (method in FIXED_SEED_METHODS and matched_reference(part)):
+        if changed and not (method in FIXED_SEED_METHODS and matched_reference(part, method)):
             return changed
     if not saved:
         return "no saved settings"
@@ -1040,9 +1043,9 @@ def report(args, runs_root: Path, out: Path) -> None:
         "Each section's first table holds the runs of today's code: each started (and each",
         "resumed) from a commit whose run code (`torchrl_airl`, `envs`, `recipes` less this",
         "report and the diagnosis scripts) is today's, with the settings today's command for it",
-        "gives; for the defaults",
-        "(`airl`) also a commit whose code, like today's, matched the fixed-seed reference run",
-        "value by value (`benchmarks/fixed_seed_run.py --mark`). The runs of earlier code or",
+        "gives; for the defaults (`airl`, `sac`, `sac-shear`) also a commit whose code, like",
+        "today's, matched the method's fixed-seed reference run value by value",
+        "(`benchmarks/fixed_seed_run.py --method METHOD --mark`). The runs of earlier code or",
         "settings follow in a second table, each with what sets it apart.",
         "",
     ]

@@ -25,6 +25,8 @@ def fixed_seed_run(*args: str) -> subprocess.CompletedProcess:
         (["--record", "--mark"], "give one of them"),
         (["--checkout", "."], "no recipes/airl/train.py there"),
         (["--record", "--checkout", "other"], "no --checkout"),
+        (["--method", "sac", "--checkout", "other"], "no recipes/sac/train.py there"),
+        (["--method", "ppo"], "invalid choice: 'ppo'"),
     ],
 )
 def test_contradicting_or_missing_arguments_are_refused_before_the_run(args, message, tmp_path):

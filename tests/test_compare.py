@@ -180,8 +180,8 @@ def first_commit() -> str:
 def test_the_defaults_of_a_commit_that_matched_the_fixed_seed_run_are_todays(tmp_path, monkeypatch):
     earlier, head = first_commit(), head_commit()
     saved = compare.todays_settings("airl", "PushBall", "dense", 0, ())
-    reference = tmp_path / "reference.json"
-    monkeypatch.setattr(compare, "FIXED_SEED_REFERENCE", reference)
+    reference = tmp_path / "airl_fixed_seed.json"
+    monkeypatch.setattr(compare, "FIXED_SEED_REFERENCES", tmp_path)
 
     def because(method="airl", commit=earlier):
         return compare.earlier_because(method, "PushBall", "dense", 0, commit, saved)
@@ -195,6 +195,17 @@ def test_the_defaults_of_a_commit_that_matched_the_fixed_seed_run_are_todays(tmp
     assert because("airl-noig") == "run code changed since"
     reference.write_text(json.dumps({"matched": [{"commit": earlier}]}))
     assert because() == "run code changed since"  # the run's matched, today's did not
+    # Each method's own reference: SAC's says nothing of AIRL's, nor AIRL's of SAC's.
+    sac = compare.todays_settings("sac", "PushBall", "dense", 0, ())
+    both = json.dumps({"matched": [{"commit": earlier}, {"commit": head}]})
+    (tmp_path / "sac_fixed_seed.json").write_text(both)
+    assert compare.earlier_because("sac", "PushBall", "dense", 0, earlier, sac) is None
+    assert because() == "run code changed since"
+    (tmp_path / "sac_fixed_seed.json").unlink()
+    reference.write_text(both)
+    assert compare.earlier_because("sac", "PushBall", "dense", 0, earlier, sac) == (
+        "run code changed since"
+    )
 
 
 def test_a_part_added_since_and_off_today_is_not_a_difference():
