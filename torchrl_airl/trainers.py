@@ -291,7 +291,7 @@ def fit_terminal_value(
 ) -> dict:
     """``steps`` gradient steps of a ``TerminalValueLoss`` on minibatches of ``data``.
 
-    The normalisers (inputs and the reward's mean and std that set ``V``'s scale) are
+    The normalisers (inputs, the reward's mean and std that set ``V``'s scale, its range) are
     recomputed from all of ``data`` first, as :func:`fit_world_model` does, and the target
     network follows after every step (``target_updater.step()``, a TorchRL
     :class:`~torchrl.objectives.SoftUpdate` of the loss, created once so the target persists
@@ -322,8 +322,7 @@ def fit_terminal_value(
         raise ValueError(f"steps must be >= 0, got {steps}")
     if update_normalizers:
         value = loss.value
-        value.input_normalizer.reset()
-        value.reward_normalizer.reset()
+        value.reset_normalizers()
         keys = loss.tensor_keys
         value.update_normalizers(data.get(keys.observation), data.get(keys.reward))
     device = data.device if data.device is not None else loss.value.net.weights[0].device

@@ -147,6 +147,7 @@ def make_value_loss(cfg: DictConfig, env) -> tuple[TerminalValueLoss, SoftUpdate
         env.observation_spec["observation"].shape[-1],
         input_dims=v.input_dims,
         discount=v.discount,
+        bounded=v.bounded,
         hidden_size=v.hidden_size,
         num_hidden_layers=v.num_hidden_layers,
         activation=cfg.world_model.activation,

@@ -182,6 +182,10 @@ value:
   # their std (FEEF(value_pessimism=)): an end state the members disagree on is where the
   # model errs, and a search would pick it for that.
   pessimism: 1.0
+  # V clipped to the discounted range of the rewards seen (TerminalValue(bounded=)): fitted by
+  # TD it drifted out of it and the planner chased its extrapolations (ScrewNut dense seed 2:
+  # V of 300-500 at the plans' end states where no return exceeds 10).
+  bounded: true
   lr: 1.0e-3
   steps: 200                  # gradient steps per episode
   batch_size: 256

@@ -42,6 +42,10 @@ class TerminalValue(nn.Module):
             velocities and the touch, imagined at the horizon's end, are where the model is
             least reliable.
         discount: ``gamma`` per transition of the buffer (one decision with action repeat).
+        bounded: clip ``V`` to the discounted range of the rewards seen,
+            ``[min(r_min, 0), max(r_max, 0)] / (1 - gamma)``: no return of such rewards lies
+            outside it (the 0 is an episode that ends). Fitted by TD, ``V`` can drift out of it
+            and extrapolate beyond it in imagined states, which a planner then chases.
         hidden_size, num_hidden_layers, activation: the MLP.
 
     Example:
@@ -62,6 +66,7 @@ class TerminalValue(nn.Module):
         *,
         input_dims: Sequence[int] | None = None,
         discount: float = 0.9,
+        bounded: bool = True,
         hidden_size: int = 200,
         num_hidden_layers: int = 2,
         activation: str = "relu",
@@ -73,12 +78,15 @@ class TerminalValue(nn.Module):
             raise ValueError(f"discount must be in [0, 1), got {discount}")
         self.obs_dim = obs_dim
         self.discount = float(discount)
+        self.bounded = bool(bounded)
         self.input_dims = check_feature_indices("input_dims", input_dims, obs_dim)
         width = obs_dim if self.input_dims is None else len(self.input_dims)
         kw = {"device": device, "dtype": dtype}
         self.net = StackedMLP(1, width, 1, hidden_size, num_hidden_layers, activation, **kw)
         self.input_normalizer = RunningNormalizer(width, **kw)
         self.reward_normalizer = RunningNormalizer(1, **kw)
+        # The smallest and largest reward seen (+inf, -inf before any).
+        self.register_buffer("reward_range", torch.tensor([float("inf"), -float("inf")], **kw))
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -99,7 +107,25 @@ class TerminalValue(nn.Module):
         check_finite("obs", obs)
         self.input_normalizer.update(self.features(obs))
         if reward is not None:
+            check_finite("reward", reward)
             self.reward_normalizer.update(reward.reshape(-1, 1))
+            if reward.numel():
+                low, high = self.reward_range
+                self.reward_range.copy_(torch.stack([low.clamp(max=reward.min()),
+                                                     high.clamp(min=reward.max())]))
+
+    def reset_normalizers(self) -> None:
+        """Forget the inputs' and rewards' statistics and the reward range."""
+        self.input_normalizer.reset()
+        self.reward_normalizer.reset()
+        self.reward_range.copy_(torch.tensor([float("inf"), -float("inf")]))
+
+    def bounds(self) -> tuple[Tensor, Tensor]:
+        """``[min(r_min, 0), max(r_max, 0)] / (1 - gamma)``: every discounted return of the
+        rewards seen lies in it (``[0, 0]`` before any reward)."""
+        horizon = 1.0 / (1.0 - self.discount)
+        low, high = self.reward_range
+        return low.clamp(max=0.0) * horizon, high.clamp(min=0.0) * horizon
 
     def scale(self) -> tuple[Tensor, Tensor]:
         """``V = offset + scale * net``: the value of a constant reward, and the reward std's.
@@ -113,9 +139,18 @@ class TerminalValue(nn.Module):
         horizon = 1.0 / (1.0 - self.discount)
         return norm.mean[0] * horizon, norm.var[0].sqrt() * horizon
 
-    def forward(self, obs: Tensor) -> Tensor:
-        """``V(o)``."""
+    def unbounded(self, obs: Tensor) -> Tensor:
+        """``V(o)`` as the network gives it, before the clip to :meth:`bounds`: what the TD
+        loss fits, so that a value outside the range still gets a gradient back into it."""
         x = self.input_normalizer.normalize(self.features(obs))
         lead = x.shape[:-1]
         offset, scale = self.scale()
         return offset + scale * self.net(x.reshape(1, -1, x.shape[-1])).reshape(lead)
+
+    def forward(self, obs: Tensor) -> Tensor:
+        """``V(o)``, within :meth:`bounds` when ``bounded``."""
+        value = self.unbounded(obs)
+        if not self.bounded:
+            return value
+        low, high = self.bounds()
+        return torch.minimum(torch.maximum(value, low), high)

@@ -25,7 +25,8 @@ VALUE_TARGET_TAU = 0.01
 class TerminalValueLoss(LossModule):
     """Expectile TD loss of a :class:`~torchrl_airl.modules.TerminalValue` on real transitions.
 
-    ``y = r + gamma * (1 - terminated) * V_target(o_t+1)`` with a Polyak-averaged target copy of
+    ``y = r + gamma * (1 - terminated) * V_target(o_t+1)`` (``V_target`` within the rewards'
+    range where the value is ``bounded``, the online ``V`` unclipped) with a Polyak-averaged target copy of
     the network's weights (TorchRL's target parameters, ``target_value_net_params``, updated by a
     :class:`~torchrl.objectives.SoftUpdate` of the loss), and ``|tau - 1(y < V)| * (y - V)^2``
     averaged over the batch. Time-limit truncations bootstrap, as they are not the task's end.
@@ -111,7 +112,9 @@ class TerminalValueLoss(LossModule):
             if terminated is None
             else (~terminated.reshape(reward.shape).bool()).to(reward)
         )
-        value = self.value(obs)
+        # The online value unclipped (a value out of range is pulled back in); the target
+        # through forward, so within the rewards' range when the value is bounded.
+        value = self.value.unbounded(obs)
         with torch.no_grad(), self.target_value_net_params.to_module(self.value.net):
             target = reward + self.value.discount * alive * self.value(next_obs)
         error = target - value
