@@ -2,9 +2,9 @@
 
 Runs a method's recipe at its defaults (``--method``, :data:`CASES`: ``airl`` 8 episodes of
 PushBall with dense reward; ``sac`` the same task, 14 episodes, the last 4 of them learning;
-``sac-shear`` 14 of ScrewNut with the signed shear; seed 0, no evaluation, one thread) in a
-temporary folder, reads its ``episodes.csv`` and compares every logged value of the case's
-columns with ``benchmarks/reference/<method>_fixed_seed.json``. Prints ONE JSON object:
+``airl-shear`` and ``sac-shear`` ScrewNut with the signed shear; seed 0, no evaluation, one
+thread) in a temporary folder, reads its ``episodes.csv`` and compares every logged value of
+the case's columns with ``benchmarks/reference/<method>_fixed_seed.json``. Prints ONE JSON object:
 ``match`` (all equal), ``differences`` (the first episode and column that differ, with both
 values), ``wall_s``, the commit and CPU of this run and of the reference. Exits 1 on a mismatch.
 
@@ -60,6 +60,7 @@ SHEAR = (
 # (collector.init_random_episodes): 14 give 4 of gradient steps, 160 of them.
 CASES = {
     "airl": ("airl", OVERRIDES, COLUMNS, 8),
+    "airl-shear": ("airl", (*SHEAR, "world_model.reward_input_dims=null"), COLUMNS, 8),
     "sac": ("sac", OVERRIDES, SAC_COLUMNS, 14),
     "sac-shear": ("sac", SHEAR, SAC_COLUMNS, 14),
 }

@@ -84,7 +84,7 @@ NOT_RUN_CODE = (
 # method whose commit's code and today's both matched its reference counts as today's code
 # (matched_reference).
 FIXED_SEED_REFERENCES = ROOT / "benchmarks" / "reference"  # <method>_fixed_seed.json
-FIXED_SEED_METHODS = ("airl", "sac", "sac-shear")
+FIXED_SEED_METHODS = ("airl", "airl-shear", "sac", "sac-shear")
 WINDOW = 10  # paper: sliding window of 10 episodes
 HOLD_WINDOW = 20  # "holds": the success rate over a run's last 20 episodes, the skill kept
 SUCCESS_LEVEL = 0.8
@@ -113,6 +113,10 @@ METHODS = {
     # The information gain over every feature, the default since the bounded estimator (its
     # runs were made with the override, before the fit's batch of 64 windows).
     "airl-igall": ("airl", ["planner.info_gain_dims=null"], "-igall"),
+    # The terminal value unclipped, as before its bound (the runs of earlier code are that);
+    # on ScrewNut with the signed shear, as the headline reads it there.
+    "airl-unbounded": ("airl", ["value.bounded=false"], "-unbounded"),
+    "airl-shear-unbounded": ("airl", ["value.bounded=false"], "-shear-unbounded"),
     # The information gain over the push tasks' object, touch and their relation only.
     "airl-igobj": ("airl", ["planner.info_gain_dims=[object,touch,object_minus_tool]"], "-igobj"),
     "airl-notactile": ("airl", NO_TACTILE, "-notactile"),
@@ -198,6 +202,8 @@ DESCRIPTIONS = {
     "airl-noig": "airl without information gain: extrinsic value only",
     "airl-igall": "airl with the information gain over every feature (info_gain_dims=null)",
     "airl-igobj": "airl, info gain over the object, touch and relation; push tasks only",
+    "airl-unbounded": "airl with the terminal value unclipped (value.bounded=false); push tasks",
+    "airl-shear-unbounded": "airl-shear with the terminal value unclipped; ScrewNut only",
     "airl-notactile": "airl without tactile features, state only; push tasks only",
     "airl-noig-noreflect": "airl-noig without mirrored transitions",
     "airl-notactile-noreflect": "airl-notactile without mirrored transitions; push tasks only",
@@ -228,6 +234,8 @@ REWARD_TYPES = ("dense", "sparse")
 PUSH_ONLY = ("PushBall", "PushBox")
 METHOD_TASKS = {
     "airl-shear": ("ScrewNut",),
+    "airl-shear-unbounded": ("ScrewNut",),
+    "airl-unbounded": PUSH_ONLY,
     "sac-shear": ("ScrewNut",),
     "airl-notactile": PUSH_ONLY,
     "airl-notactile-noreflect": PUSH_ONLY,
@@ -292,6 +300,7 @@ TASK_OVERRIDES = {
         "airl": ["world_model.reward_input_dims=null"],
         "airl-value": ["value.input_dims=null"],
         "airl-shear": [SCREW_SHEAR_FEATURES],
+        "airl-shear-unbounded": [SCREW_SHEAR_FEATURES],
         "sac-shear": [SCREW_SHEAR_FEATURES],
     },
 }
@@ -1043,7 +1052,8 @@ def report(args, runs_root: Path, out: Path) -> None:
         "Each section's first table holds the runs of today's code: each started (and each",
         "resumed) from a commit whose run code (`torchrl_airl`, `envs`, `recipes` less this",
         "report and the diagnosis scripts) is today's, with the settings today's command for it",
-        "gives; for the defaults (`airl`, `sac`, `sac-shear`) also a commit whose code, like",
+        "gives; for the defaults (`airl`, `sac`, with `-shear` on ScrewNut) also a commit whose",
+        "code, like",
         "today's, matched the method's fixed-seed reference run value by value",
         "(`benchmarks/fixed_seed_run.py --method METHOD --mark`). The runs of earlier code or",
         "settings follow in a second table, each with what sets it apart.",

@@ -98,6 +98,54 @@ def test_expectile_weights_the_better_outcome_and_terminated_does_not_bootstrap(
     assert value(torch.zeros(1, 1)).item() == pytest.approx(expectile, abs=0.05)
 
 
+def test_a_bounded_value_stays_within_the_discounted_range_of_the_rewards():
+    # Rewards in [-1, 2] with gamma 0.9: no discounted return lies outside [-10, 20].
+    value = TerminalValue(3, hidden_size=16, discount=0.9)
+    assert [b.item() for b in value.bounds()] == [0.0, 0.0]  # no reward seen yet
+    obs = torch.randn(500, 3)
+    value.update_normalizers(obs, torch.linspace(-1, 2, 500))
+    low, high = (b.item() for b in value.bounds())
+    assert low == pytest.approx(-10.0) and high == pytest.approx(20.0)
+    with torch.no_grad():  # a network whose slopes leave the range far from the data
+        value.net.weights[-1].normal_(0, 5.0)
+    far = torch.randn(2000, 3) * 50
+    with torch.no_grad():
+        raw, clipped = value.unbounded(far), value(far)
+    assert raw.min() < low and raw.max() > high
+    assert clipped.min() >= low and clipped.max() <= high
+    assert torch.equal(clipped, raw.clamp(low, high))
+    value.bounded = False
+    with torch.no_grad():
+        assert torch.equal(value(far), raw)
+    # Rewards all of one sign: the range still holds 0, the value of an episode that ends.
+    value.reset_normalizers()
+    value.update_normalizers(obs, torch.full((500,), 3.0))
+    assert [b.item() for b in value.bounds()] == pytest.approx([0.0, 30.0])
+    with pytest.raises(ValueError, match="reward"):
+        value.update_normalizers(obs, torch.full((500,), float("nan")))
+
+
+def test_td_brings_a_value_that_left_its_range_back_into_it():
+    # A value far above every return (the drift a TD fit showed in a collapsed run): the loss
+    # fits the unclipped value to clipped targets, so it has a gradient back into the range.
+    torch.manual_seed(0)
+    obs = torch.rand(512, 2)
+    reward = obs[:, 0] - 0.5  # in [-0.5, 0.5]: returns within [-5, 5] with gamma 0.9
+    value = TerminalValue(2, discount=0.9, hidden_size=32)
+    data = transitions(obs, obs.roll(1, 0), reward)
+    value.update_normalizers(obs, reward)
+    with torch.no_grad():
+        value.net.biases[-1].fill_(40.0)  # V above 100 everywhere
+    with torch.no_grad():
+        assert value.unbounded(obs).min() > 100
+        assert value(obs).max() == value.bounds()[1]
+        assert value.bounds()[1].item() == pytest.approx(reward.max().item() * 10, rel=1e-6)
+    info = fit(value, data, expectile=0.5, steps=600)
+    assert info["value_mean"] < 100  # the diagnostic reads the unclipped value
+    with torch.no_grad():
+        assert value.unbounded(obs).abs().max() <= 5.0 + 0.5
+
+
 def test_fit_reads_a_replay_buffer_and_the_loss_names_missing_or_nan_inputs():
     rb = ReplayBuffer(storage=LazyTensorStorage(100))
     obs = torch.randn(50, 3)

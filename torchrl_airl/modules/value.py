@@ -16,6 +16,11 @@ et al. 2022) lets the extrinsic value see past ``H``::
 ``tau > 0.5`` weights the better outcomes seen from a state more, so ``V`` approaches the best
 discounted return the data shows from there rather than the mixed behaviour's average (random
 seed episodes, exploration). :class:`~torchrl_airl.objectives.TerminalValueLoss` is the loss.
+
+With rewards in ``[r_min, r_max]`` every discounted return lies in
+``[min(r_min, 0), max(r_max, 0)] / (1 - gamma)``, and ``V`` is clipped to it (``bounded``).
+Bootstrapped on its own target, an unclipped ``V`` can drift out of that range, and it
+extrapolates beyond it in imagined end states, which the planner then seeks out.
 """
 
 from __future__ import annotations
@@ -58,6 +63,10 @@ class TerminalValue(nn.Module):
         >>> flat.update_normalizers(torch.randn(9, 4), reward=torch.zeros(9))
         >>> flat(torch.randn(3, 4)).tolist()
         [0.0, 0.0, 0.0]
+        >>> seen = TerminalValue(2, hidden_size=8, discount=0.9)
+        >>> seen.update_normalizers(torch.zeros(3, 2), reward=torch.tensor([-1.0, 0.5, 2.0]))
+        >>> [round(b.item(), 4) for b in seen.bounds()]  # [r_min, r_max] / (1 - gamma)
+        [-10.0, 20.0]
     """
 
     def __init__(
@@ -111,8 +120,9 @@ class TerminalValue(nn.Module):
             self.reward_normalizer.update(reward.reshape(-1, 1))
             if reward.numel():
                 low, high = self.reward_range
-                self.reward_range.copy_(torch.stack([low.clamp(max=reward.min()),
-                                                     high.clamp(min=reward.max())]))
+                self.reward_range.copy_(
+                    torch.stack([low.clamp(max=reward.min()), high.clamp(min=reward.max())])
+                )
 
     def reset_normalizers(self) -> None:
         """Forget the inputs' and rewards' statistics and the reward range."""

@@ -25,11 +25,12 @@ VALUE_TARGET_TAU = 0.01
 class TerminalValueLoss(LossModule):
     """Expectile TD loss of a :class:`~torchrl_airl.modules.TerminalValue` on real transitions.
 
-    ``y = r + gamma * (1 - terminated) * V_target(o_t+1)`` (``V_target`` within the rewards'
-    range where the value is ``bounded``, the online ``V`` unclipped) with a Polyak-averaged target copy of
+    ``y = r + gamma * (1 - terminated) * V_target(o_t+1)`` with a Polyak-averaged target copy of
     the network's weights (TorchRL's target parameters, ``target_value_net_params``, updated by a
     :class:`~torchrl.objectives.SoftUpdate` of the loss), and ``|tau - 1(y < V)| * (y - V)^2``
     averaged over the batch. Time-limit truncations bootstrap, as they are not the task's end.
+    Where the value is ``bounded``, ``V_target`` is clipped to the rewards' discounted range and
+    the online ``V`` is not, so a value that left the range is fitted back into it.
 
     Args:
         value: the :class:`~torchrl_airl.modules.TerminalValue`.
