@@ -156,6 +156,9 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     # The terminal value against the returns that followed, dense reward: both negative.
     assert report["terminal_value"]["episodes"] == [0, 2]
     assert report["terminal_value"]["return_mean"] < 0
+    span = report["terminal_value"]["value_range"]
+    # dense reward, 3 episodes: rewards below 0 seen, maybe none above
+    assert span["bounds"][0] < 0 <= span["bounds"][1] and 0 <= span["outside"] <= 1
 
     # Replayed in order: the model fitted on episodes 0-1 is scored on episode 2, unseen.
     out = subprocess.run(

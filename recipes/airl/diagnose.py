@@ -19,7 +19,9 @@ With ``value.enabled`` the run's terminal value is checked as well (``terminal_v
 buffer, over the last ``--episodes`` episodes: their means and correlation. The return is cut
 at the episode's end, which ``V`` does not see: a calibrated ``V`` differs from it by the
 discounted tail (``gamma ** T`` of a value, about 12 % with gamma 0.9 over 20 decisions). A
-``V`` far above the returns is one the planner will chase.
+``V`` far above the returns is one the planner will chase. ``value_range`` is the unclipped
+``V`` over every stored state against the range the rewards allow (``TerminalValue.bounds``)
+and the share of states outside it: a value that diverged leaves it by orders of magnitude.
 """
 
 from __future__ import annotations
@@ -135,11 +137,19 @@ def value_calibration(cfg, env, state, data, episodes: int) -> dict:
         v = value(rows["observation"][:, 0])
     pair = torch.stack([v, returns])
     corr = torch.corrcoef(pair)[0, 1].item() if pair.std(1).min() > 0 else None
+    with torch.no_grad():
+        every = value.unbounded(data["observation"])
+    low, high = (b.item() for b in value.bounds())
     return {
         "episodes": [first, n - 1],
         "value_mean": round(v.mean().item(), 3),
         "return_mean": round(returns.mean().item(), 3),
         "correlation": None if corr is None else round(corr, 3),
+        "value_range": {
+            "bounds": [round(low, 3), round(high, 3)],
+            "unclipped": [round(every.min().item(), 3), round(every.max().item(), 3)],
+            "outside": round(((every < low) | (every > high)).float().mean().item(), 4),
+        },
     }
 
 
