@@ -210,7 +210,7 @@ def test_the_td_target_reads_the_target_network():
     offset, _ = value.scale()
     with torch.no_grad():
         value.net.biases[-1].fill_(3.0)  # online V = offset + 3 * scale; target unchanged
-        v_online = value(obs)
+        v_online = value.unbounded(obs)  # the loss fits the unclipped value
         target = 1.0 + 0.5 * offset
     out = loss(data)
     torch.testing.assert_close(out["td_error"], (target - v_online).abs().mean())
