@@ -19,9 +19,11 @@ matches: the commits whose default path is known to compute what the reference's
 and today's are both among them. ``--checkout DIR`` runs the recipe of another checkout (a
 ``git worktree`` of an earlier commit) against this checkout's reference.
 
-Usage: ``python benchmarks/fixed_seed_run.py [--method airl|sac|sac-shear] [--record | --mark]
-[--checkout DIR] [--episodes N]``.
+Usage: ``python benchmarks/fixed_seed_run.py [--method airl|airl-shear|sac|sac-shear]
+[--record | --mark] [--checkout DIR] [--episodes N]``.
 """
+
+# ruff: noqa: E402  (recipes.compare is imported after the repository's root is on sys.path)
 
 from __future__ import annotations
 
@@ -37,6 +39,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # the recipes are run from the repository root, not installed
+
+from recipes.compare import overrides as method_overrides
+
 REFERENCES = ROOT / "benchmarks" / "reference"  # <method>_fixed_seed.json
 COLUMNS = (
     "return",
@@ -48,21 +54,16 @@ COLUMNS = (
 )
 SAC_COLUMNS = ("return", "success", "losses/actor", "losses/qvalue", "losses/alpha", "charts/alpha")
 OVERRIDES = ("env.name=PushBall", "env.kwargs.reward_type=dense", "seed=0", "eval.every=0")
-# ScrewNut with the gel's signed shear, as recipes.compare's sac-shear runs it.
-SHEAR = (
-    "env.name=ScrewNut",
-    "env.kwargs.reward_type=dense",
-    "seed=0",
-    "eval.every=0",
-    "env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y,shear_y]",
-)
+# ScrewNut with the gel's signed shear: the task and the method's overrides as recipes.compare
+# runs them, so the reference checks the settings of the runs it vouches for.
+SHEAR = ("env.name=ScrewNut", "env.kwargs.reward_type=dense", "seed=0", "eval.every=0")
 # method -> (recipe, overrides, columns, default episodes). SAC's first 10 episodes are random
 # (collector.init_random_episodes): 14 give 4 of gradient steps, 160 of them.
 CASES = {
     "airl": ("airl", OVERRIDES, COLUMNS, 8),
-    "airl-shear": ("airl", (*SHEAR, "world_model.reward_input_dims=null"), COLUMNS, 8),
+    "airl-shear": ("airl", (*SHEAR, *method_overrides("airl-shear", "ScrewNut")), COLUMNS, 8),
     "sac": ("sac", OVERRIDES, SAC_COLUMNS, 14),
-    "sac-shear": ("sac", SHEAR, SAC_COLUMNS, 14),
+    "sac-shear": ("sac", (*SHEAR, *method_overrides("sac-shear", "ScrewNut")), SAC_COLUMNS, 14),
 }
 
 
