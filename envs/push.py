@@ -84,6 +84,15 @@ class _PushEnv(gym.Env):
         "object_position": (6, 7),
         "object_velocity": (8, 9),
     }
+    # Roles a learner's settings name, so that one setting serves every task (StateLayout's
+    # groups): what the reward reads (the object's plane position alone), and the object and
+    # tool whose offset says where contact is.
+    part_groups: dict = {
+        "reward": ("object_position",),
+        "relative": ("object_position", "tool_position"),
+    }
+    # The touch features the paper's push tasks read: the contact centroid and the depth sum.
+    tactile_features: tuple = ("mu_x", "mu_y", "sigma")
 
     def __init__(
         self,

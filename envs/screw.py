@@ -126,6 +126,11 @@ class ScrewNutEnv(gym.Env):
     # The state's parts by name (torchrl_airl.envs.StateLayout): both are the tool's pose; the
     # nut is seen only through the touch.
     state_parts = {"tool": (0, 1), "descent": (0,), "angle": (1,)}
+    # Roles a learner's settings name (StateLayout's groups): the reward reads the descent and
+    # the shear, i.e. everything the agent has; no object is seen apart from the tool.
+    part_groups = {"reward": ("tool", "touch"), "relative": ()}
+    # The touch features the paper's screwing task reads: centroid, depth sum, flow entropies.
+    tactile_features = ("mu_x", "mu_y", "sigma", "h_x", "h_y")
 
     def __init__(
         self,

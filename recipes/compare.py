@@ -288,17 +288,12 @@ ROW_KEYS = (
     "finished",
     "commit",
 )
-# Task-specific overrides of the recipes' PushBall defaults, written out in each reported command
-# (the recipes' tasks table holds the same). The push tasks share theirs: the settings name
-# parts, which each task declares (PushBox's object holds its yaw). The screwing task reads
-# shear, so it adds the flow entropies, and its state (the tool's descent and rotation) has no
-# object-tool pair.
-# task -> {"env": for both recipes, "airl": for the AIRL recipe only, a method: for it only}
+# Method-specific overrides per task, written out in each reported command. The recipes' one
+# config serves every task (its settings name the parts and groups each task declares); the
+# signed shear is a feature of the screwing task alone.
+# task -> {a method: its overrides on that task}
 TASK_OVERRIDES = {
     "ScrewNut": {
-        "env": ["env.tactile_features=[mu_x,mu_y,sigma,h_x,h_y]", "env.relative_position=null"],
-        "airl": ["world_model.reward_input_dims=null"],
-        "airl-value": ["value.input_dims=null"],
         "airl-shear": [SCREW_SHEAR_FEATURES],
         "airl-shear-unbounded": [SCREW_SHEAR_FEATURES],
         "sac-shear": [SCREW_SHEAR_FEATURES],
@@ -323,18 +318,12 @@ def recipe_command(recipe: str) -> list[str]:
 
 def overrides(method: str, task: str) -> list[str]:
     """The Hydra overrides that make ``method`` on ``task``: the method's, then the task's."""
-    recipe, method_overrides, _ = METHODS[method]
+    method_overrides = METHODS[method][1]
     if not defined_for(method, task):
         raise ValueError(
             f"method {method!r} is defined for {METHOD_TASKS[method]} only, not {task}"
         )
-    task_overrides = TASK_OVERRIDES.get(task, {})
-    return [
-        *method_overrides,
-        *task_overrides.get("env", []),
-        *(task_overrides.get("airl", []) if recipe == "airl" else []),
-        *(task_overrides.get(method, []) if method != recipe else []),
-    ]
+    return [*method_overrides, *TASK_OVERRIDES.get(task, {}).get(method, [])]
 
 
 def command(method, task, reward_type, seed, episodes, runs: Path, extra) -> list[str]:

@@ -290,7 +290,6 @@ def test_a_resume_compares_what_the_run_reads_and_lists_what_its_config_lacks():
     saved.value.enabled = False  # a part off in both runs: its settings are not read
     now = saved.copy()
     now.collector.episodes, now.tag = 500, "-longer"  # extending, renaming: allowed
-    now.tasks.ScrewNut.tactile_features = ["h_y"]  # another task's entry: not read here
     now.value.input_dims = [0]  # the terminal value is off in both
     assert config_changes(saved, now) == ([], [])
     now.world_model.nll_beta = 0.0
@@ -298,7 +297,7 @@ def test_a_resume_compares_what_the_run_reads_and_lists_what_its_config_lacks():
     changes, _ = config_changes(saved, now)
     assert changes == [
         "value.enabled: False -> True",
-        "value.input_dims: ['object_position', 'object_minus_tool'] -> [0]",
+        "value.input_dims: ['reward', 'object_minus_tool'] -> [0]",
         "world_model.nll_beta: 0.5 -> 0.0",
     ]
     older = saved.copy()
@@ -352,7 +351,67 @@ def test_naming_the_task_picks_its_observation_layout():
         assert relative_position_features(env) is None
     finally:
         env.close()
-    assert root.planner.info_gain_dims is None and root.world_model.reward_input_dims is None
+    assert root.planner.info_gain_dims is None
+
+
+@pytest.mark.parametrize(
+    "task, resolved",
+    [
+        # (tactile features, object-tool pairs, reward model's inputs, terminal value's inputs)
+        ("PushBall", (["mu_x", "mu_y", "sigma"], [[6, 0], [7, 1]], [6, 7], [6, 7, 13, 14])),
+        ("PushBox", (["mu_x", "mu_y", "sigma"], [[6, 0], [7, 1]], [6, 7], [6, 7, 14, 15])),
+        # everything the agent has: null, as a list of every feature would say
+        ("ScrewNut", (["mu_x", "mu_y", "sigma", "h_x", "h_y"], None, None, None)),
+    ],
+)
+def test_one_config_serves_every_task_through_the_groups_each_declares(task, resolved):
+    from omegaconf import OmegaConf
+
+    from recipes.airl.train import PART_KEYS
+    from recipes.common.envs import resolve_parts
+
+    cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml")
+    cfg.env.name = task
+    resolve_parts(cfg, PART_KEYS)
+    got = (
+        list(cfg.env.tactile_features),
+        OmegaConf.to_container(cfg.env.relative_position) if cfg.env.relative_position else None,
+        cfg.world_model.reward_input_dims and list(cfg.world_model.reward_input_dims),
+        cfg.value.input_dims and list(cfg.value.input_dims),
+    )
+    assert got == resolved
+    sac = OmegaConf.load(ROOT / "recipes" / "sac" / "config.yaml")
+    sac.env.name = task
+    resolve_parts(sac)
+    assert list(sac.env.tactile_features) == resolved[0]
+    pairs = sac.env.relative_position
+    assert (OmegaConf.to_container(pairs) if pairs else None) == resolved[1]
+
+
+def test_a_group_or_a_task_choice_an_env_lacks_is_refused_by_name():
+    from omegaconf import OmegaConf
+
+    from recipes.airl.train import PART_KEYS
+    from recipes.common.envs import resolve_parts
+
+    cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml")
+    cfg.env.name = "ScrewNut"
+    cfg.world_model.reward_input_dims = ["object_position"]
+    with pytest.raises(
+        ValueError,
+        match="world_model.reward_input_dims names a part "
+        "'object_position'.*its parts: tool .*reward = \\[tool, touch\\]",
+    ):
+        resolve_parts(cfg, PART_KEYS)
+    cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml")
+    cfg.env.tactile_features = []  # no touch: the screwing task's reward group names it
+    cfg.env.name = "ScrewNut"
+    resolve_parts(cfg, PART_KEYS)
+    assert cfg.world_model.reward_input_dims is None  # the tool alone: all there is
+    cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml")
+    cfg.env.tactile_features = "paper"
+    with pytest.raises(ValueError, match="a list of features or 'task'"):
+        resolve_parts(cfg, PART_KEYS)
 
 
 def test_the_contact_threshold_reaches_the_tactile_transform():

@@ -57,6 +57,48 @@ class DeclaredBox(gym.Env):
     action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
 
 
+class GroupedBox(DeclaredBox):
+    """A Box observation with groups: roles that a learner's settings name for any task."""
+
+    part_groups = {"reward": ("object",), "contact": ("reward", "touch"), "relative": ()}
+
+
+def test_groups_stand_for_the_parts_they_name_resolved_when_asked_for():
+    layout = StateLayout.from_env(GroupedBox())
+    assert layout.indices(["reward"]) == [2, 3]
+    assert layout.indices(["relative", "tool"]) == [0, 1]  # an empty group: no entries
+    with pytest.raises(
+        ValueError,
+        match=r"'touch' \(through the group 'contact'\).*"
+        r"contact = \[reward, touch\]",
+    ):
+        layout.indices(["contact"], "planner.info_gain_dims")
+    # a group may name what a pipeline appends after the state, and groups of groups resolve
+    layout = layout.append("touch", 2, members=["mu_x", "sigma"])
+    assert layout.indices(["contact"]) == [2, 3, 4, 5]
+    assert layout.parts_of("contact") == ("object", "touch")
+    assert StateLayout({"a": 0}, 1).with_group("touch", ()).indices(["touch", "a"]) == [0]
+
+
+@pytest.mark.parametrize(
+    "groups, match",
+    [
+        ({"tool": ("object",)}, "has the name of a part"),
+        ({"g": (0,)}, "must list parts by name"),
+        ({"": ("tool",)}, "non-empty string"),
+    ],
+)
+def test_a_malformed_group_is_refused(groups, match):
+    with pytest.raises(ValueError, match=match):
+        StateLayout({"tool": (0,), "object": (1,)}, 2, groups=groups)
+
+
+def test_a_group_that_names_itself_is_refused():
+    layout = StateLayout({"a": 0}, 1, groups={"g": ("h",), "h": ("g",)})
+    with pytest.raises(ValueError, match="names itself"):
+        layout.indices(["g"])
+
+
 def test_a_dict_observation_names_its_parts_by_its_keys_in_the_flattened_order():
     env = PushDot()
     layout = StateLayout.from_env(env)

@@ -7,23 +7,12 @@
 seed: 0
 tag: ""
 
-# What the recipe reads of each task's observation, by the parts the task declares
-# (torchrl_airl.envs.StateLayout: the env's `state_parts`, then `touch` with each tactile
-# feature by name, then `object_minus_tool`); indices are accepted as well. The push tasks
-# share theirs (PushBox's `object` holds its yaw too); ScrewNut's state is the tool's pose
-# alone (`tool`, `descent`, `angle`), its task read through the touch.
-tasks:
-  PushBall: &push
-    tactile_features: [mu_x, mu_y, sigma]
-    relative_position: [object_position, tool_position]
-    reward_input_dims: [object_position]
-    value_input_dims: [object_position, object_minus_tool]
-  PushBox: *push
-  ScrewNut:
-    tactile_features: [mu_x, mu_y, sigma, h_x, h_y]
-    relative_position: null
-    reward_input_dims: null
-    value_input_dims: null
+# What the recipe reads of each task's observation is written by the parts and groups every
+# task declares (torchrl_airl.envs.StateLayout: the env's `state_parts` and `part_groups`, then
+# `touch` with each tactile feature by name, then `object_minus_tool`), so that one config
+# serves every task: `reward` is what the task's reward reads (the push tasks: the object's
+# position; ScrewNut: everything), `relative` the object and tool whose offset is appended
+# (ScrewNut: none). Indices are accepted as well.
 
 env:
   name: PushBall              # PushBall, PushBox or ScrewNut
@@ -43,8 +32,9 @@ env:
   # Authors: 2. 4 halves the decisions (and the planning cost) per episode, and a horizon of 10
   # decisions then sees 40 of the 80 steps (docs/method.md, "Recommended settings").
   action_repeat: 4
-  # The paper's simulated push tasks use mu and Sigma; its screwing task the flow entropies too.
-  tactile_features: ${tasks.${env.name}.tactile_features}
+  # `task`: the features the task declares, the paper's (push tasks: mu and Sigma; screwing:
+  # the flow entropies too); or a list of names (torchrl_airl.tactile.FEATURES).
+  tactile_features: task
   # Touch at the decision instant (last) or the deepest indentation over the repeated steps
   # (max): a struck ball leaves the pad within a step or two, so "last" misses most contact.
   tactile_pool: last
@@ -53,7 +43,7 @@ env:
   tactile_min_sigma: 0.0
   # Appended to the observation as `object_minus_tool`: the difference of two parts of one
   # width (or index pairs [[a, b], ...]). Contact, and so the object's motion, depends on it.
-  relative_position: ${tasks.${env.name}.relative_position}
+  relative_position: [relative]
 
 collector:
   episodes: 100
@@ -73,7 +63,7 @@ world_model:
   reward_hidden_layers: 2
   # The push tasks reward where the object is (its plane x, y): the reward model reads only those,
   # so that it cannot credit the tool for moving alongside the object in the few episodes it has.
-  reward_input_dims: ${tasks.${env.name}.reward_input_dims}
+  reward_input_dims: [reward]
   # What the reward network reads of (o_t, a_t, o_t+1). [next_obs] fits a cleaner region bonus
   # but did not plan better with a fixed dynamics model (docs/method.md, "Recommended
   # settings").
@@ -171,7 +161,7 @@ planner:
 # airl-noprior-novalue.
 value:
   enabled: true
-  input_dims: ${tasks.${env.name}.value_input_dims}  # object x, y and object minus tool
+  input_dims: [reward, object_minus_tool]  # push tasks: object x, y and object minus tool
   hidden_size: 200
   num_hidden_layers: 2
   discount: 0.9               # per decision: ~10 decisions, one horizon, beyond it

@@ -85,6 +85,14 @@ def task_parameters(env_id: str) -> dict:
     }
 
 
+def task_attribute(env_id: str, name: str):
+    """A class attribute the task ``env_id`` declares (``None`` where it has none), read off
+    its registered entry point without building it."""
+    if env_id not in gym.registry:
+        raise ValueError(f"env.id={env_id!r}: must be one of {task_ids()}")
+    return getattr(load_env_creator(gym.spec(env_id).entry_point), name, None)
+
+
 def task_kwargs(env_cfg: DictConfig) -> dict:
     """The keywords of ``env.kwargs`` that the task ``env.id`` takes.
 
@@ -123,9 +131,11 @@ def task_kwargs_problems(env_cfg: DictConfig) -> list[str]:
 
 def check_config(cfg: DictConfig, rules: dict) -> None:
     """Refuse a config whose values are out of range: ``rules`` maps a key to (test, meaning)."""
-    if cfg.env.name not in cfg.tasks:
+    if cfg.env.id not in gym.registry:
+        names = [t.removeprefix(TASK_ID_PREFIX).removesuffix("-v0") for t in task_ids()]
         raise SystemExit(
-            f"config error: env.name={cfg.env.name!r}: must be one of {list(cfg.tasks)}"
+            f"config error: env.name={cfg.env.name!r} (env.id={cfg.env.id!r}): must be one of "
+            f"{names}"
         )
     problems = []
     for key, (test, meaning) in rules.items():

@@ -47,6 +47,30 @@ STATS_EPISODES = 10
 # own name, mu_x, sigma, ...) and the object-minus-tool differences (env.relative_position).
 TOUCH_PART = "touch"
 RELATIVE_PART = "object_minus_tool"
+# ``env.tactile_features: task``: the features the task declares (its ``tactile_features``).
+TASK_FEATURES = "task"
+
+
+def tactile_feature_names(cfg: DictConfig, env: gym.Env | None = None) -> list[str]:
+    """``env.tactile_features`` as names: a list as given, or ``task``'s, the features the
+    task ``env`` declares (its ``tactile_features``: the paper's for each task)."""
+    features = cfg.tactile_features
+    if features == TASK_FEATURES:
+        if env is None:
+            raise ValueError("env.tactile_features=task is read off the env: pass it")
+        declared = getattr(env.unwrapped, "tactile_features", None)
+        if declared is None:
+            raise ValueError(
+                f"env.tactile_features=task: {cfg.id} declares no tactile_features; list the "
+                f"features instead, from {sorted(FEATURE_NORMALIZATION)}"
+            )
+        return list(declared)
+    if isinstance(features, str):
+        raise ValueError(
+            f"env.tactile_features must be a list of features or {TASK_FEATURES!r}, got "
+            f"{features!r}"
+        )
+    return list(features)
 
 
 class SuccessReader(BaseInfoDictReader):
@@ -103,7 +127,8 @@ def make_env(
     ``obs_loc``/``obs_scale`` fix the normalisation; when omitted they are measured with
     :func:`observation_stats` (and should then be saved with the run, see the recipes).
     """
-    features = tuple(cfg.tactile_features)
+    base = make_base_env(cfg, from_pixels=from_pixels)
+    features = tuple(tactile_feature_names(cfg, base._env))
     transforms = []
     if tactile_pool(cfg) == "max":
         transforms.append(ActionRepeat(cfg.action_repeat, pool={"tactile_depth": "max"}))
@@ -119,7 +144,6 @@ def make_env(
             "tactile_depth", "tactile_rgb", *(["tactile_features"] if features else [])
         ),
     ]
-    base = make_base_env(cfg, from_pixels=from_pixels)
     pairs = relative_pairs(cfg, StateLayout.from_env(base._env))
     if pairs:
         transforms.append(RelativePosition(pairs))
@@ -157,7 +181,7 @@ def observation_stats(
         data = torch.cat(
             [env.rollout(10_000, break_when_any_done=True)["observation"] for _ in range(episodes)]
         )
-    features = tuple(cfg.tactile_features)
+    features = tuple(tactile_feature_names(cfg, env.base_env._env))
     n_state = data.shape[-1] - len(features) - len(relative_position_pairs(env))
     loc = data.mean(0)
     scale = data.std(0).clamp_min(STATE_SCALE_FLOOR)
@@ -203,7 +227,7 @@ def observation_reflection(
     state = set(mirror["state"])
     dims, centres = sorted(state), [0.0] * len(state)
     state_dim = env.base_env.observation_spec["observation"].shape[-1]
-    features = list(cfg.tactile_features)
+    features = tactile_feature_names(cfg, env.base_env._env)
     if mirror.get("tactile_columns"):
         for i, name in enumerate(features):
             if name in COLUMN_FLIP_CENTRES:
@@ -221,12 +245,13 @@ def observation_reflection(
     return Reflection(dims, centres, mirror["action"], probability=probability)
 
 
-def state_layout(cfg: DictConfig) -> StateLayout:
-    """The named parts the task ``env.id`` declares for its state (``state_parts``, or the
-    entries of a Dict observation), read from a bare instance that is closed again."""
+def state_layout(cfg: DictConfig) -> tuple[StateLayout, list[str]]:
+    """The named parts and groups the task ``env.id`` declares for its state (``state_parts``
+    and ``part_groups``, or the entries of a Dict observation), and ``env.tactile_features`` as
+    names, read from a bare instance that is closed again."""
     env = gym.make(cfg.id, **task_kwargs(cfg))
     try:
-        return StateLayout.from_env(env)
+        return StateLayout.from_env(env), tactile_feature_names(cfg, env)
     finally:
         env.close()
 
@@ -235,12 +260,17 @@ def relative_pairs(cfg: DictConfig, layout: StateLayout) -> list[list[int]] | No
     """``env.relative_position`` as ``(a, b)`` index pairs of ``x_a - x_b``.
 
     Given as two parts, ``[object_position, tool_position]``, of one width (their entries
-    paired in order), or as index pairs ``[[6, 0], [7, 1]]``.
+    paired in order), as a group of two such parts that the task declares (``[relative]``; an
+    empty group: none), or as index pairs ``[[6, 0], [7, 1]]``.
     """
     rel = cfg.relative_position
     if not rel:
         return None
     rel = OmegaConf.to_container(rel) if isinstance(rel, ListConfig) else list(rel)
+    if len(rel) == 1 and isinstance(rel[0], str):  # a group of the two parts: [relative]
+        rel = list(layout.parts_of(rel[0], "env.relative_position"))
+        if not rel:  # the task relates none
+            return None
     if all(isinstance(x, (list, tuple)) for x in rel):
         pairs = [layout.indices(list(pair), "env.relative_position") for pair in rel]
         if any(len(pair) != 2 for pair in pairs):
@@ -262,11 +292,15 @@ def relative_pairs(cfg: DictConfig, layout: StateLayout) -> list[list[int]] | No
 def observation_layout(cfg: DictConfig, layout: StateLayout) -> StateLayout:
     """:func:`make_env`'s ``observation``: the state's parts, then ``touch`` (and each tactile
     feature by name), then ``object_minus_tool``, for a resolved ``env.relative_position``."""
-    features = list(cfg.tactile_features)
+    features = tactile_feature_names(cfg)
     if features:
         layout = layout.append(TOUCH_PART, len(features), members=features)
+    else:  # settings that name the touch mean none of it
+        layout = layout.with_group(TOUCH_PART, ())
     if cfg.relative_position:
         layout = layout.append(RELATIVE_PART, len(cfg.relative_position))
+    else:
+        layout = layout.with_group(RELATIVE_PART, ())
     return layout
 
 
@@ -275,18 +309,22 @@ def resolve_parts(cfg: DictConfig, keys: tuple[str, ...] = ()) -> StateLayout:
     (dotted config keys of observation-feature lists), in place; returns the observation's
     layout.
 
-    Each list may mix part names (``[object, touch]``) and indices; a part the task does not
-    declare, or an index outside the observation, is refused naming the key and the parts
-    the task declares, before anything is built.
+    Each list may mix part names (``[object, touch]``), the groups the task declares
+    (``[reward]``) and indices; a part the task does not declare, or an index outside the
+    observation, is refused naming the key and the parts the task declares, before anything
+    is built. ``env.tactile_features: task`` becomes the task's list.
     """
-    state = state_layout(cfg.env)
+    state, cfg.env.tactile_features = state_layout(cfg.env)
     pairs = relative_pairs(cfg.env, state)
     cfg.env.relative_position = pairs
     layout = observation_layout(cfg.env, state)
     for key in keys:
         value = OmegaConf.select(cfg, key)
         if value is not None:
-            OmegaConf.update(cfg, key, layout.indices(list(value), key), merge=False)
+            indices = layout.indices(list(value), key)
+            # Every feature in order is the same choice as null, and is saved as it.
+            everything = indices == list(range(layout.size))
+            OmegaConf.update(cfg, key, None if everything else indices, merge=False)
     return layout
 
 

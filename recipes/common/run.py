@@ -32,12 +32,11 @@ CHECKPOINT_FILE = "checkpoint.pt"
 # What Hydra writes into a run folder before the recipe starts (hydra.run.dir), and the lock.
 NOT_A_RUN = ("hydra", LOCK_FILE)
 # Settings a resumed run may change: how long it runs and how it reports, not what it learns.
-# (``tag`` only names the run folder; ``tasks`` is read through the resolved keys it feeds.)
+# (``tag`` only names the run folder.)
 RESUMABLE_CHANGES = (
     "resume",
     "threads",
     "tag",
-    "tasks.",
     "collector.episodes",
     "logger.",
     "eval.",

@@ -4,17 +4,6 @@
 seed: 0
 tag: ""
 
-# The observation's task-dependent parts, picked by env.name: as the AIRL recipe's (the parts
-# are the task's own names, torchrl_airl.envs.StateLayout).
-tasks:
-  PushBall: &push
-    tactile_features: [mu_x, mu_y, sigma]
-    relative_position: [object_position, tool_position]
-  PushBox: *push
-  ScrewNut:
-    tactile_features: [mu_x, mu_y, sigma, h_x, h_y]
-    relative_position: null
-
 env:
   name: PushBall              # PushBall, PushBox or ScrewNut
   id: TactileAIRL/${env.name}-v0
@@ -32,14 +21,14 @@ env:
   # The authors' TactilePushBall setting; the AIRL recipe repeats 4 to halve its planning cost,
   # which SAC does not have. Episodes are the same 80 steps either way.
   action_repeat: 2
-  tactile_features: ${tasks.${env.name}.tactile_features}
+  tactile_features: task      # the task's own, as the AIRL recipe's
   # Touch at the decision instant (last) or the deepest indentation over the repeated steps
   # (max): a struck ball leaves the pad within a step or two, so "last" misses most contact.
   tactile_pool: last
   # Depth sum at or below which the touch is no contact (mu the centre, sigma 0): 0 for the
   # simulated gel; a real sensor's depth proxy needs more (docs/hardware.md).
   tactile_min_sigma: 0.0
-  relative_position: ${tasks.${env.name}.relative_position}  # as the AIRL recipe's
+  relative_position: [relative]  # as the AIRL recipe's
 
 collector:
   episodes: 1000              # the paper runs SAC for ~1000 episodes (dense) and more (sparse)

@@ -10,6 +10,13 @@ An env declares its state's parts with a ``state_parts`` attribute (``{name: ind
 may overlap: ``object`` can hold ``object_position``), or by a ``Dict`` observation space whose
 ``Box`` entries are concatenated in order (each key a part). :meth:`StateLayout.from_env` reads
 either; :meth:`StateLayout.append` names the features a pipeline adds after the state.
+
+A learner's choices can then be written once for many tasks when each task says which of its
+parts fill a role: a ``part_groups`` attribute (``{group: (part names)}``) names groups of
+parts, which may be parts a pipeline appends later (``touch``). The push tasks' ``reward`` group
+is ``object_position``, the screwing task's is everything it has (``tool`` and ``touch``), so
+``reward_input_dims: [reward]`` serves both. A group is resolved where it is asked for, against
+the parts the layout has by then; an empty group stands for no entries.
 """
 
 from __future__ import annotations
@@ -27,8 +34,10 @@ class StateLayout(Mapping):
 
     Args:
         parts: ``{name: indices}``; an index is an ``int`` or a sequence of them. Parts may
-            overlap (a group and its members), none may be empty or reach beyond ``size``.
+            overlap (a part and its members), none may be empty or reach beyond ``size``.
         size: the observation's length.
+        groups: ``{name: (part names)}``, names that stand for other parts, resolved when
+            asked for (so they may name parts appended later); an empty group is no entries.
 
     Example:
         >>> layout = StateLayout({"tool": [0, 1], "object": [2, 3]}, size=4)
@@ -43,9 +52,18 @@ class StateLayout(Mapping):
         ...     print(str(error).replace("; ", ";\\n"))
         info_gain_dims names a part 'goal' that the observation does not declare;
         its parts: tool [0, 1], object [2, 3], touch [4, 5, 6]
+        >>> parts = {"tool": [0, 1], "object": [2, 3]}
+        >>> roles = StateLayout(parts, 4, groups={"reward": ["object"]})
+        >>> roles.indices(["reward", "tool"])
+        [2, 3, 0, 1]
     """
 
-    def __init__(self, parts: Mapping[str, int | Sequence[int]], size: int) -> None:
+    def __init__(
+        self,
+        parts: Mapping[str, int | Sequence[int]],
+        size: int,
+        groups: Mapping[str, Sequence[str]] | None = None,
+    ) -> None:
         size = int(size)
         if size < 0:
             raise ValueError(f"a layout's size must be >= 0, got {size}")
@@ -65,6 +83,16 @@ class StateLayout(Mapping):
                         f"part {name!r}: index {i} is outside the {size}-entry observation"
                     )
             self._parts[name] = tuple(int(i) for i in flat)
+        self.groups: dict[str, tuple[str, ...]] = {}
+        for name, members in (groups or {}).items():
+            if not isinstance(name, str) or not name:
+                raise ValueError(f"a group's name must be a non-empty string, got {name!r}")
+            if name in self._parts:
+                raise ValueError(f"group {name!r} has the name of a part")
+            members = (members,) if isinstance(members, str) else tuple(members)
+            if not all(isinstance(m, str) and m for m in members):
+                raise ValueError(f"group {name!r} must list parts by name, got {list(members)}")
+            self.groups[name] = members
 
     @classmethod
     def from_env(cls, env) -> StateLayout:
@@ -73,11 +101,13 @@ class StateLayout(Mapping):
         ``env.unwrapped.state_parts`` (``{name: indices}`` into its state vector) where it has
         one, else the keys of a ``Dict`` observation space of 1-D or scalar ``Box`` entries,
         concatenated in the space's order. A ``Box`` observation without ``state_parts``
-        has no names: give indices then.
+        has no names: give indices then. ``env.unwrapped.part_groups``, where it has one,
+        gives the groups.
         """
         unwrapped = getattr(env, "unwrapped", env)
         space = env.observation_space
         declared = getattr(unwrapped, "state_parts", None)
+        groups = getattr(unwrapped, "part_groups", None)
         if isinstance(space, spaces.Dict) and "state" in space.spaces:
             box = space["state"]  # the tasks' layout: a "state" vector beside images
         elif isinstance(space, spaces.Dict) and declared is None:
@@ -91,12 +121,12 @@ class StateLayout(Mapping):
                 width = int(np.prod(sub.shape)) if sub.shape else 1
                 parts[key] = tuple(range(start, start + width))
                 start += width
-            return cls(parts, start)
+            return cls(parts, start, groups)
         else:
             box = space
         if not isinstance(box, spaces.Box) or len(box.shape) != 1:
             raise ValueError(f"the state must be a 1-D Box to name its parts, got {box}")
-        return cls(declared or {}, box.shape[0])
+        return cls(declared or {}, box.shape[0], groups)
 
     def append(self, name: str, width: int, members: Sequence[str] = ()) -> StateLayout:
         """This layout with ``width`` entries more, after the last, named ``name``.
@@ -107,7 +137,7 @@ class StateLayout(Mapping):
         width = int(width)
         if width < 1:
             raise ValueError(f"appending {name!r}: width must be >= 1, got {width}")
-        if name in self._parts:
+        if name in self._parts or name in self.groups:
             raise ValueError(f"the layout has a part {name!r} already")
         new = range(self.size, self.size + width)
         parts = dict(self._parts, **{name: tuple(new)})
@@ -115,10 +145,35 @@ class StateLayout(Mapping):
             if len(members) != width:
                 raise ValueError(f"{name!r}: {len(members)} member names for {width} entries")
             for member, i in zip(members, new, strict=True):
-                if member in parts:
+                if member in parts or member in self.groups:
                     raise ValueError(f"the layout has a part {member!r} already")
                 parts[member] = (i,)
-        return StateLayout(parts, self.size + width)
+        return StateLayout(parts, self.size + width, self.groups)
+
+    def with_group(self, name: str, members: Sequence[str]) -> StateLayout:
+        """This layout with a group more (or one replaced): ``name`` stands for ``members``."""
+        if name in self._parts:
+            raise ValueError(f"the layout has a part {name!r} already")
+        return StateLayout(self._parts, self.size, {**self.groups, name: tuple(members)})
+
+    def parts_of(self, name: str, what: str = "", _seen: tuple[str, ...] = ()) -> tuple[str, ...]:
+        """The parts a group stands for, its groups resolved (a part stands for itself), each
+        checked to exist."""
+        if name in self._parts:
+            return (name,)
+        if name not in self.groups:
+            prefix = f"{what} " if what else ""
+            via = f" (through the group {_seen[0]!r})" if _seen else ""
+            raise ValueError(
+                f"{prefix}names a part {name!r}{via} that the observation does not "
+                f"declare; its parts: {self.describe()}"
+            )
+        if name in _seen:
+            raise ValueError(f"group {name!r} names itself, through {list(_seen)}")
+        members: list[str] = []
+        for member in self.groups[name]:
+            members += self.parts_of(member, what, (*_seen, name))
+        return tuple(members)
 
     def indices(self, names: str | int | Sequence[str | int], what: str = "") -> list[int]:
         """The indices of parts named (or indices given) in ``names``, in order, each once.
@@ -141,12 +196,7 @@ class StateLayout(Mapping):
                     )
                 found: tuple[int, ...] = (int(name),)
             elif isinstance(name, str):
-                if name not in self._parts:
-                    raise ValueError(
-                        f"{prefix}names a part {name!r} that the observation does not declare; "
-                        f"its parts: {self.describe()}"
-                    )
-                found = self._parts[name]
+                found = tuple(i for part in self.parts_of(name, what) for i in self._parts[part])
             else:
                 raise ValueError(f"{prefix}has {name!r}, neither a part's name nor an index")
             out += [i for i in found if i not in out]
@@ -156,7 +206,9 @@ class StateLayout(Mapping):
         """``name [indices], ...``: what the layout declares, for messages."""
         if not self._parts:
             return f"none named (indices 0-{self.size - 1} only)"
-        return ", ".join(f"{name} {list(ix)}" for name, ix in self._parts.items())
+        parts = [f"{name} {list(ix)}" for name, ix in self._parts.items()]
+        groups = [f"{name} = [{', '.join(members)}]" for name, members in self.groups.items()]
+        return ", ".join(parts + groups)
 
     def __getitem__(self, name: str) -> tuple[int, ...]:
         if name not in self._parts:

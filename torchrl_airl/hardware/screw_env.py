@@ -142,6 +142,11 @@ class RealScrewEnv(gym.Env):
     """
 
     metadata = {"render_modes": []}
+    # ScrewNut's parts, groups and touch features (torchrl_airl.envs.StateLayout), so that the
+    # recipes' settings for it name the same parts here.
+    state_parts = {"tool": (0, 1), "descent": (0,), "angle": (1,)}
+    part_groups = {"reward": ("tool", "touch"), "relative": ()}
+    tactile_features = ("mu_x", "mu_y", "sigma", "h_x", "h_y")
 
     def __init__(
         self,
