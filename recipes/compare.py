@@ -116,6 +116,9 @@ METHODS = {
     # The terminal value unclipped, as before its bound (the runs of earlier code are that);
     # on ScrewNut with the signed shear, as the headline reads it there.
     "airl-unbounded": ("airl", ["value.bounded=false"], "-unbounded"),
+    # The terminal value reading the reward's parts alone (the push tasks: the object's
+    # position), not its offset from the tool.
+    "airl-vobj": ("airl", ["value.input_dims=[reward]"], "-vobj"),
     "airl-shear-unbounded": ("airl", ["value.bounded=false"], "-shear-unbounded"),
     # The information gain over the push tasks' object, touch and their relation only.
     "airl-igobj": ("airl", ["planner.info_gain_dims=[object,touch,object_minus_tool]"], "-igobj"),
@@ -203,6 +206,7 @@ DESCRIPTIONS = {
     "airl-igall": "airl with the information gain over every feature (info_gain_dims=null)",
     "airl-igobj": "airl, info gain over the object, touch and relation; push tasks only",
     "airl-unbounded": "airl with the terminal value unclipped (value.bounded=false); push tasks",
+    "airl-vobj": "airl with the terminal value reading the object's position alone; push tasks",
     "airl-shear-unbounded": "airl-shear with the terminal value unclipped; ScrewNut only",
     "airl-notactile": "airl without tactile features, state only; push tasks only",
     "airl-noig-noreflect": "airl-noig without mirrored transitions",
@@ -236,6 +240,7 @@ METHOD_TASKS = {
     "airl-shear": ("ScrewNut",),
     "airl-shear-unbounded": ("ScrewNut",),
     "airl-unbounded": PUSH_ONLY,
+    "airl-vobj": PUSH_ONLY,
     "sac-shear": ("ScrewNut",),
     "airl-notactile": PUSH_ONLY,
     "airl-notactile-noreflect": PUSH_ONLY,

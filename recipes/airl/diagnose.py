@@ -22,6 +22,13 @@ discounted tail (``gamma ** T`` of a value, about 12 % with gamma 0.9 over 20 de
 ``V`` far above the returns is one the planner will chase. ``value_range`` is the unclipped
 ``V`` over every stored state against the range the rewards allow (``TerminalValue.bounds``)
 and the share of states outside it: a value that diverged leaves it by orders of magnitude.
+
+``--far-starts Y [Y ...]`` (push tasks) plans one episode from each lateral start ``Y`` with
+the run's planner, value and prior as they are (nothing learns), and reports its success, the
+object's end position, and the terminal value with the object left there: ``V`` with the tool
+just behind it against the largest ``V`` over a grid of tool positions (the workspace), and
+where that tool is. A value that rates the object's place by where the tool is gives a planner
+a way to score without moving the object: the tool sent to that place.
 """
 
 from __future__ import annotations
@@ -38,6 +45,8 @@ from recipes.airl.builders import (
     fit_settings,
     load_run,
     make_loss_module,
+    make_planner,
+    make_policy_prior,
     make_value_loss,
     make_world_model,
 )
@@ -46,6 +55,10 @@ from torchrl_airl.trainers import fit_world_model
 
 PUSHED_M = 0.02  # object displacement per decision that counts as pushed
 OBJECT_X = 6  # state index of the object's plane x in the push tasks
+# The push tasks' tool grid for --far-starts: the pad target's reach on the slope plane (m).
+TOOL_GRID_X = (0.2, 0.7)
+TOOL_GRID_Y = (-0.45, 0.45)
+TOOL_BEHIND_M = 0.07  # the tool's centre behind the object's, touching it (push tasks)
 
 
 def main() -> None:
@@ -56,6 +69,9 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=10)
     parser.add_argument("--seed", type=int, default=123)
     parser.add_argument("--episodes", type=int, default=30, help="for the terminal value")
+    parser.add_argument(
+        "--far-starts", type=float, nargs="*", default=[], help="lateral starts to plan from (m)"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
 
@@ -119,6 +135,8 @@ def main() -> None:
     }
     if "value_loss" in state:  # the run's own value settings, whatever --refit changes
         report["terminal_value"] = value_calibration(run_cfg, env, state, data, args.episodes)
+    if args.far_starts:
+        report["far_starts"] = far_starts(run_cfg, env, state, ensemble, reward_model, args)
     env.close()
     print(json.dumps(report))
 
@@ -150,6 +168,67 @@ def value_calibration(cfg, env, state, data, episodes: int) -> dict:
             "unclipped": [round(every.min().item(), 3), round(every.max().item(), 3)],
             "outside": round(((every < low) | (every > high)).float().mean().item(), 4),
         },
+    }
+
+
+def far_starts(cfg, env, state, ensemble, reward_model, args) -> list[dict]:
+    """One planned episode per start of ``args.far_starts``; see the module's docstring."""
+
+    value = None
+    if "value_loss" in state:
+        value_loss, _ = make_value_loss(cfg, env)
+        value_loss.load_state_dict(state["value_loss"])
+        value = value_loss.value
+    prior_loss = make_policy_prior(cfg, env)
+    if prior_loss is not None and "prior_loss" in state:
+        prior_loss.load_state_dict(state["prior_loss"])
+    prior = prior_loss.policy if prior_loss is not None else None
+    planner = make_planner(cfg, env, ensemble, reward_model, args.seed, value, prior)
+    loc, scale = state["obs_loc"], state["obs_scale"]
+    steps = episode_frames(env, cfg.env.action_repeat)
+    out = []
+    for y in args.far_starts:
+        planner.reset()
+        start = env.reset(options={"start_y": y})
+        with torch.no_grad():
+            rollout = env.rollout(steps, planner, auto_reset=False, tensordict=start)
+        last = rollout["next", "observation"][-1]
+        episode = {
+            "start_y": y,
+            "success": bool(rollout["next", "is_success"][-1].all()),
+            "object_end": [round(v, 3) for v in (last * scale + loc)[6:8].tolist()],
+        }
+        if value is not None:
+            episode["value_object_left_there"] = value_by_tool(value, last, loc, scale, cfg)
+        out.append(episode)
+    return out
+
+
+def value_by_tool(value, obs, loc, scale, cfg, n: int = 19) -> dict:
+    """``V`` with the object where ``obs`` has it and the tool moved over the workspace grid
+    (the object-minus-tool features with it): tool just behind the object, and the grid's
+    best."""
+    x = obs * scale + loc  # unnormalised: [state, touch, object_minus_tool]
+    rel = [[int(a), int(b)] for a, b in (cfg.env.relative_position or [])]
+    n_rel = len(rel)
+    gx, gy = torch.meshgrid(
+        torch.linspace(*TOOL_GRID_X, n), torch.linspace(*TOOL_GRID_Y, n), indexing="ij"
+    )
+    tools = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)
+    behind = x[[OBJECT_X, OBJECT_X + 1]] - torch.tensor([TOOL_BEHIND_M, 0.0])
+    tools = torch.cat([behind[None], tools])
+    grid = x.expand(len(tools), -1).clone()
+    grid[:, 0:2] = tools
+    for k, (a, b) in enumerate(rel):
+        grid[:, x.shape[-1] - n_rel + k] = grid[:, a] - grid[:, b]
+    with torch.no_grad():
+        v = value((grid - loc) / scale)
+    best = int(v[1:].argmax()) + 1
+    return {
+        "tool_behind": round(v[0].item(), 2),
+        "best_over_tool_grid": round(v[best].item(), 2),
+        "best_tool": [round(t, 3) for t in tools[best].tolist()],
+        "bounds": [round(b.item(), 2) for b in value.bounds()],
     }
 
 
