@@ -141,7 +141,7 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
 
     # The diagnosis of its world model reads the same folder.
     out = subprocess.run(
-        module("airl.diagnose", str(run_dir)),
+        module("airl.diagnose", str(run_dir)) + ["--far-starts", "0.35"],
         cwd=tmp_path,
         env=ENV,
         capture_output=True,
@@ -159,6 +159,13 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     span = report["terminal_value"]["value_range"]
     # dense reward, 3 episodes: rewards below 0 seen, maybe none above
     assert span["bounds"][0] < 0 <= span["bounds"][1] and 0 <= span["outside"] <= 1
+    # A planned far start, and the value with the object left there: the grid's best is at
+    # least the tool-behind value, and both lie in the value's bounds.
+    [far] = report["far_starts"]
+    assert far["start_y"] == 0.35 and len(far["object_end"]) == 2
+    v = far["value_object_left_there"]
+    low, high = v["bounds"]
+    assert low <= v["tool_behind"] <= v["best_over_tool_grid"] <= high
 
     # Replayed in order: the model fitted on episodes 0-1 is scored on episode 2, unseen.
     out = subprocess.run(
