@@ -390,10 +390,11 @@ def todays_settings(method: str, task: str, reward_type: str, seed: int, extra) 
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / recipe), version_base="1.3"):
         cfg = compose("config", overrides=line[len(recipe_command(recipe)) :])
     keys: tuple[str, ...] = ()
+    exact: tuple[str, ...] = ()
     if recipe == "airl":
-        moved = cfg.world_model.oversample_moved.fraction > 0
-        keys = PART_KEYS + ((MOVED_KEY,) if moved else ())
-    resolve_parts(cfg, keys)
+        keys = PART_KEYS
+        exact = (MOVED_KEY,) if cfg.world_model.oversample_moved.fraction > 0 else ()
+    resolve_parts(cfg, keys, exact)
     return OmegaConf.to_container(cfg)
 
 

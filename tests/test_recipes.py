@@ -415,6 +415,14 @@ def test_a_group_or_a_task_choice_an_env_lacks_is_refused_by_name():
     cfg.env.name = "ScrewNut"
     resolve_parts(cfg, PART_KEYS)
     assert cfg.world_model.reward_input_dims is None  # the tool alone: all there is
+    # Where null means something else (the moved-object dims), every feature stays a list.
+    from recipes.airl.train import MOVED_KEY
+
+    cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml")
+    cfg.env.name = "ScrewNut"
+    OmegaConf.update(cfg, MOVED_KEY, ["tool", "touch"])
+    resolve_parts(cfg, PART_KEYS, (MOVED_KEY,))
+    assert list(OmegaConf.select(cfg, MOVED_KEY)) == list(range(7))
     cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml")
     cfg.env.tactile_features = "paper"
     with pytest.raises(ValueError, match="a list of features or 'task'"):

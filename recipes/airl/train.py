@@ -49,7 +49,8 @@ from recipes.common.seeding import episode_seed, eval_seed, rng_state, set_rng_s
 from recipes.common.timing import Timer
 from torchrl_airl.trainers import fit_policy_prior, fit_terminal_value, fit_world_model
 
-# Observation-feature lists that may name the task's parts (recipes.common.envs.resolve_parts).
+# Observation-feature lists that may name the task's parts (recipes.common.envs.resolve_parts),
+# each null for every feature.
 PART_KEYS = (
     "world_model.input_dims",
     "world_model.reward_input_dims",
@@ -73,7 +74,7 @@ def main(cfg: DictConfig) -> dict:
     with refusals_leave_no_folder(run_dir):
         check_config(cfg, RULES)
         moved = cfg.world_model.oversample_moved.fraction > 0
-        resolve_parts(cfg, PART_KEYS + ((MOVED_KEY,) if moved else ()))
+        resolve_parts(cfg, PART_KEYS, (MOVED_KEY,) if moved else ())
         buffer = make_replay_buffer(cfg)
         lock, state = open_run(cfg, run_dir, buffer)
     warn_if_all_random(cfg, "collector.seed_episodes", "planner")

@@ -304,7 +304,9 @@ def observation_layout(cfg: DictConfig, layout: StateLayout) -> StateLayout:
     return layout
 
 
-def resolve_parts(cfg: DictConfig, keys: tuple[str, ...] = ()) -> StateLayout:
+def resolve_parts(
+    cfg: DictConfig, keys: tuple[str, ...] = (), exact: tuple[str, ...] = ()
+) -> StateLayout:
     """Replace part names by indices in ``env.relative_position`` and in each of ``keys``
     (dotted config keys of observation-feature lists), in place; returns the observation's
     layout.
@@ -312,18 +314,19 @@ def resolve_parts(cfg: DictConfig, keys: tuple[str, ...] = ()) -> StateLayout:
     Each list may mix part names (``[object, touch]``), the groups the task declares
     (``[reward]``) and indices; a part the task does not declare, or an index outside the
     observation, is refused naming the key and the parts the task declares, before anything
-    is built. ``env.tactile_features: task`` becomes the task's list.
+    is built. ``env.tactile_features: task`` becomes the task's list. A list of every feature
+    in order is saved as null, which says the same for each of ``keys``; the lists of
+    ``exact`` (where null means something else) are kept as given.
     """
     state, cfg.env.tactile_features = state_layout(cfg.env)
     pairs = relative_pairs(cfg.env, state)
     cfg.env.relative_position = pairs
     layout = observation_layout(cfg.env, state)
-    for key in keys:
+    for key in (*keys, *exact):
         value = OmegaConf.select(cfg, key)
         if value is not None:
             indices = layout.indices(list(value), key)
-            # Every feature in order is the same choice as null, and is saved as it.
-            everything = indices == list(range(layout.size))
+            everything = key not in exact and indices == list(range(layout.size))
             OmegaConf.update(cfg, key, None if everything else indices, merge=False)
     return layout
 
