@@ -382,19 +382,14 @@ def todays_settings(method: str, task: str, reward_type: str, seed: int, extra) 
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from recipes.airl.train import MOVED_KEY, PART_KEYS
+    from recipes.airl.train import part_keys
     from recipes.common.envs import resolve_parts
 
     recipe = METHODS[method][0]
     line = command(method, task, reward_type, seed, 1, ROOT / "runs", extra)
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / recipe), version_base="1.3"):
         cfg = compose("config", overrides=line[len(recipe_command(recipe)) :])
-    keys: tuple[str, ...] = ()
-    exact: tuple[str, ...] = ()
-    if recipe == "airl":
-        keys = PART_KEYS
-        exact = (MOVED_KEY,) if cfg.world_model.oversample_moved.fraction > 0 else ()
-    resolve_parts(cfg, keys, exact)
+    resolve_parts(cfg, *(part_keys(cfg) if recipe == "airl" else ()))
     return OmegaConf.to_container(cfg)
 
 

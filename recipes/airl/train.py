@@ -59,6 +59,15 @@ PART_KEYS = (
 )
 # Read only while oversampling is on (ScrewNut has no object_position to name).
 MOVED_KEY = "world_model.oversample_moved.dims"
+
+
+def part_keys(cfg: DictConfig) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """``resolve_parts``' keys for this config: :data:`PART_KEYS`, and the moved-object dims
+    (kept as a list) while oversampling reads them."""
+    moved = cfg.world_model.oversample_moved.fraction > 0
+    return PART_KEYS, (MOVED_KEY,) if moved else ()
+
+
 RULES = {
     **COMMON_RULES,
     "collector.seed_episodes": (is_int(1), "an integer >= 1 (the first fit needs data)"),
@@ -73,8 +82,7 @@ def main(cfg: DictConfig) -> dict:
     run_dir = run_folder(cfg)
     with refusals_leave_no_folder(run_dir):
         check_config(cfg, RULES)
-        moved = cfg.world_model.oversample_moved.fraction > 0
-        resolve_parts(cfg, PART_KEYS, (MOVED_KEY,) if moved else ())
+        resolve_parts(cfg, *part_keys(cfg))
         buffer = make_replay_buffer(cfg)
         lock, state = open_run(cfg, run_dir, buffer)
     warn_if_all_random(cfg, "collector.seed_episodes", "planner")

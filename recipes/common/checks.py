@@ -85,14 +85,6 @@ def task_parameters(env_id: str) -> dict:
     }
 
 
-def task_attribute(env_id: str, name: str):
-    """A class attribute the task ``env_id`` declares (``None`` where it has none), read off
-    its registered entry point without building it."""
-    if env_id not in gym.registry:
-        raise ValueError(f"env.id={env_id!r}: must be one of {task_ids()}")
-    return getattr(load_env_creator(gym.spec(env_id).entry_point), name, None)
-
-
 def task_kwargs(env_cfg: DictConfig) -> dict:
     """The keywords of ``env.kwargs`` that the task ``env.id`` takes.
 
