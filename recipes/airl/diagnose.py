@@ -50,7 +50,7 @@ from recipes.airl.builders import (
     make_value_loss,
     make_world_model,
 )
-from recipes.common.envs import episode_frames, make_env
+from recipes.common.envs import episode_frames, make_env, relative_position_features
 from torchrl_airl.trainers import fit_world_model
 
 PUSHED_M = 0.02  # object displacement per decision that counts as pushed
@@ -199,18 +199,16 @@ def far_starts(cfg, env, state, ensemble, reward_model, args) -> list[dict]:
             "object_end": [round(v, 3) for v in (last * scale + loc)[6:8].tolist()],
         }
         if value is not None:
-            episode["value_object_left_there"] = value_by_tool(value, last, loc, scale, cfg)
+            episode["value_object_left_there"] = value_by_tool(value, last, env, loc, scale)
         out.append(episode)
     return out
 
 
-def value_by_tool(value, obs, loc, scale, cfg, n: int = 19) -> dict:
+def value_by_tool(value, obs, env, loc, scale, n: int = 19) -> dict:
     """``V`` with the object where ``obs`` has it and the tool moved over the workspace grid
     (the object-minus-tool features with it): tool just behind the object, and the grid's
     best."""
     x = obs * scale + loc  # unnormalised: [state, touch, object_minus_tool]
-    rel = [[int(a), int(b)] for a, b in (cfg.env.relative_position or [])]
-    n_rel = len(rel)
     gx, gy = torch.meshgrid(
         torch.linspace(*TOOL_GRID_X, n), torch.linspace(*TOOL_GRID_Y, n), indexing="ij"
     )
@@ -219,10 +217,12 @@ def value_by_tool(value, obs, loc, scale, cfg, n: int = 19) -> dict:
     tools = torch.cat([behind[None], tools])
     grid = x.expand(len(tools), -1).clone()
     grid[:, 0:2] = tools
-    for k, (a, b) in enumerate(rel):
-        grid[:, x.shape[-1] - n_rel + k] = grid[:, a] - grid[:, b]
+    grid = (grid - loc) / scale
+    derived = relative_position_features(env)  # the offsets follow the moved tool
+    if derived is not None:
+        grid[:, list(derived.index)] = grid @ derived.weight.T + derived.bias
     with torch.no_grad():
-        v = value((grid - loc) / scale)
+        v = value(grid)
     best = int(v[1:].argmax()) + 1
     return {
         "tool_behind": round(v[0].item(), 2),
