@@ -246,6 +246,15 @@ def test_simulated_robot_implements_the_protocol():
     robot.close()
 
 
+def test_real_screw_env_declares_the_parts_and_touch_of_the_simulated_task():
+    # The library may not import envs/, so RealScrewEnv writes ScrewNut's declarations again:
+    # the recipes' settings for ScrewNut must name the same parts on the hardware.
+    from tactile_airl_envs.screw import ScrewNutEnv
+
+    for name in ("state_parts", "part_groups", "tactile_features"):
+        assert getattr(RealScrewEnv, name) == getattr(ScrewNutEnv, name), name
+
+
 @needs_recording
 def test_real_screw_env_passes_check_env_and_releases_everything():
     before = open_fds()

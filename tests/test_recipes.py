@@ -141,7 +141,8 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
 
     # The diagnosis of its world model reads the same folder.
     out = subprocess.run(
-        module("airl.diagnose", str(run_dir)) + ["--far-starts", "0.35"],
+        module("airl.diagnose", str(run_dir))
+        + ["--far-starts", "0.35", "--value-members", "2", "--value-steps", "3"],
         cwd=tmp_path,
         env=ENV,
         capture_output=True,
@@ -166,6 +167,15 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     v = far["value_object_left_there"]
     low, high = v["bounds"]
     assert low <= v["tool_behind"] <= v["best_over_tool_grid"] <= high
+    # Two fresh values on bootstraps, over the episodes that ended outside the goal (all three
+    # of a tiny run): each reading's gap of the grid's best over the tool behind is >= 0.
+    members = report["value_members"]
+    assert members["members"] == 2 and members["episodes"] == [0, 2] and members["failed"] == 3
+    for reading in ("run", "mean", "min", "mean_less_1std", "mean_less_2std"):
+        gap = members[reading]
+        assert gap["far_minus_behind_median"] >= 0 and 0 <= gap["far_better_share"] <= 1
+    # Members clipped to the bounds: their mean and minimum are too (the std readings need not).
+    assert all(low <= members[r]["behind_mean"] <= high for r in ("run", "mean", "min"))
 
     # Replayed in order: the model fitted on episodes 0-1 is scored on episode 2, unseen.
     out = subprocess.run(

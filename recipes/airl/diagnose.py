@@ -29,6 +29,16 @@ object's end position, and the terminal value with the object left there: ``V`` 
 just behind it against the largest ``V`` over a grid of tool positions (the workspace), and
 where that tool is. A value that rates the object's place by where the tool is gives a planner
 a way to score without moving the object: the tool sent to that place.
+
+``--value-members K`` (push tasks) asks whether pessimism over an ensemble of values would stop
+that: it fits ``K`` fresh values with the run's value settings, each on its own bootstrap of
+the buffer (``--value-steps`` steps from scratch), and takes the last ``--episodes`` episodes
+that ended with the object outside the goal. With the object left where each ended, it reports
+how much the best tool place of the grid rates above the tool just behind the object
+(``far_minus_behind``: the median over those episodes, and the share above 1), for the run's
+own value and for the members read as their mean, their mean less one and two stds, and their
+minimum. Members that disagree where the data has no such object-tool pair would bring the
+pessimistic readings' gap to 0 or below.
 """
 
 from __future__ import annotations
@@ -51,7 +61,7 @@ from recipes.airl.builders import (
     make_world_model,
 )
 from recipes.common.envs import episode_frames, make_env, relative_position_features
-from torchrl_airl.trainers import fit_world_model
+from torchrl_airl.trainers import fit_terminal_value, fit_world_model
 
 PUSHED_M = 0.02  # object displacement per decision that counts as pushed
 OBJECT_X = 6  # state index of the object's plane x in the push tasks
@@ -72,10 +82,18 @@ def main() -> None:
     parser.add_argument(
         "--far-starts", type=float, nargs="*", default=[], help="lateral starts to plan from (m)"
     )
+    parser.add_argument(
+        "--value-members", type=int, default=0, help="fresh values on bootstraps to compare"
+    )
+    parser.add_argument("--value-steps", type=int, default=3000, help="each member's fit steps")
     args = parser.parse_args()
+    if args.value_members < 0 or args.value_steps < 1:
+        parser.error("--value-members must be >= 0 and --value-steps >= 1")
     torch.set_num_threads(1)
 
     cfg, state, buffer = load_run(args.run_dir)
+    if args.value_members and not cfg.value.enabled:
+        parser.error("--value-members fits the run's value settings, and its value.enabled is off")
     run_cfg = cfg  # the run's own, whatever --refit changes
     loc, scale = state["obs_loc"], state["obs_scale"]
     env = make_env(cfg.env, args.seed, loc, scale)
@@ -137,6 +155,8 @@ def main() -> None:
         report["terminal_value"] = value_calibration(run_cfg, env, state, data, args.episodes)
     if args.far_starts:
         report["far_starts"] = far_starts(run_cfg, env, state, ensemble, reward_model, args)
+    if args.value_members:
+        report["value_members"] = value_members(run_cfg, env, state, data, args)
     env.close()
     print(json.dumps(report))
 
@@ -204,10 +224,10 @@ def far_starts(cfg, env, state, ensemble, reward_model, args) -> list[dict]:
     return out
 
 
-def value_by_tool(value, obs, env, loc, scale, n: int = 19) -> dict:
-    """``V`` with the object where ``obs`` has it and the tool moved over the workspace grid
-    (the object-minus-tool features with it): tool just behind the object, and the grid's
-    best."""
+def tool_grid(obs, env, loc, scale, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The tool's places ``[1 + n * n, 2]`` (just behind the object, then the workspace grid)
+    and ``obs`` with the tool moved to each ``[1 + n * n, D]``, the object-minus-tool features
+    following it."""
     x = obs * scale + loc  # unnormalised: [state, touch, object_minus_tool]
     gx, gy = torch.meshgrid(
         torch.linspace(*TOOL_GRID_X, n), torch.linspace(*TOOL_GRID_Y, n), indexing="ij"
@@ -221,6 +241,13 @@ def value_by_tool(value, obs, env, loc, scale, n: int = 19) -> dict:
     derived = relative_position_features(env)  # the offsets follow the moved tool
     if derived is not None:
         grid[:, list(derived.index)] = grid @ derived.weight.T + derived.bias
+    return tools, grid
+
+
+def value_by_tool(value, obs, env, loc, scale, n: int = 19) -> dict:
+    """``V`` with the object where ``obs`` has it and the tool moved over the workspace grid:
+    tool just behind the object, and the grid's best."""
+    tools, grid = tool_grid(obs, env, loc, scale, n)
     with torch.no_grad():
         v = value(grid)
     best = int(v[1:].argmax()) + 1
@@ -230,6 +257,65 @@ def value_by_tool(value, obs, env, loc, scale, n: int = 19) -> dict:
         "best_tool": [round(t, 3) for t in tools[best].tolist()],
         "bounds": [round(b.item(), 2) for b in value.bounds()],
     }
+
+
+def value_members(cfg, env, state, data, args, n: int = 13) -> dict:
+    """``--value-members``: see the module's docstring."""
+    made = make_value_loss(cfg, env)
+    made[0].load_state_dict(state["value_loss"])
+    run_value = made[0].value
+    members = []
+    for k in range(args.value_members):
+        torch.manual_seed(args.seed + k)
+        loss, updater = make_value_loss(cfg, env)
+        optimizer = torch.optim.Adam(loss.value.parameters(), lr=cfg.value.lr)
+        generator = torch.Generator().manual_seed(args.seed + k)
+        rows = torch.randint(data.shape[0], (data.shape[0],), generator=generator)
+        fit_terminal_value(
+            loss,
+            data[rows],
+            optimizer=optimizer,
+            target_updater=updater,
+            steps=args.value_steps,
+            batch_size=cfg.value.batch_size,
+            generator=generator,
+        )
+        members.append(loss.value)
+    steps = episode_frames(env, cfg.env.action_repeat)
+    episodes = data.shape[0] // steps
+    first = max(0, episodes - args.episodes)
+    ends = data[first * steps : episodes * steps].reshape(episodes - first, steps)[:, -1]
+    failed = ~ends["next", "is_success"].reshape(-1).bool()
+    report = {
+        "members": args.value_members,
+        "steps": args.value_steps,
+        "episodes": [first, episodes - 1],
+        "failed": int(failed.sum()),
+        "bounds": [round(b.item(), 2) for b in run_value.bounds()],
+    }
+    if not failed.any():
+        return report
+    loc, scale = state["obs_loc"], state["obs_scale"]
+    # [failed episodes, 1 + n * n, D]: the tool behind the object first.
+    grids = torch.stack(
+        [tool_grid(obs, env, loc, scale, n)[1] for obs in ends["next", "observation"][failed]]
+    )
+    with torch.no_grad():
+        v = torch.stack([m(grids) for m in members])  # [K, failed, 1 + n * n]
+        readings = {"run": run_value(grids), "mean": v.mean(0), "min": v.min(0).values}
+    spread = v.std(0) if len(members) > 1 else torch.zeros_like(v[0])
+    readings["mean_less_1std"] = v.mean(0) - spread
+    readings["mean_less_2std"] = v.mean(0) - 2 * spread
+
+    def gap(value: torch.Tensor) -> dict:
+        gaps = value[:, 1:].max(1).values - value[:, 0]
+        return {
+            "far_minus_behind_median": round(gaps.median().item(), 2),
+            "far_better_share": round((gaps > 1.0).float().mean().item(), 2),
+            "behind_mean": round(value[:, 0].mean().item(), 2),
+        }
+
+    return report | {name: gap(value) for name, value in readings.items()}
 
 
 if __name__ == "__main__":
