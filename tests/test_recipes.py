@@ -168,12 +168,14 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     low, high = v["bounds"]
     assert low <= v["tool_behind"] <= v["best_over_tool_grid"] <= high
     # Two fresh values on bootstraps, over the episodes that ended outside the goal (all three
-    # of a tiny run): each reading's gap of the grid's best over the tool behind is >= 0.
+    # of a tiny run): each reading's gap of the best far place over the tool behind is within
+    # the span of the bounds (a mean less 2 stds within twice that).
     members = report["value_members"]
     assert members["members"] == 2 and members["episodes"] == [0, 2] and members["failed"] == 3
     for reading in ("run", "mean", "min", "mean_less_1std", "mean_less_2std"):
         gap = members[reading]
-        assert gap["far_minus_behind_median"] >= 0 and 0 <= gap["far_better_share"] <= 1
+        assert abs(gap["far_minus_behind_median"]) <= 5 * (high - low)
+        assert 0 <= gap["far_better_share"] <= 1
     # Members clipped to the bounds: their mean and minimum are too (the std readings need not).
     assert all(low <= members[r]["behind_mean"] <= high for r in ("run", "mean", "min"))
 

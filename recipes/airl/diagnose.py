@@ -26,19 +26,21 @@ and the share of states outside it: a value that diverged leaves it by orders of
 ``--far-starts Y [Y ...]`` (push tasks) plans one episode from each lateral start ``Y`` with
 the run's planner, value and prior as they are (nothing learns), and reports its success, the
 object's end position, and the terminal value with the object left there: ``V`` with the tool
-just behind it against the largest ``V`` over a grid of tool positions (the workspace), and
-where that tool is. A value that rates the object's place by where the tool is gives a planner
-a way to score without moving the object: the tool sent to that place.
+just behind it as seen from the goal (where a push moves it towards the goal) against the
+largest ``V`` over that place and a grid of tool positions (the workspace), and where that tool
+is. A value that rates the object's place by where the tool is gives a planner a way to score
+without moving the object: the tool sent to that place.
 
 ``--value-members K`` (push tasks) asks whether pessimism over an ensemble of values would stop
 that: it fits ``K`` fresh values with the run's value settings, each on its own bootstrap of
 the buffer (``--value-steps`` steps from scratch), and takes the last ``--episodes`` episodes
 that ended with the object outside the goal. With the object left where each ended, it reports
-how much the best tool place of the grid rates above the tool just behind the object
-(``far_minus_behind``: the median over those episodes, and the share above 1), for the run's
-own value and for the members read as their mean, their mean less one and two stds, and their
-minimum. Members that disagree where the data has no such object-tool pair would bring the
-pessimistic readings' gap to 0 or below.
+how much the best grid place more than ``FAR_M`` from the object rates above the tool just
+behind it (``far_minus_behind``: the median over those episodes, and the share above 1), for
+the run's own value and for the members read as their mean, their mean less one and two stds,
+and their minimum. For an object outside the goal no such place is worth more than the push
+from behind; members that disagree where the data has no such object-tool pair would bring
+the pessimistic readings' gap to 0 or below.
 """
 
 from __future__ import annotations
@@ -61,6 +63,7 @@ from recipes.airl.builders import (
     make_world_model,
 )
 from recipes.common.envs import episode_frames, make_env, relative_position_features
+from tactile_airl_envs.push import GOAL_X, GOAL_Y
 from torchrl_airl.trainers import fit_terminal_value, fit_world_model
 
 PUSHED_M = 0.02  # object displacement per decision that counts as pushed
@@ -69,6 +72,8 @@ OBJECT_X = 6  # state index of the object's plane x in the push tasks
 TOOL_GRID_X = (0.2, 0.7)
 TOOL_GRID_Y = (-0.45, 0.45)
 TOOL_BEHIND_M = 0.07  # the tool's centre behind the object's, touching it (push tasks)
+FAR_M = 0.15  # a tool place this far from the object's centre is not pushing it
+GOAL_XY = (sum(GOAL_X) / 2, sum(GOAL_Y) / 2)
 
 
 def main() -> None:
@@ -225,16 +230,19 @@ def far_starts(cfg, env, state, ensemble, reward_model, args) -> list[dict]:
 
 
 def tool_grid(obs, env, loc, scale, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """The tool's places ``[1 + n * n, 2]`` (just behind the object, then the workspace grid)
-    and ``obs`` with the tool moved to each ``[1 + n * n, D]``, the object-minus-tool features
-    following it."""
+    """The tool's places ``[1 + n * n, 2]`` and ``obs`` with the tool moved to each
+    ``[1 + n * n, D]``, the object-minus-tool features following it. The first place is just
+    behind the object as seen from the goal, where a push moves it towards the goal (up the
+    slope for an object at the goal's centre); the others are the workspace grid."""
     x = obs * scale + loc  # unnormalised: [state, touch, object_minus_tool]
     gx, gy = torch.meshgrid(
         torch.linspace(*TOOL_GRID_X, n), torch.linspace(*TOOL_GRID_Y, n), indexing="ij"
     )
     tools = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)
-    behind = x[[OBJECT_X, OBJECT_X + 1]] - torch.tensor([TOOL_BEHIND_M, 0.0])
-    tools = torch.cat([behind[None], tools])
+    target = x[[OBJECT_X, OBJECT_X + 1]]
+    away = target - torch.tensor(GOAL_XY)
+    away = away / away.norm() if away.norm() > 1e-6 else torch.tensor([-1.0, 0.0])
+    tools = torch.cat([(target + TOOL_BEHIND_M * away)[None], tools])
     grid = x.expand(len(tools), -1).clone()
     grid[:, 0:2] = tools
     grid = (grid - loc) / scale
@@ -246,11 +254,12 @@ def tool_grid(obs, env, loc, scale, n: int) -> tuple[torch.Tensor, torch.Tensor]
 
 def value_by_tool(value, obs, env, loc, scale, n: int = 19) -> dict:
     """``V`` with the object where ``obs`` has it and the tool moved over the workspace grid:
-    tool just behind the object, and the grid's best."""
+    tool just behind the object (seen from the goal), and the best of that place and the
+    grid's."""
     tools, grid = tool_grid(obs, env, loc, scale, n)
     with torch.no_grad():
         v = value(grid)
-    best = int(v[1:].argmax()) + 1
+    best = int(v.argmax())
     return {
         "tool_behind": round(v[0].item(), 2),
         "best_over_tool_grid": round(v[best].item(), 2),
@@ -297,9 +306,11 @@ def value_members(cfg, env, state, data, args, n: int = 13) -> dict:
         return report
     loc, scale = state["obs_loc"], state["obs_scale"]
     # [failed episodes, 1 + n * n, D]: the tool behind the object first.
-    grids = torch.stack(
-        [tool_grid(obs, env, loc, scale, n)[1] for obs in ends["next", "observation"][failed]]
-    )
+    places = [tool_grid(obs, env, loc, scale, n) for obs in ends["next", "observation"][failed]]
+    grids = torch.stack([grid for _, grid in places])
+    objects = (ends["next", "observation"][failed] * scale + loc)[:, [OBJECT_X, OBJECT_X + 1]]
+    # [failed, n * n]: the grid's places that do not touch the object.
+    far = (torch.stack([tools[1:] for tools, _ in places]) - objects[:, None]).norm(dim=-1) > FAR_M
     with torch.no_grad():
         v = torch.stack([m(grids) for m in members])  # [K, failed, 1 + n * n]
         readings = {"run": run_value(grids), "mean": v.mean(0), "min": v.min(0).values}
@@ -308,7 +319,7 @@ def value_members(cfg, env, state, data, args, n: int = 13) -> dict:
     readings["mean_less_2std"] = v.mean(0) - 2 * spread
 
     def gap(value: torch.Tensor) -> dict:
-        gaps = value[:, 1:].max(1).values - value[:, 0]
+        gaps = value[:, 1:].masked_fill(~far, -torch.inf).max(1).values - value[:, 0]
         return {
             "far_minus_behind_median": round(gaps.median().item(), 2),
             "far_better_share": round((gaps > 1.0).float().mean().item(), 2),
