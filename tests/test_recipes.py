@@ -176,6 +176,7 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
         gap = members[reading]
         assert abs(gap["far_minus_behind_median"]) <= 5 * (high - low)
         assert 0 <= gap["far_better_share"] <= 1
+    assert all(c is None or -1 <= c <= 1 for c in members["start_correlation"].values())
     # Members clipped to the bounds: their mean and minimum are too (the std readings need not).
     assert all(low <= members[r]["behind_mean"] <= high for r in ("run", "mean", "min"))
 

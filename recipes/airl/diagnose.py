@@ -166,20 +166,35 @@ def main() -> None:
     print(json.dumps(report))
 
 
+def last_episodes(cfg, env, data, episodes: int):
+    """The last ``episodes`` whole episodes of ``data`` as ``[episodes, T]`` and the first's
+    index."""
+    steps = episode_frames(env, cfg.env.action_repeat)
+    n = data.shape[0] // steps
+    first = max(0, n - episodes)
+    return data[first * steps : n * steps].reshape(n - first, steps), first
+
+
+def start_returns(rows, discount: float) -> torch.Tensor:
+    """The discounted return from each episode's first decision: ``[episodes, T] -> [episodes]``."""
+    return reward2go(rows["next", "reward"], rows["next", "done"], discount)[:, 0, 0]
+
+
+def correlation(a: torch.Tensor, b: torch.Tensor) -> float | None:
+    pair = torch.stack([a, b])
+    return round(torch.corrcoef(pair)[0, 1].item(), 3) if pair.std(1).min() > 0 else None
+
+
 def value_calibration(cfg, env, state, data, episodes: int) -> dict:
     value_loss, _ = make_value_loss(cfg, env)
     value_loss.load_state_dict(state["value_loss"])
     value = value_loss.value
-    steps = episode_frames(env, cfg.env.action_repeat)
-    n = data.shape[0] // steps
-    first = max(0, n - episodes)
-    rows = data[first * steps : n * steps].reshape(n - first, steps)
-    # From each episode's first decision: [episodes, T, 1] -> [episodes].
-    returns = reward2go(rows["next", "reward"], rows["next", "done"], value.discount)[:, 0, 0]
+    rows, first = last_episodes(cfg, env, data, episodes)
+    n = first + rows.shape[0]
+    returns = start_returns(rows, value.discount)
     with torch.no_grad():
         v = value(rows["observation"][:, 0])
-    pair = torch.stack([v, returns])
-    corr = torch.corrcoef(pair)[0, 1].item() if pair.std(1).min() > 0 else None
+    corr = correlation(v, returns)
     with torch.no_grad():
         every = value.unbounded(data["observation"])
     low, high = (b.item() for b in value.bounds())
@@ -187,7 +202,7 @@ def value_calibration(cfg, env, state, data, episodes: int) -> dict:
         "episodes": [first, n - 1],
         "value_mean": round(v.mean().item(), 3),
         "return_mean": round(returns.mean().item(), 3),
-        "correlation": None if corr is None else round(corr, 3),
+        "correlation": corr,
         "value_range": {
             "bounds": [round(low, 3), round(high, 3)],
             "unclipped": [round(every.min().item(), 3), round(every.max().item(), 3)],
@@ -290,17 +305,25 @@ def value_members(cfg, env, state, data, args, n: int = 13) -> dict:
             generator=generator,
         )
         members.append(loss.value)
-    steps = episode_frames(env, cfg.env.action_repeat)
-    episodes = data.shape[0] // steps
-    first = max(0, episodes - args.episodes)
-    ends = data[first * steps : episodes * steps].reshape(episodes - first, steps)[:, -1]
+    rows, first = last_episodes(cfg, env, data, args.episodes)
+    ends = rows[:, -1]
     failed = ~ends["next", "is_success"].reshape(-1).bool()
+    # Whether the values still tell good starts from bad: their V at each episode's first
+    # decision against the return that followed.
+    returns = start_returns(rows, run_value.discount)
+    with torch.no_grad():
+        starts = torch.stack([m(rows["observation"][:, 0]) for m in members])
+        run_starts = run_value(rows["observation"][:, 0])
     report = {
         "members": args.value_members,
         "steps": args.value_steps,
-        "episodes": [first, episodes - 1],
+        "episodes": [first, first + rows.shape[0] - 1],
         "failed": int(failed.sum()),
         "bounds": [round(b.item(), 2) for b in run_value.bounds()],
+        "start_correlation": {
+            "run": correlation(run_starts, returns),
+            "mean": correlation(starts.mean(0), returns),
+        },
     }
     if not failed.any():
         return report
