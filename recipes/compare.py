@@ -119,6 +119,11 @@ METHODS = {
     # The terminal value reading the reward's parts alone (the push tasks: the object's
     # position), not its offset from the tool.
     "airl-vobj": ("airl", ["value.input_dims=[reward]"], "-vobj"),
+    "airl-vreset": (
+        "airl",
+        ["value.reset_each_episode=true", "value.steps=500"],
+        "-vreset",
+    ),
     "airl-shear-unbounded": ("airl", ["value.bounded=false"], "-shear-unbounded"),
     # The information gain over the push tasks' object, touch and their relation only.
     "airl-igobj": ("airl", ["planner.info_gain_dims=[object,touch,object_minus_tool]"], "-igobj"),
@@ -207,6 +212,8 @@ DESCRIPTIONS = {
     "airl-igobj": "airl, info gain over the object, touch and relation; push tasks only",
     "airl-unbounded": "airl with the terminal value unclipped (value.bounded=false); push tasks",
     "airl-vobj": "airl with the terminal value reading the object's position alone; push tasks",
+    "airl-vreset": "airl with the terminal value refitted from scratch after every episode "
+    "(500 steps)",
     "airl-shear-unbounded": "airl-shear with the terminal value unclipped; ScrewNut only",
     "airl-notactile": "airl without tactile features, state only; push tasks only",
     "airl-noig-noreflect": "airl-noig without mirrored transitions",

@@ -236,9 +236,11 @@ def test_a_run_killed_mid_episode_resumes_without_losing_stored_transitions(
     run_dir = tmp_path / "airl"
     total = 5
     # With the optional terminal value, whose weights and optimiser are checkpointed too, and
-    # with and without a fit running in the background when the run is killed.
+    # with and without a fit running in the background when the run is killed (then with the
+    # value refitted from scratch after each episode).
     tiny = [*TINY_AIRL, "value.enabled=true", "value.hidden_size=16", "value.steps=5"]
     tiny.append(f"world_model.fit_while_acting={str(fit_while_acting).lower()}")
+    tiny.append(f"value.reset_each_episode={str(fit_while_acting).lower()}")
     proc = run("airl", run_dir, f"collector.episodes={total}", *tiny, wait=False)
     deadline = time.monotonic() + 240
     # Kill once episode 3 has been checkpointed, while a later episode is being collected.
@@ -323,6 +325,15 @@ def test_a_resume_compares_what_the_run_reads_and_lists_what_its_config_lacks():
     older = saved.copy()
     del older.env["tactile_min_sigma"]  # a run from before the setting existed
     assert config_changes(older, saved) == ([], ["env.tactile_min_sigma = 0.0"])
+    # A setting added at the value that computes what the code before it did is not missed;
+    # at another value it is.
+    saved.value.enabled = True
+    before = saved.copy()
+    del before.value["reset_each_episode"]
+    assert saved.value.reset_each_episode is False
+    assert config_changes(before, saved) == ([], [])
+    saved.value.reset_each_episode = True
+    assert config_changes(before, saved) == ([], ["value.reset_each_episode = True"])
 
 
 def test_out_of_range_settings_are_refused_by_name_before_the_run_starts(tmp_path):

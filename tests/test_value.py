@@ -199,6 +199,52 @@ def test_the_target_network_is_separate_and_follows_soft_update():
     torch.testing.assert_close(flat_params(target), moved)
 
 
+def test_a_fit_with_reinit_starts_from_scratch_and_its_target_with_it():
+    # Fitted, V varies over the states; a reinit fit of no steps is the fresh value, constant at
+    # the reward's mean / (1 - gamma) (the output layer starts at zero), its target the same
+    # network; another reinit fit is the same as one from a fresh value with the same seed.
+    obs = torch.randn(300, 3)
+    data = transitions(obs, obs + 0.1, obs[:, 0])
+    value = TerminalValue(3, hidden_size=16, discount=0.5)
+    fit(value, data, 0.5, steps=200)
+    assert value(obs).std() > 0.1
+    loss = TerminalValueLoss(value)
+    opt = torch.optim.Adam(value.parameters(), lr=1e-2)
+    opt.step()  # moments to clear (no grads yet: a no-op step)
+    updater = SoftUpdate(loss, tau=0.05)
+    with torch.no_grad():
+        for p in loss.target_value_net_params.values(True, True):
+            p.add_(1.0)  # a target that differs from the online net
+    fit_terminal_value(loss, data, optimizer=opt, target_updater=updater, steps=0, reinit=True)
+    fresh = value(obs)
+    torch.testing.assert_close(fresh, torch.full_like(fresh, obs[:, 0].mean().item() / 0.5))
+    torch.testing.assert_close(
+        flat_params(loss.target_value_net_params), flat_params(loss.value_net_params)
+    )
+
+    def refit(v: TerminalValue) -> torch.Tensor:
+        torch.manual_seed(1)
+        lv = TerminalValueLoss(v)
+        o = torch.optim.Adam(v.parameters(), lr=1e-2)
+        g = torch.Generator().manual_seed(1)
+        before = torch.get_rng_state()
+        fit_terminal_value(
+            lv,
+            data,
+            optimizer=o,
+            target_updater=SoftUpdate(lv, tau=0.05),
+            steps=50,
+            reinit=True,
+            generator=g,
+        )
+        # Drawn from the fit's generator alone: a fit in a background thread does not depend
+        # on what another thread draws from the global one.
+        assert torch.equal(torch.get_rng_state(), before)
+        return v(obs)
+
+    torch.testing.assert_close(refit(value), refit(TerminalValue(3, hidden_size=16, discount=0.5)))
+
+
 def test_the_td_target_reads_the_target_network():
     # y = r + gamma * V_target(o'): with the online output layer moved away, the loss's target
     # still comes from the target copy (zero output layer: V_target = the reward mean's constant).

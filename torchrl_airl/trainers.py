@@ -287,6 +287,7 @@ def fit_terminal_value(
     steps: int,
     batch_size: int = FIT_BATCH_SIZE,
     update_normalizers: bool = True,
+    reinit: bool = False,
     generator: torch.Generator | None = None,
 ) -> dict:
     """``steps`` gradient steps of a ``TerminalValueLoss`` on minibatches of ``data``.
@@ -296,6 +297,13 @@ def fit_terminal_value(
     network follows after every step (``target_updater.step()``, a TorchRL
     :class:`~torchrl.objectives.SoftUpdate` of the loss, created once so the target persists
     across fits).
+
+    ``reinit`` starts the fit from scratch (:meth:`TerminalValueLoss.reset_parameters
+    <torchrl_airl.objectives.TerminalValueLoss.reset_parameters>`, the optimiser's moments
+    cleared). Fitted on for many steps, a value learns where the data's successes put the tool
+    as well as the object, and then rates a tool sent away from an object outside the goal
+    above one placed to push it, which a planner exploits; fitted from scratch for a few hundred
+    steps it ranks the episodes' starts about as well without doing so (docs/method.md).
 
     Returns:
         a dict with ``steps``, ``loss_value`` and ``value_mean`` (means over the steps).
@@ -320,6 +328,9 @@ def fit_terminal_value(
     n = data.shape[0]
     if steps < 0:
         raise ValueError(f"steps must be >= 0, got {steps}")
+    if reinit:
+        loss.reset_parameters(generator)
+        optimizer.state.clear()
     if update_normalizers:
         value = loss.value
         value.reset_normalizers()

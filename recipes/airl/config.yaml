@@ -178,6 +178,12 @@ value:
   bounded: true
   lr: 1.0e-3
   steps: 200                  # gradient steps per episode
+  # Refit V from scratch after every episode (`steps` steps) instead of continuing from its
+  # last weights. Fitted on for many steps, V learns where the successes put the tool, and
+  # rates a tool sent away from an object outside the goal above one placed to push it
+  # (`python -m recipes.airl.diagnose RUN --value-members 3 --value-steps S`: the gap grows
+  # with S; docs/method.md). On: the method airl-vreset (with steps 500).
+  reset_each_episode: false
   batch_size: 256
   tau: 0.01                   # target network's Polyak rate per step
 

@@ -73,6 +73,7 @@ RULES = {
     "collector.seed_episodes": (is_int(1), "an integer >= 1 (the first fit needs data)"),
     "world_model.holdout_fraction": (lambda v: 0 <= v < 1, "in [0, 1)"),
     "value.pessimism": (lambda v: 0 <= v < float("inf"), "a finite number >= 0"),
+    "value.reset_each_episode": (lambda v: isinstance(v, bool), "true or false"),
     "prior.num_samples": (is_int(1), "an integer >= 1, below planner.num_candidates - 1"),
 }
 
@@ -153,6 +154,7 @@ def main(cfg: DictConfig) -> dict:
                 target_updater=value_updater,
                 steps=cfg.value.steps,
                 batch_size=cfg.value.batch_size,
+                reinit=cfg.value.reset_each_episode,
                 generator=fit_generator,
             )
         weights = success_weights(data[:], frames_per_episode) if prior_loss else None

@@ -42,6 +42,9 @@ RESUMABLE_CHANGES = (
     "eval.",
     "checkpoint.",
 )
+# Settings added to the recipes after runs were made, each with the value that computes what the
+# code before it did: a saved config that lacks one is read as holding that value.
+ADDED_AS_BEFORE = {"value.reset_each_episode": False}
 # Files of a pickle, which TorchRL's buffer loads would unpickle.
 PICKLE_SUFFIXES = (".pkl", ".pickle")
 
@@ -234,7 +237,8 @@ def _ignored(key: str, old: dict, new: dict) -> bool:
 
 def config_changes(saved: DictConfig, cfg: DictConfig) -> tuple[list[str], list[str]]:
     """Settings of a resumed run: ``key: saved -> now`` changes it may not make, and the
-    ``key = now`` settings its saved config lacks (added to the recipe since it started)."""
+    ``key = now`` settings its saved config lacks (added to the recipe since it started), but
+    for those of :data:`ADDED_AS_BEFORE` at the value the code before them computed."""
     old, new = _flat(saved), _flat(cfg)
     changes = [
         f"{key}: {old[key]!r} -> {new[key]!r}"
@@ -245,6 +249,7 @@ def config_changes(saved: DictConfig, cfg: DictConfig) -> tuple[list[str], list[
         f"{key} = {new[key]!r}"
         for key in sorted(new.keys() - old.keys())
         if not _ignored(key, old, new)
+        and not (key in ADDED_AS_BEFORE and new[key] == ADDED_AS_BEFORE[key])
     ]
     return changes, added
 

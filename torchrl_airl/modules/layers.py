@@ -99,12 +99,14 @@ class StackedMLP(nn.Module):
         self.act = get_activation(activation)
         self.reset_parameters()
 
-    def reset_parameters(self) -> None:
-        # nn.Linear's default init, member by member (uniform in +-1/sqrt(fan_in)).
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
+        # nn.Linear's default init, member by member (uniform in +-1/sqrt(fan_in)); drawn from
+        # ``generator`` where given, so a refit in a background thread does not depend on what
+        # the other thread draws from torch's global one.
         for w, b in zip(self.weights, self.biases, strict=True):
             bound = 1.0 / math.sqrt(w.shape[1])
-            nn.init.uniform_(w, -bound, bound)
-            nn.init.uniform_(b, -bound, bound)
+            nn.init.uniform_(w, -bound, bound, generator=generator)
+            nn.init.uniform_(b, -bound, bound, generator=generator)
 
     def forward(self, x: Tensor) -> Tensor:  # [E, P, in] -> [E, P, out]
         h = torch.baddbmm(self.biases[0], x, self.weights[0])

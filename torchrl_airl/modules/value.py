@@ -98,11 +98,11 @@ class TerminalValue(nn.Module):
         self.register_buffer("reward_range", torch.tensor([float("inf"), -float("inf")], **kw))
         self.reset_parameters()
 
-    def reset_parameters(self) -> None:
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
         # The output layer starts at zero, so V starts at the constant ``m / (1 - gamma)``: the
         # network gets no gradient while the reward has not varied (sparse reward before the
         # first success), and at the first reward its random slopes would reach the planner.
-        self.net.reset_parameters()
+        self.net.reset_parameters(generator)
         with torch.no_grad():
             self.net.weights[-1].zero_()
             self.net.biases[-1].zero_()

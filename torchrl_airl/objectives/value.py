@@ -90,6 +90,13 @@ class TerminalValueLoss(LossModule):
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
 
+    @torch.no_grad()
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
+        """Re-initialise the value's network (from ``generator`` where given) and set its
+        target copy to it: a fit from scratch. The normalisers are the data's and stay."""
+        self.value.reset_parameters(generator)
+        self.target_value_net_params.data.copy_(self.value_net_params.data)
+
     @property
     def in_keys(self) -> list[NestedKey]:
         keys = self.tensor_keys
