@@ -185,10 +185,15 @@ def correlation(a: torch.Tensor, b: torch.Tensor) -> float | None:
     return round(torch.corrcoef(pair)[0, 1].item(), 3) if pair.std(1).min() > 0 else None
 
 
-def value_calibration(cfg, env, state, data, episodes: int) -> dict:
+def run_value(cfg, env, state):
+    """The run's terminal value as its checkpoint holds it."""
     value_loss, _ = make_value_loss(cfg, env)
     value_loss.load_state_dict(state["value_loss"])
-    value = value_loss.value
+    return value_loss.value
+
+
+def value_calibration(cfg, env, state, data, episodes: int) -> dict:
+    value = run_value(cfg, env, state)
     rows, first = last_episodes(cfg, env, data, episodes)
     n = first + rows.shape[0]
     returns = start_returns(rows, value.discount)
@@ -214,11 +219,7 @@ def value_calibration(cfg, env, state, data, episodes: int) -> dict:
 def far_starts(cfg, env, state, ensemble, reward_model, args) -> list[dict]:
     """One planned episode per start of ``args.far_starts``; see the module's docstring."""
 
-    value = None
-    if "value_loss" in state:
-        value_loss, _ = make_value_loss(cfg, env)
-        value_loss.load_state_dict(state["value_loss"])
-        value = value_loss.value
+    value = run_value(cfg, env, state) if "value_loss" in state else None
     prior_loss = make_policy_prior(cfg, env)
     if prior_loss is not None and "prior_loss" in state:
         prior_loss.load_state_dict(state["prior_loss"])
@@ -285,9 +286,7 @@ def value_by_tool(value, obs, env, loc, scale, n: int = 19) -> dict:
 
 def value_members(cfg, env, state, data, args, n: int = 13) -> dict:
     """``--value-members``: see the module's docstring."""
-    made = make_value_loss(cfg, env)
-    made[0].load_state_dict(state["value_loss"])
-    run_value = made[0].value
+    own = run_value(cfg, env, state)
     members = []
     for k in range(args.value_members):
         torch.manual_seed(args.seed + k)
@@ -310,16 +309,16 @@ def value_members(cfg, env, state, data, args, n: int = 13) -> dict:
     failed = ~ends["next", "is_success"].reshape(-1).bool()
     # Whether the values still tell good starts from bad: their V at each episode's first
     # decision against the return that followed.
-    returns = start_returns(rows, run_value.discount)
+    returns = start_returns(rows, own.discount)
     with torch.no_grad():
         starts = torch.stack([m(rows["observation"][:, 0]) for m in members])
-        run_starts = run_value(rows["observation"][:, 0])
+        run_starts = own(rows["observation"][:, 0])
     report = {
         "members": args.value_members,
         "steps": args.value_steps,
         "episodes": [first, first + rows.shape[0] - 1],
         "failed": int(failed.sum()),
-        "bounds": [round(b.item(), 2) for b in run_value.bounds()],
+        "bounds": [round(b.item(), 2) for b in own.bounds()],
         "start_correlation": {
             "run": correlation(run_starts, returns),
             "mean": correlation(starts.mean(0), returns),
@@ -328,15 +327,18 @@ def value_members(cfg, env, state, data, args, n: int = 13) -> dict:
     if not failed.any():
         return report
     loc, scale = state["obs_loc"], state["obs_scale"]
-    # [failed episodes, 1 + n * n, D]: the tool behind the object first.
-    places = [tool_grid(obs, env, loc, scale, n) for obs in ends["next", "observation"][failed]]
+    last = ends["next", "observation"][failed]
+    # [failed episodes, 1 + n * n, D]: the tool behind the object first, then the grid, which
+    # is the same for every episode.
+    places = [tool_grid(obs, env, loc, scale, n) for obs in last]
     grids = torch.stack([grid for _, grid in places])
-    objects = (ends["next", "observation"][failed] * scale + loc)[:, [OBJECT_X, OBJECT_X + 1]]
+    workspace = places[0][0][1:]  # [n * n, 2]
+    objects = (last * scale + loc)[:, [OBJECT_X, OBJECT_X + 1]]
     # [failed, n * n]: the grid's places that do not touch the object.
-    far = (torch.stack([tools[1:] for tools, _ in places]) - objects[:, None]).norm(dim=-1) > FAR_M
+    far = (workspace - objects[:, None]).norm(dim=-1) > FAR_M
     with torch.no_grad():
         v = torch.stack([m(grids) for m in members])  # [K, failed, 1 + n * n]
-        readings = {"run": run_value(grids), "mean": v.mean(0), "min": v.min(0).values}
+        readings = {"run": own(grids), "mean": v.mean(0), "min": v.min(0).values}
     spread = v.std(0) if len(members) > 1 else torch.zeros_like(v[0])
     readings["mean_less_1std"] = v.mean(0) - spread
     readings["mean_less_2std"] = v.mean(0) - 2 * spread
