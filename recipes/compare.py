@@ -29,9 +29,11 @@ sliding window of 10 episodes as in the paper; ``episodes_to_80`` is the number 
 until the 10-episode success rate first reaches 80 % (null where it never does). Entries of an
 existing ``results.json`` in the output folder that this call does not find runs for (outside
 its grid, or whose runs are on another machine) are kept as they were, with their curves where
-it holds them, a method's seeds all kept or all replaced; ``--no-keep`` drops them. Figures: per
-task and reward type, ``results_<task>_<reward>.png`` compares the learners (``HEADLINE``: AIRL
-and SAC with their defaults), ``results_<task>_<reward>_all.png`` has every method reported.
+it holds them; a method's seeds not found join its runs found where both are judged alike (all
+today's code or all earlier), else the runs found replace them; ``--no-keep`` drops them.
+Figures: per task and reward type, ``results_<task>_<reward>.png`` compares the learners
+(``HEADLINE``: AIRL and SAC with their defaults), ``results_<task>_<reward>_all.png`` has every
+method reported.
 
 Each task's first table holds the rows of today's code (:func:`earlier_because`): every run of
 the row started from a commit whose run code (:data:`RUN_CODE`) is HEAD's, with the settings
@@ -102,6 +104,9 @@ POSITION_BLIND = (
     "world_model.input_dims=[tool_yaw,tool_velocity,object_velocity,touch,object_minus_tool]"
 )
 LEVERS_OFF = ["prior.enabled=false", "value.enabled=false"]
+# The terminal value refitted from scratch after every episode, so that no fit carries a
+# preference for imagined end states into the next (docs/method.md).
+VALUE_RESET = ["value.reset_each_episode=true", "value.steps=500"]
 OPTIMISTIC_VALUE = ["value.expectile=0.8", "value.pessimism=0"]
 METHODS = {
     "airl": ("airl", [], ""),
@@ -119,11 +124,8 @@ METHODS = {
     # The terminal value reading the reward's parts alone (the push tasks: the object's
     # position), not its offset from the tool.
     "airl-vobj": ("airl", ["value.input_dims=[reward]"], "-vobj"),
-    "airl-vreset": (
-        "airl",
-        ["value.reset_each_episode=true", "value.steps=500"],
-        "-vreset",
-    ),
+    "airl-vreset": ("airl", VALUE_RESET, "-vreset"),
+    "airl-shear-vreset": ("airl", VALUE_RESET, "-shear-vreset"),
     "airl-shear-unbounded": ("airl", ["value.bounded=false"], "-shear-unbounded"),
     # The information gain over the push tasks' object, touch and their relation only.
     "airl-igobj": ("airl", ["planner.info_gain_dims=[object,touch,object_minus_tool]"], "-igobj"),
@@ -215,6 +217,8 @@ DESCRIPTIONS = {
     "airl-vreset": "airl with the terminal value refitted from scratch after every episode "
     "(500 steps)",
     "airl-shear-unbounded": "airl-shear with the terminal value unclipped; ScrewNut only",
+    "airl-shear-vreset": "airl-shear with the terminal value refitted after every episode; "
+    "ScrewNut only",
     "airl-notactile": "airl without tactile features, state only; push tasks only",
     "airl-noig-noreflect": "airl-noig without mirrored transitions",
     "airl-notactile-noreflect": "airl-notactile without mirrored transitions; push tasks only",
@@ -246,6 +250,7 @@ PUSH_ONLY = ("PushBall", "PushBox")
 METHOD_TASKS = {
     "airl-shear": ("ScrewNut",),
     "airl-shear-unbounded": ("ScrewNut",),
+    "airl-shear-vreset": ("ScrewNut",),
     "airl-unbounded": PUSH_ONLY,
     "airl-vobj": PUSH_ONLY,
     "sac-shear": ("ScrewNut",),
@@ -308,6 +313,7 @@ TASK_OVERRIDES = {
     "ScrewNut": {
         "airl-shear": [SCREW_SHEAR_FEATURES],
         "airl-shear-unbounded": [SCREW_SHEAR_FEATURES],
+        "airl-shear-vreset": [SCREW_SHEAR_FEATURES],
         "sac-shear": [SCREW_SHEAR_FEATURES],
     },
 }
@@ -1016,6 +1022,23 @@ def write_readme_table(results: dict, readme: Path | None = None) -> None:
     readme.write_text(head + "\n".join([start, *headline_table(results), end]) + tail)
 
 
+def kept_runs(entry: dict | None) -> list[tuple[int, dict]]:
+    """``[(seed, run)]`` of a previous results.json entry, as :func:`read_run` gives a run;
+    its settings are the entry's (its first seed's)."""
+    if entry is None:
+        return []
+    n = len(entry["seeds"])
+    infos = [{k: entry.get(k, [None] * n)[i] for k in ROW_KEYS} for i in range(n)]
+    for info, curve in zip(infos, entry.get("curves", [None] * n), strict=True):
+        if curve is not None:
+            info["returns"] = np.array(curve["return"], dtype=float)
+            info["success"] = np.array(curve["success"], dtype=float)
+            if info["holds"] is None:  # an entry from before the column
+                info["holds"] = holds(info["success"])
+        info["config"] = entry["config"]
+    return list(zip(entry["seeds"], infos, strict=True))
+
+
 def report(args, runs_root: Path, out: Path) -> None:
     """Write ``results.md``, ``results.json`` and ``img/results_*.png`` of the grid into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
@@ -1069,29 +1092,30 @@ def report(args, runs_root: Path, out: Path) -> None:
             methods += [m for m in before if m not in METHODS]
             curves = {}
             found = {}  # method -> [(seed, run)], the methods with at least one run
-            kept = {}  # method -> its previous results.json entry, runs not here
             for m in methods:
                 runs = []
                 if m in args.methods and t in args.tasks and r in args.reward_types:
                     runs = [(s, read_run(run_dir(runs_root, m, t, r, s))) for s in args.seeds]
                     runs = [(s, info) for s, info in runs if info is not None]
-                if runs:
-                    found[m] = runs
-                elif m in before:
-                    kept[m] = before[m]
-            for m, entry in kept.items():
-                n = len(entry["seeds"])
-                infos = [{k: entry.get(k, [None] * n)[i] for k in ROW_KEYS} for i in range(n)]
-                for info, curve in zip(
-                    infos, entry.get("curves", [None] * len(infos)), strict=True
-                ):
-                    if curve is not None:
-                        info["returns"] = np.array(curve["return"], dtype=float)
-                        info["success"] = np.array(curve["success"], dtype=float)
-                        if info["holds"] is None:  # an entry from before the column
-                            info["holds"] = holds(info["success"])
-                    info["config"] = entry["config"]
-                found[m] = list(zip(entry["seeds"], infos, strict=True))
+                if not runs:
+                    if m in before:
+                        found[m] = kept_runs(before[m])
+                    continue
+                found[m] = runs
+                # The previous entry's other seeds join the runs found where both are judged
+                # alike (all today's code or all earlier); else the runs found replace them,
+                # so that a rerun of today's code is not hidden in a row of earlier seeds.
+                seeds = {s for s, _ in runs}
+                rest = [(s, i) for s, i in kept_runs(before.get(m)) if s not in seeds]
+
+                def todays(pairs, m=m, t=t, r=r) -> set[bool]:
+                    return {
+                        earlier_because(m, t, r, s, i["commit"], i["config"], args.extra) is None
+                        for s, i in pairs
+                    }
+
+                if rest and todays(runs) == todays(rest):
+                    found[m] = sorted(runs + rest, key=lambda pair: pair[0])
             found = {m: found[m] for m in methods if m in found}
             if not found:
                 continue  # nothing run for this task and reward type

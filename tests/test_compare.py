@@ -108,6 +108,30 @@ def test_entries_whose_runs_are_elsewhere_are_kept_with_their_curves(tmp_path):
     assert "sac" not in results
 
 
+def test_a_seed_run_here_joins_the_kept_seeds_judged_alike(tmp_path, monkeypatch):
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    grid = ["--reward-types", "dense", "--methods", "airl"]
+    for seed in (0, 1):
+        write_run(compare.run_dir(runs, "airl", "PushBall", "dense", seed), [1] * 12)
+    report(runs, out, *grid, "--seeds", "0", "1")
+    # Seeds 0 and 1 ran on another machine; seed 2 runs here.
+    (runs / "airl").rename(tmp_path / "elsewhere")
+    write_run(compare.run_dir(runs, "airl", "PushBall", "dense", 2), [0] * 5 + [1] * 10)
+    report(runs, out, *grid, "--seeds", "0", "1", "2")
+    airl = json.loads((out / "results.json").read_text())["results"]["PushBall"]["dense"]["airl"]
+    assert airl["seeds"] == [0, 1, 2] and airl["episodes_to_80"] == [10, 10, 13]
+    assert [len(c["success"]) for c in airl["curves"]] == [12, 12, 15]
+    assert "| airl | 3 |" in (out / "results.md").read_text()
+    # A run of today's code among kept seeds of earlier code replaces them (and the reverse).
+    real = compare.earlier_because
+    monkeypatch.setattr(
+        compare, "earlier_because", lambda m, t, r, s, *a: None if s == 2 else real(m, t, r, s, *a)
+    )
+    report(runs, out, *grid, "--seeds", "2")
+    airl = json.loads((out / "results.json").read_text())["results"]["PushBall"]["dense"]["airl"]
+    assert airl["seeds"] == [2] and airl["earlier"] == [None]
+
+
 def test_the_report_goes_to_docs_only_with_write_docs(tmp_path, monkeypatch):
     docs, runs = tmp_path / "docs", tmp_path / "runs"
     monkeypatch.setattr(compare, "DOCS", docs)
