@@ -1,4 +1,4 @@
-"""How well does a run's world model predict pushes? One JSON object from a run folder.
+"""How well does a run's world model predict pushes, and where episodes end? One JSON object.
 
     python -m recipes.airl.diagnose runs/airl/PushBall-dense/seed0
     # refit a fresh model on the run's replay buffer with other settings, then the same report
@@ -41,6 +41,16 @@ the run's own value and for the members read as their mean, their mean less one 
 and their minimum. For an object outside the goal no such place is worth more than the push
 from behind; members that disagree where the data has no such object-tool pair would bring
 the pessimistic readings' gap to 0 or below.
+
+``--past-termination K`` asks whether the planner's imagination knows where an episode ends.
+Over the buffer's real terminations (ScrewNut: the nut seated, with or without low shear) it
+reports the reward model's reward at the terminating transition, then imagines ``K`` decisions
+on past it (each member its own trajectory, repeating the action that ended it) and reports the
+reward model per step and the terminal value at the real and the last imagined state, the
+members' mean as the planner scores them, each averaged over the terminations that were
+successes and over those that were not. The real episode earns nothing
+after it ends; a reward model that credits the imagined steps beyond gives a plan that reaches
+the end sooner, well or not, that much more.
 """
 
 from __future__ import annotations
@@ -67,6 +77,7 @@ from tactile_airl_envs.push import GOAL_X, GOAL_Y
 from torchrl_airl.trainers import fit_terminal_value, fit_world_model
 
 PUSHED_M = 0.02  # object displacement per decision that counts as pushed
+OBJECT_PART = "object_position"  # the push tasks' part whose first index is OBJECT_X
 OBJECT_X = 6  # state index of the object's plane x in the push tasks
 # The push tasks' tool grid for --far-starts: the pad target's reach on the slope plane (m).
 TOOL_GRID_X = (0.2, 0.7)
@@ -91,9 +102,12 @@ def main() -> None:
         "--value-members", type=int, default=0, help="fresh values on bootstraps to compare"
     )
     parser.add_argument("--value-steps", type=int, default=3000, help="each member's fit steps")
+    parser.add_argument(
+        "--past-termination", type=int, default=0, help="decisions imagined past each real end"
+    )
     args = parser.parse_args()
-    if args.value_members < 0 or args.value_steps < 1:
-        parser.error("--value-members must be >= 0 and --value-steps >= 1")
+    if args.value_members < 0 or args.value_steps < 1 or args.past_termination < 0:
+        parser.error("--value-members and --past-termination must be >= 0 and --value-steps >= 1")
     torch.set_num_threads(1)
 
     cfg, state, buffer = load_run(args.run_dir)
@@ -125,16 +139,39 @@ def main() -> None:
         report["refit"] = {"overrides": args.refit, "steps": info["steps"]}
 
     data = buffer[: len(buffer)]
+    # The push measures read the object's plane x, which only the push tasks have.
+    if OBJECT_PART in getattr(env.base_env._env.unwrapped, "state_parts", {}):
+        report.update(push_measures(ensemble, env, data, loc, scale, args))
+    elif args.far_starts or args.value_members:
+        parser.error(f"--far-starts and --value-members need a push task ({OBJECT_PART})")
+    if "value_loss" in state:  # the run's own value settings, whatever --refit changes
+        report["terminal_value"] = value_calibration(run_cfg, env, state, data, args.episodes)
+    if args.far_starts:
+        report["far_starts"] = far_starts(run_cfg, env, state, ensemble, reward_model, args)
+    if args.value_members:
+        report["value_members"] = value_members(run_cfg, env, state, data, args)
+    if args.past_termination:
+        value = run_value(run_cfg, env, state) if "value_loss" in state else None
+        report["past_termination"] = past_termination(
+            ensemble, reward_model, value, data, args.past_termination
+        )
+    env.close()
+    print(json.dumps(report))
+
+
+def push_measures(ensemble, env, data, loc, scale, args) -> dict:
+    """``one_step_push_ratio`` and ``forward_push``: see the module's docstring."""
+    out = {}
     obs, nxt = data["observation"], data["next", "observation"]
     real = ((nxt - obs) * scale)[:, OBJECT_X]
     pushed = real > PUSHED_M
     with torch.no_grad():
         mean, _ = ensemble.predict_next(obs[pushed], data["action"][pushed])
     predicted = ((mean.mean(0) - obs[pushed]) * scale)[:, OBJECT_X]
-    report["pushed_transitions"] = int(pushed.sum())
+    out["pushed_transitions"] = int(pushed.sum())
     # null until the run has pushed the object at least once
     ratio = (predicted / real[pushed]).median().item() if pushed.any() else None
-    report["one_step_push_ratio"] = ratio
+    out["one_step_push_ratio"] = ratio
 
     action = torch.zeros(env.action_spec.shape)
     action[0] = 1.0
@@ -150,20 +187,49 @@ def main() -> None:
             td["action"] = action
             td = env.step(td)["next"]
         real_x.append((td["observation"] * scale + loc)[OBJECT_X].item())
-    report["forward_push"] = {
+    out["forward_push"] = {
         "horizon": args.horizon,
         "start_x": round((start * scale + loc)[OBJECT_X].item(), 3),
         "imagined_end_x": [round(x, 3) for x in imagined_x],
         "real_end_x": [round(x, 3) for x in real_x],
     }
-    if "value_loss" in state:  # the run's own value settings, whatever --refit changes
-        report["terminal_value"] = value_calibration(run_cfg, env, state, data, args.episodes)
-    if args.far_starts:
-        report["far_starts"] = far_starts(run_cfg, env, state, ensemble, reward_model, args)
-    if args.value_members:
-        report["value_members"] = value_members(run_cfg, env, state, data, args)
-    env.close()
-    print(json.dumps(report))
+    return out
+
+
+def past_termination(ensemble, reward_model, value, data, steps: int) -> dict:
+    """``--past-termination``: see the module's docstring."""
+    ended = data["next", "terminated"].reshape(-1).bool()
+    success = data["next", "is_success"].reshape(-1).bool()[ended]
+    report = {"terminations": int(ended.sum()), "successes": int(success.sum()), "steps": steps}
+    if not ended.any():
+        return report
+    groups = {"success": success, "failure": ~success}
+
+    def by_outcome(x: torch.Tensor, digits: int = 3) -> dict:
+        return {
+            k: round(x[g].mean().item(), digits) if g.any() else None for k, g in groups.items()
+        }
+
+    obs, action = data["observation"][ended], data["action"][ended]
+    last = data["next", "observation"][ended]
+    with torch.no_grad():
+        report["reward_at_termination"] = by_outcome(reward_model(obs, action, last))
+        # [E, terminations, steps + 1, D]: each member's own trajectory, scored as the planner
+        # scores them (the members' mean of the reward, and of the value).
+        states = ensemble.imagine(last, action[:, None].expand(-1, steps, -1), sample=False).states
+        act = action.expand(states.shape[0], -1, -1)
+        after = []  # per imagined step: {outcome: mean reward}
+        for k in range(steps):
+            step = reward_model(states[:, :, k], act, states[:, :, k + 1]).mean(0)
+            after.append(by_outcome(step))
+        report["reward_after"] = {k: [a[k] for a in after] for k in groups}
+        report["reward_after_sum"] = {
+            k: None if v[0] is None else round(sum(v), 3) for k, v in report["reward_after"].items()
+        }
+        if value is not None:
+            report["value_at_termination"] = by_outcome(value(last))
+            report["value_after"] = by_outcome(value(states[:, :, -1]).mean(0))
+    return report
 
 
 def last_episodes(cfg, env, data, episodes: int):
