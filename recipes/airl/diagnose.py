@@ -74,6 +74,7 @@ from recipes.airl.builders import (
 )
 from recipes.common.envs import episode_frames, make_env, relative_position_features
 from tactile_airl_envs.push import GOAL_X, GOAL_Y
+from torchrl_airl.envs import StateLayout
 from torchrl_airl.trainers import fit_terminal_value, fit_world_model
 
 PUSHED_M = 0.02  # object displacement per decision that counts as pushed
@@ -116,6 +117,10 @@ def main() -> None:
     run_cfg = cfg  # the run's own, whatever --refit changes
     loc, scale = state["obs_loc"], state["obs_scale"]
     env = make_env(cfg.env, args.seed, loc, scale)
+    # The push measures read the object's plane x, which only the push tasks declare.
+    push_task = OBJECT_PART in StateLayout.from_env(env.base_env._env)
+    if not push_task and (args.far_starts or args.value_members):
+        parser.error(f"--far-starts and --value-members need a push task ({OBJECT_PART})")
 
     report = {
         "run_dir": str(args.run_dir),
@@ -139,11 +144,8 @@ def main() -> None:
         report["refit"] = {"overrides": args.refit, "steps": info["steps"]}
 
     data = buffer[: len(buffer)]
-    # The push measures read the object's plane x, which only the push tasks have.
-    if OBJECT_PART in getattr(env.base_env._env.unwrapped, "state_parts", {}):
+    if push_task:
         report.update(push_measures(ensemble, env, data, loc, scale, args))
-    elif args.far_starts or args.value_members:
-        parser.error(f"--far-starts and --value-members need a push task ({OBJECT_PART})")
     if "value_loss" in state:  # the run's own value settings, whatever --refit changes
         report["terminal_value"] = value_calibration(run_cfg, env, state, data, args.episodes)
     if args.far_starts:
