@@ -126,6 +126,12 @@ METHODS = {
     "airl-vobj": ("airl", ["value.input_dims=[reward]"], "-vobj"),
     "airl-vreset": ("airl", VALUE_RESET, "-vreset"),
     "airl-shear-vreset": ("airl", VALUE_RESET, "-shear-vreset"),
+    # And where imagined episodes end (world_model.termination): ScrewNut's seat.
+    "airl-shear-vreset-ends": (
+        "airl",
+        [*VALUE_RESET, "world_model.termination=true"],
+        "-shear-vreset-ends",
+    ),
     "airl-shear-unbounded": ("airl", ["value.bounded=false"], "-shear-unbounded"),
     # The information gain over the push tasks' object, touch and their relation only.
     "airl-igobj": ("airl", ["planner.info_gain_dims=[object,touch,object_minus_tool]"], "-igobj"),
@@ -219,6 +225,7 @@ DESCRIPTIONS = {
     "airl-shear-unbounded": "airl-shear with the terminal value unclipped; ScrewNut only",
     "airl-shear-vreset": "airl-shear with the terminal value refitted after every episode; "
     "ScrewNut only",
+    "airl-shear-vreset-ends": "airl-shear-vreset that learns where episodes end; ScrewNut only",
     "airl-notactile": "airl without tactile features, state only; push tasks only",
     "airl-noig-noreflect": "airl-noig without mirrored transitions",
     "airl-notactile-noreflect": "airl-notactile without mirrored transitions; push tasks only",
@@ -251,6 +258,7 @@ METHOD_TASKS = {
     "airl-shear": ("ScrewNut",),
     "airl-shear-unbounded": ("ScrewNut",),
     "airl-shear-vreset": ("ScrewNut",),
+    "airl-shear-vreset-ends": ("ScrewNut",),
     "airl-unbounded": PUSH_ONLY,
     "airl-vobj": PUSH_ONLY,
     "sac-shear": ("ScrewNut",),
@@ -314,6 +322,7 @@ TASK_OVERRIDES = {
         "airl-shear": [SCREW_SHEAR_FEATURES],
         "airl-shear-unbounded": [SCREW_SHEAR_FEATURES],
         "airl-shear-vreset": [SCREW_SHEAR_FEATURES],
+        "airl-shear-vreset-ends": [SCREW_SHEAR_FEATURES],
         "sac-shear": [SCREW_SHEAR_FEATURES],
     },
 }

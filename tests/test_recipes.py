@@ -122,6 +122,15 @@ def test_a_resumed_sac_run_continues_as_an_uninterrupted_one(tmp_path):
     assert len(starts) == 2 and summary["commit"] == "+".join(dict.fromkeys(starts))
 
 
+def test_airl_recipe_learns_where_episodes_end_with_world_model_termination(tmp_path):
+    run_dir = tmp_path / "screw"
+    ends = ["env.name=ScrewNut", "env.kwargs.reward_type=sparse", "world_model.termination=true"]
+    run("airl", run_dir, "collector.episodes=3", *TINY_AIRL, *ends)
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    assert any(k.startswith("termination_model.") for k in state["loss"])
+    assert episodes(run_dir)[2]["charts/extrinsic"] != ""  # planned with it
+
+
 def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     run_dir = tmp_path / "airl"
     value = ["value.enabled=true", "value.hidden_size=16", "value.steps=5", "value.pessimism=1"]

@@ -639,7 +639,10 @@ class FEEF(nn.Module):
         states beyond the data's range, ``rollout.in_range``) score NaN in all three terms,
         which a CEM ranks below everything; the others get the extrinsic value summed over the
         horizon (plus ``E_q[V(o_H)]`` with a ``terminal_value``), the information gain summed
-        over the horizon, and their weighted sum.
+        over the horizon, and their weighted sum. A rollout with ``termination`` weights each
+        step's reward and gain by the probability that the episode still runs at its start,
+        and ``V(o_H)`` by the probability that it runs after the last step
+        (:class:`~torchrl_airl.modules.TerminationModel`).
 
         Args:
             rollout: a :class:`~torchrl_airl.modules.Rollout` with its ``reward``. Diverged
@@ -672,6 +675,22 @@ class FEEF(nn.Module):
             for x in (states, rollout.delta_mean, rollout.mean, rollout.log_var, reward):
                 x[:, diverged] = 0.0
             rollout.var[:, diverged] = 1.0
+        # [E, P, H] the probability that the episode still runs at each step's start, and [E, P]
+        # after the last: an imagined end (Rollout.termination) is credited once, and nothing
+        # after it counts (c_0 = 1, c_t+1 = c_t (1 - p_t)).
+        running = last_running = None
+        if rollout.termination is not None:
+            ends = rollout.termination
+            if ends.shape != reward.shape:
+                raise ValueError(
+                    f"termination must be [E, P, H] like reward {reward.shape}, got {ends.shape}"
+                )
+            if diverged is not None:
+                ends = ends.masked_fill(diverged[None, :, None], 0.0)
+            after = torch.cumprod(1.0 - ends, dim=-1)
+            running = torch.cat([torch.ones_like(after[..., :1]), after[..., :-1]], -1)
+            last_running = after[..., -1]
+            reward = reward * running
         # Each sum over the horizon runs along the axis the backend stores outermost, so every
         # reduction adds contiguous rows (the packed backend keeps H outside P).
         if reward.stride(1) < reward.stride(2):
@@ -685,24 +704,29 @@ class FEEF(nn.Module):
                 raise ValueError(
                     f"terminal value returned {value_h.shape}, expected {last.shape[:-1]}"
                 )
+            if last_running is not None:
+                value_h = value_h * last_running
             # [E, P] -> [P]: the members' mean, less kappa of their spread (value_pessimism).
             extrinsic = extrinsic + value_h.mean(0)
             if self.value_pessimism > 0 and value_h.shape[0] > 1:
                 extrinsic = extrinsic - self.value_pessimism * value_h.std(0, correction=0)
         mean, var, log_var = rollout.mean, rollout.var, rollout.log_var
+        # Nothing is learnt in an episode that has ended: each step's gain weighted by the
+        # members' mean probability that it still runs.
+        weight = None if running is None else running.mean(0)  # [P, H]
         if mean.stride(-1) == 1:
-            info_gain = self.info_gain(
-                mean, var, generator, log_var, workspace, rollout.changing
-            ).sum(-1)
+            steps = self.info_gain(mean, var, generator, log_var, workspace, rollout.changing)
+            info_gain = (steps if weight is None else steps * weight).sum(-1)
         else:  # feature-major storage [E, D, H, P]: reduced as [E, H, P, D], contiguous rows
-            info_gain = self.info_gain(
+            steps = self.info_gain(
                 mean.transpose(1, 2),
                 var.transpose(1, 2),
                 generator,
                 log_var.transpose(1, 2),
                 workspace,
                 rollout.changing,
-            ).sum(0)
+            )
+            info_gain = (steps if weight is None else steps * weight.T).sum(0)
         value = self.combine(extrinsic, info_gain)
         if diverged is None:
             return FEEFTerms(value, extrinsic, info_gain)

@@ -86,7 +86,8 @@ def fit_world_model(
     the transitions is held out, and training runs in epochs of minibatches until no member's
     held-out NLL improved by ``min_improvement`` (relative) for ``patience`` epochs, or
     ``max_epochs`` / ``max_steps`` run out. Each member, and the reward model, is then restored to
-    its own best held-out snapshot (mbrl-lib's ModelTrainer), unless ``restore_best`` is off.
+    its own best held-out snapshot (mbrl-lib's ModelTrainer), unless ``restore_best`` is off;
+    a termination model (``loss.termination_model``) trains with them and keeps its last weights.
 
     Args:
         loss: the :class:`~torchrl_airl.objectives.WorldModelLoss` (its keys say where the
@@ -145,6 +146,7 @@ def fit_world_model(
         if not torch.isfinite(sample_weights).all() or (sample_weights < 0).any():
             raise ValueError("sample_weights must be finite and >= 0")
     ensemble, reward_model = loss.ensemble, loss.reward_model
+    termination_model = loss.termination_model
     previous_generator = loss.generator
     if generator is not None:
         loss.generator = generator
@@ -152,6 +154,8 @@ def fit_world_model(
         ensemble.reset_parameters()
         if reward_model is not None:
             reward_model.reset_parameters()
+        if termination_model is not None:
+            termination_model.reset_parameters()
         if optimizer is not None:
             optimizer.state.clear()
     keys = loss.tensor_keys
@@ -167,6 +171,9 @@ def fit_world_model(
             reward_model.input_normalizer.reset()
             reward_model.target_normalizer.reset()
             reward_model.update_normalizers(obs, action, next_obs, seen.get(keys.reward))
+        if termination_model is not None:
+            termination_model.input_normalizer.reset()
+            termination_model.update_normalizers(obs, action, next_obs)
     if optimizer is None:
         optimizer = torch.optim.Adam(loss.parameters(), lr=lr)
 

@@ -21,6 +21,7 @@ from torchrl_airl.modules import (
     ProbabilisticEnsemble,
     RewardModel,
     TerminalValue,
+    TerminationModel,
     WorldModel,
 )
 from torchrl_airl.objectives import PolicyPriorLoss, TerminalValueLoss, WorldModelLoss
@@ -60,12 +61,28 @@ def make_world_model(cfg: DictConfig, env) -> tuple[ProbabilisticEnsemble, Rewar
 def make_loss_module(
     cfg: DictConfig, ensemble, reward_model, generator: torch.Generator
 ) -> WorldModelLoss:
+    """The world model's loss; with ``world_model.termination`` it holds a termination model
+    (``loss.termination_model``, the reward model's inputs and size), made after the others so
+    that their initial weights are what they are without it."""
+    wm = cfg.world_model
+    termination = None
+    if wm.termination:
+        termination = TerminationModel(
+            reward_model.obs_dim,
+            reward_model.action_dim,
+            input_dims=reward_model.input_dims,
+            inputs=reward_model.inputs,
+            hidden_size=wm.reward_hidden_size,
+            num_hidden_layers=wm.reward_hidden_layers,
+            activation=wm.activation,
+        )
     return WorldModelLoss(
         ensemble,
         reward_model,
-        nll_beta=cfg.world_model.nll_beta,
-        rollout_steps=cfg.world_model.rollout_steps,
+        nll_beta=wm.nll_beta,
+        rollout_steps=wm.rollout_steps,
         generator=generator,
+        termination_model=termination,
     )
 
 
@@ -199,11 +216,13 @@ def make_planner(
     seed: int,
     terminal_value=None,
     policy_prior: PolicyPrior | None = None,
+    termination=None,
 ) -> FEEFPlanner:
-    """The FEEF planner of ``planner.*``, imagining with ``ensemble`` and ``reward_model``."""
+    """The FEEF planner of ``planner.*``, imagining with ``ensemble`` and ``reward_model`` (and
+    where imagined episodes end, with a ``termination`` model)."""
     p = cfg.planner
     return FEEFPlanner(
-        WorldModel(ensemble, reward_model),
+        WorldModel(ensemble, reward_model, termination),
         FEEF(
             reward_scale=p.reward_scale,
             expl_scale=p.expl_scale,

@@ -74,6 +74,11 @@ world_model:
   # training across episodes instead, a fixed number of steps per episode, and keep their last
   # weights.
   reset_each_episode: false
+  # Learn where episodes end (modules.TerminationModel: the reward model's inputs and size, on
+  # the buffer's terminated flags) and weight each imagined step by the probability that the
+  # episode still runs. Off, imagination goes on past an end: on ScrewNut the reward model
+  # credited every imagined step after a seat (recipes.airl.diagnose --past-termination).
+  termination: false
   # >0: every that many fits, re-initialise and train refit_steps from scratch (the fits between
   # continue). Off: on a run's own data it changed the next episode's open-loop error of the
   # ball by 4 % (recipes/airl/prequential.py, docs/method.md, "Recommended settings").

@@ -116,11 +116,13 @@ def main(cfg: DictConfig) -> dict:
     )
     # With world_model.fit_while_acting the planner acts on copies while the next fit runs.
     overlap = cfg.world_model.fit_while_acting
-    live = (ensemble, reward_model, terminal_value, policy_prior)
-    plan_ensemble, plan_reward, plan_value, plan_prior = (
+    live = (ensemble, reward_model, terminal_value, policy_prior, loss.termination_model)
+    plan_ensemble, plan_reward, plan_value, plan_prior, plan_ends = (
         (copy.deepcopy(m) for m in live) if overlap else live
     )
-    planner = make_planner(cfg, env, plan_ensemble, plan_reward, cfg.seed, plan_value, plan_prior)
+    planner = make_planner(
+        cfg, env, plan_ensemble, plan_reward, cfg.seed, plan_value, plan_prior, plan_ends
+    )
     start_episode, frames, wall = 0, 0, 0.0
     if resume:
         loss.load_state_dict(state["loss"])
@@ -175,6 +177,8 @@ def main(cfg: DictConfig) -> dict:
         pairs.append((terminal_value, plan_value))
     if prior_loss is not None:
         pairs.append((policy_prior, plan_prior))
+    if loss.termination_model is not None:
+        pairs.append((loss.termination_model, plan_ends))
     background = BackgroundFit(fit, pairs)
     background.copy_weights()  # a resumed run's planner acts on the checkpointed fit
     if resume:  # the checkpointed fit's losses, not logged yet when the run was killed

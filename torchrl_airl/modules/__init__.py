@@ -4,7 +4,7 @@
 - :mod:`~torchrl_airl.modules.normalizers`: :class:`RunningNormalizer`.
 - :mod:`~torchrl_airl.modules.rollout`: :class:`Rollout`, the one contract of imagination.
 - :mod:`~torchrl_airl.modules.ensemble`: :class:`ProbabilisticEnsemble`, :class:`DerivedFeatures`.
-- :mod:`~torchrl_airl.modules.reward`: :class:`RewardModel`.
+- :mod:`~torchrl_airl.modules.reward`: :class:`RewardModel`, :class:`TerminationModel`.
 - :mod:`~torchrl_airl.modules.world_model`: :class:`WorldModel`, ensemble plus reward.
 - :mod:`~torchrl_airl.modules.packed`: :class:`PackedWorldModel`, the planner's bf16/fp32 backend.
 - :mod:`~torchrl_airl.modules.value`: :class:`TerminalValue`.
@@ -25,7 +25,7 @@ from torchrl_airl.modules.packed import (
     resolve_precision,
 )
 from torchrl_airl.modules.policy import PRIOR_LOG_STD_BOUNDS, PolicyPrior
-from torchrl_airl.modules.reward import REWARD_INPUTS, RewardModel
+from torchrl_airl.modules.reward import REWARD_INPUTS, RewardModel, TerminationModel
 from torchrl_airl.modules.rollout import (
     OUT_OF_RANGE_STDS,
     Rollout,
@@ -54,6 +54,7 @@ __all__ = [
     "RunningNormalizer",
     "StackedMLP",
     "TerminalValue",
+    "TerminationModel",
     "WorldModel",
     "diverged_trajectories",
     "states_in_range",

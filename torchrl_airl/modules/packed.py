@@ -343,6 +343,13 @@ class PackedWorldModel:
         torch.div(states[:-1], t_std, out=pred_mean_t).add_(raw[..., :dim])
         torch.exp(logvar, out=var)
         reward = self._reward(states, actions)  # [H, E, P]
+        termination = None
+        if self.world_model.termination is not None:
+            # The termination head runs unpacked, in fp32: a classifier of where episodes end
+            # is not the planner's hot path, and its copy would be one more to keep in sync.
+            act = actions.transpose(0, 1).unsqueeze(1).expand(-1, members, -1, -1)
+            termination = self.world_model.termination(states[:-1], act, states[1:])
+            termination = termination.permute(1, 2, 0)  # [H, E, P] -> [E, P, H]
         # The normalised inputs of steps 0..H-1 are in x already; the last state apart.
         last = torch.addcmul(shift[:k], ensemble.read(states[-1]), inv_std[:k])
         start = x[0, ..., :k]  # [E, P, k]: the plans' start, allowed on top of the data's range
@@ -360,6 +367,7 @@ class PackedWorldModel:
             reward=reward.permute(1, 2, 0),
             changing=ensemble.changing_features,
             in_range=in_range,
+            termination=termination,
         )
 
     def _reward(self, states: Tensor, actions: Tensor) -> Tensor:

@@ -1,4 +1,4 @@
-"""The reward model ``r(o_t, a_t, o_t+1)`` of imagined transitions.
+"""The reward model ``r(o_t, a_t, o_t+1)`` of imagined transitions, and where they end.
 
 The paper's reward model (METHOD, "Evaluating the Future States"):
 
@@ -19,7 +19,7 @@ from torchrl_airl.checks import check_feature_indices, check_last_dim
 from torchrl_airl.modules.layers import StackedMLP
 from torchrl_airl.modules.normalizers import RunningNormalizer
 
-__all__ = ["REWARD_CHUNK_ROWS", "REWARD_INPUTS", "RewardModel"]
+__all__ = ["REWARD_CHUNK_ROWS", "REWARD_INPUTS", "RewardModel", "TerminationModel"]
 
 # Rows per reward-model pass at planning time: a [2048, 200] fp32 activation block stays in a
 # 2 MiB per-core L2; one [30000, 200] pass was measurably slower per FLOP (benchmarks/planner.py).
@@ -138,3 +138,45 @@ class RewardModel(nn.Module):
 
     def matmul_flops(self, rows: int) -> int:
         return self.net.matmul_flops(rows)
+
+
+# An episode can end before its time limit (ScrewNut: the nut seats, with or without low shear).
+# The buffer holds no transition after such an end, so a reward model queried beyond it
+# extrapolates: on ScrewNut it credited the imagined steps after a seat with about the seat's
+# reward (python -m recipes.airl.diagnose RUN --past-termination 5). The planner weights each
+# imagined step by the probability that the episode still runs (DreamerV3's continue predictor).
+
+
+class TerminationModel(RewardModel):
+    """Probability that a transition ``(o_t, a_t, o_t+1)`` ends the episode.
+
+    The planner weights each imagined step by the probability that the episode still runs
+    (:class:`~torchrl_airl.feef.FEEF`), so that an end is credited once:
+
+        c_0 = 1,    c_t+1 = c_t * (1 - p_t),    V = sum_t c_t r_t + c_H V(o_H)
+
+    The reward model's network and input normaliser (the same ``input_dims`` and ``inputs``),
+    its output read as the logit of ``p(terminated)``; fitted with a binary cross-entropy on the
+    buffer's ``("next", "terminated")`` flags (:class:`~torchrl_airl.objectives.WorldModelLoss`).
+    A time limit (truncation) is not an end.
+
+    Example:
+        >>> import torch
+        >>> model = TerminationModel(3, 2, hidden_size=16)
+        >>> obs, action, next_obs = torch.randn(5, 7, 3), torch.randn(5, 7, 2), torch.randn(5, 7, 3)
+        >>> p = model(obs, action, next_obs)
+        >>> p.shape, bool(((p >= 0) & (p <= 1)).all())
+        (torch.Size([5, 7]), True)
+    """
+
+    @torch.no_grad()
+    def update_normalizers(self, obs: Tensor, action: Tensor, next_obs: Tensor, _=None) -> None:
+        """The inputs' normaliser; the target is a flag, left as it is."""
+        self.input_normalizer.update(self._features(obs, action, next_obs))
+
+    def logits(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:
+        """``log p / (1 - p)`` ``[...]``, what the loss compares."""
+        return self.normalized(obs, action, next_obs)
+
+    def forward(self, obs: Tensor, action: Tensor, next_obs: Tensor) -> Tensor:
+        return torch.sigmoid(self.logits(obs, action, next_obs))

@@ -41,6 +41,9 @@ class Rollout(NamedTuple):
         var: ``[E, P, H, D]`` ``exp(log_var)``, the predictive variance in the same units.
         reward: ``[E, P, H]`` the reward of each imagined transition, ``None`` for a rollout of
             the dynamics alone.
+        termination: ``[E, P, H]`` the probability that each imagined transition ends the
+            episode (:class:`~torchrl_airl.modules.TerminationModel`), ``None`` where no
+            imagined episode ends.
         changing: ``[D]`` bool, the features whose change varied in the model's data (the
             others are imagined as a constant change, and carry no information gain); ``None``
             for all.
@@ -60,6 +63,7 @@ class Rollout(NamedTuple):
     reward: Tensor | None = None
     changing: Tensor | None = None
     in_range: Tensor | None = None
+    termination: Tensor | None = None
 
 
 def states_in_range(

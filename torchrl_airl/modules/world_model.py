@@ -1,4 +1,5 @@
-"""The world model: the ensemble's dynamics and a reward, imagining whole action sequences."""
+"""The world model: the ensemble's dynamics, a reward and where episodes end, imagining whole
+action sequences."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import torch
 from torch import Tensor, nn
 
 from torchrl_airl.modules.ensemble import ProbabilisticEnsemble
-from torchrl_airl.modules.reward import RewardModel
+from torchrl_airl.modules.reward import RewardModel, TerminationModel
 from torchrl_airl.modules.rollout import Rollout
 
 __all__ = ["RewardFn", "WorldModel"]
@@ -24,6 +25,9 @@ class WorldModel(nn.Module):
         reward: a :class:`~torchrl_airl.modules.RewardModel`, or a known
             ``reward_fn(obs, action, next_obs) -> [...]`` for tasks whose reward is known (a
             module-level function, so that the model pickles).
+        termination: optional :class:`~torchrl_airl.modules.TerminationModel`: the rollouts
+            then carry the probability that each imagined transition ends the episode
+            (``Rollout.termination``). Without it no imagined episode ends.
 
     Example:
         >>> import torch
@@ -36,14 +40,22 @@ class WorldModel(nn.Module):
         (torch.Size([4, 8, 6, 3]), torch.Size([4, 8, 5, 3]), torch.Size([4, 8, 5]))
     """
 
-    def __init__(self, ensemble: ProbabilisticEnsemble, reward: RewardModel | RewardFn) -> None:
+    def __init__(
+        self,
+        ensemble: ProbabilisticEnsemble,
+        reward: RewardModel | RewardFn,
+        termination: TerminationModel | None = None,
+    ) -> None:
         super().__init__()
         if not isinstance(ensemble, ProbabilisticEnsemble):
             raise ValueError(f"ensemble must be a ProbabilisticEnsemble, got {type(ensemble)}")
         if not callable(reward):
             raise ValueError(f"reward must be a RewardModel or a callable, got {type(reward)}")
+        if termination is not None and not isinstance(termination, TerminationModel):
+            raise ValueError(f"termination must be a TerminationModel, got {type(termination)}")
         self.ensemble = ensemble
         self.reward = reward
+        self.termination = termination
 
     @property
     def obs_dim(self) -> int:
@@ -84,15 +96,18 @@ class WorldModel(nn.Module):
         """:meth:`ProbabilisticEnsemble.imagine` with the reward of every imagined transition.
 
         ``obs [P, D]`` (or ``[E, P, D]``), ``actions [P, H, A]`` -> a
-        :class:`~torchrl_airl.modules.Rollout` with ``reward [E, P, H]``, evaluated once for all
-        ``E * P * H`` transitions.
+        :class:`~torchrl_airl.modules.Rollout` with ``reward [E, P, H]`` (and ``termination
+        [E, P, H]`` with a termination model), evaluated once for all ``E * P * H`` transitions.
         """
         rollout = self.ensemble.imagine(obs, actions, sample=sample, generator=generator)
         states = rollout.states
         act = actions if actions.dim() == 4 else actions.unsqueeze(0)
         act = act.expand(states.shape[0], -1, -1, -1)  # [E, P, H, A]
         reward = self.reward_of(states[:, :, :-1], act, states[:, :, 1:])  # [E, P, H]
-        return rollout._replace(reward=reward)
+        if self.termination is None:
+            return rollout._replace(reward=reward)
+        ends = self.termination(states[:, :, :-1], act, states[:, :, 1:])  # [E, P, H]
+        return rollout._replace(reward=reward, termination=ends)
 
     def imagine_flops(self, num_trajectories: int, horizon: int) -> int:
         """Matmul FLOPs of one :meth:`imagine` call (dynamics plus a learned reward model)."""
@@ -100,4 +115,7 @@ class WorldModel(nn.Module):
         if self.learned_reward:
             rows = self.ensemble.ensemble_size * num_trajectories * horizon
             flops += self.reward.matmul_flops(rows)
+        if self.termination is not None:
+            rows = self.ensemble.ensemble_size * num_trajectories * horizon
+            flops += self.termination.matmul_flops(rows)
         return flops

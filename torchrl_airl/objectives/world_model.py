@@ -6,8 +6,9 @@ change ``y = (o_t+1 - o_t - m) / s`` (PETS, Chua et al. 2018):
     L_e = mean_batch,d [ 0.5 * (y - mu_e)^2 * exp(-logvar_e) + 0.5 * logvar_e ]
 
 summed over members, plus ``0.01 * (sum max_logvar - sum min_logvar)`` that keeps the learnable
-log-variance bounds tight (mbrl-lib's coefficient), plus a reward MSE in normalised units. The
-fit loop is :func:`torchrl_airl.trainers.fit_world_model`.
+log-variance bounds tight (mbrl-lib's coefficient), plus a reward MSE in normalised units, plus
+(with a termination model) the binary cross-entropy of ``p(terminated)``. The fit loop is
+:func:`torchrl_airl.trainers.fit_world_model`.
 """
 
 from __future__ import annotations
@@ -15,12 +16,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from torch import Tensor
 from torchrl.objectives import LossModule
 
 from torchrl_airl.checks import check_dtype, check_finite
-from torchrl_airl.modules import ProbabilisticEnsemble, RewardModel
+from torchrl_airl.modules import ProbabilisticEnsemble, RewardModel, TerminationModel
 
 __all__ = ["DIAGNOSTIC_SAMPLES", "LOGVAR_BOUND_COEF", "WorldModelLoss", "read_checked"]
 
@@ -76,10 +78,12 @@ class WorldModelLoss(LossModule):
             tool passing through the ball within 4 decisions.
             :func:`~torchrl_airl.trainers.fit_world_model` samples the windows.
         generator: random source of the bootstrap indices.
+        termination_model: optional :class:`~torchrl_airl.modules.TerminationModel`, fitted
+            on the ``terminated`` flags (``loss_termination``, a binary cross-entropy).
 
     Returns (``forward``), a TensorDict with ``loss_dynamics``, ``loss_logvar_bounds``,
-    ``loss_reward`` and the detached diagnostics ``mse_dynamics`` (normalised units),
-    ``disagreement`` (variance of member means) and ``logvar_mean``.
+    ``loss_reward`` (and ``loss_termination``) and the detached diagnostics ``mse_dynamics``
+    (normalised units), ``disagreement`` (variance of member means) and ``logvar_mean``.
 
     Example:
         >>> import torch
@@ -109,12 +113,15 @@ class WorldModelLoss(LossModule):
             action (NestedKey): ``a_t``. Defaults to ``"action"``.
             next_observation (NestedKey): ``o_t+1``. Defaults to ``("next", "observation")``.
             reward (NestedKey): ``r_t+1``. Defaults to ``("next", "reward")``.
+            terminated (NestedKey): the transition ended the episode (read with a termination
+                model). Defaults to ``("next", "terminated")``.
         """
 
         observation: NestedKey = "observation"
         action: NestedKey = "action"
         next_observation: NestedKey = ("next", "observation")
         reward: NestedKey = ("next", "reward")
+        terminated: NestedKey = ("next", "terminated")
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -130,8 +137,13 @@ class WorldModelLoss(LossModule):
         nll_beta: float = 0.0,
         rollout_steps: int = 1,
         generator: torch.Generator | None = None,
+        termination_model: TerminationModel | None = None,
     ) -> None:
         super().__init__()
+        if termination_model is not None and not isinstance(termination_model, TerminationModel):
+            raise ValueError(
+                f"termination_model must be a TerminationModel, got {type(termination_model)}"
+            )
         if not 0.0 <= nll_beta <= 1.0:
             raise ValueError(f"nll_beta must be in [0, 1], got {nll_beta}")
         if int(rollout_steps) != rollout_steps or rollout_steps < 1:
@@ -140,6 +152,7 @@ class WorldModelLoss(LossModule):
         self.nll_beta = float(nll_beta)
         self.ensemble = ensemble
         self.reward_model = reward_model
+        self.termination_model = termination_model
         self.bootstrap = bootstrap
         self.logvar_bound_coef = logvar_bound_coef
         self.reward_coef = reward_coef
@@ -155,6 +168,8 @@ class WorldModelLoss(LossModule):
         keys.append(self.tensor_keys.next_observation)
         if self.reward_model is not None:
             keys.append(self.tensor_keys.reward)
+        if self.termination_model is not None:
+            keys.append(self.tensor_keys.terminated)
         return keys
 
     @property
@@ -163,6 +178,8 @@ class WorldModelLoss(LossModule):
         keys.append("logvar_mean")
         if self.reward_model is not None:
             keys.append("loss_reward")
+        if self.termination_model is not None:
+            keys.append("loss_termination")
         return keys
 
     def read_transitions(self, tensordict: TensorDictBase) -> dict[str, Tensor]:
@@ -176,6 +193,8 @@ class WorldModelLoss(LossModule):
         }
         if self.reward_model is not None:
             names["reward"] = keys.reward
+        if self.termination_model is not None:
+            names["terminated"] = keys.terminated
         for name, value in read_checked("WorldModelLoss", tensordict, names).items():
             out[name] = value.reshape(-1, value.shape[-1]) if value.dim() > 0 else value
         dims = {
@@ -197,6 +216,12 @@ class WorldModelLoss(LossModule):
             raise ValueError(
                 f"WorldModelLoss: reward ({names['reward']!r}) must hold one value per "
                 f"transition, got shape {tuple(tensordict.get(names['reward']).shape)} for "
+                f"{out['observation'].shape[0]} transitions"
+            )
+        if "terminated" in out and out["terminated"].numel() != out["observation"].shape[0]:
+            raise ValueError(
+                f"WorldModelLoss: terminated ({names['terminated']!r}) must hold one flag per "
+                f"transition, got shape {tuple(tensordict.get(names['terminated']).shape)} for "
                 f"{out['observation'].shape[0]} transitions"
             )
         if out["observation"].shape != out["next_observation"].shape:
@@ -334,6 +359,17 @@ class WorldModelLoss(LossModule):
         target = self.reward_model.target_normalizer.normalize(data["reward"].reshape(-1, 1))
         return self.reward_coef * ((pred - target[:, 0]) ** 2).mean()
 
+    def termination_loss(self, tensordict: TensorDictBase) -> Tensor:
+        """Binary cross-entropy of the termination model against the ``terminated`` flags."""
+        if self.termination_model is None:
+            raise ValueError("WorldModelLoss has no termination model")
+        data = self.read_transitions(tensordict)
+        logits = self.termination_model.logits(
+            data["observation"], data["action"], data["next_observation"]
+        )
+        target = data["terminated"].reshape(-1).to(logits.dtype)
+        return F.binary_cross_entropy_with_logits(logits, target)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         nll, meta = self.dynamics_nll(tensordict)
         out = {
@@ -343,4 +379,6 @@ class WorldModelLoss(LossModule):
         }
         if self.reward_model is not None:
             out["loss_reward"] = self.reward_loss(tensordict)
+        if self.termination_model is not None:
+            out["loss_termination"] = self.termination_loss(tensordict)
         return TensorDict(out, batch_size=[])

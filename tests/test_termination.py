@@ -1,0 +1,141 @@
+"""Where imagined episodes end: the termination model, its loss, and the FEEF that credits an
+end once."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_airl.feef import FEEF
+from torchrl_airl.modules import (
+    PackedWorldModel,
+    ProbabilisticEnsemble,
+    RewardModel,
+    Rollout,
+    TerminationModel,
+    WorldModel,
+)
+from torchrl_airl.objectives import WorldModelLoss
+from torchrl_airl.trainers import fit_world_model
+
+
+def rollout_with(reward, termination, members=3, dim=2) -> Rollout:
+    _, trajectories, horizon = reward.shape
+    g = torch.Generator().manual_seed(0)
+    mean = torch.randn(members, trajectories, horizon, dim, generator=g)
+    var = torch.rand(members, trajectories, horizon, dim, generator=g) + 0.1
+    states = torch.randn(members, trajectories, horizon + 1, dim, generator=g)
+    return Rollout(states, mean.clone(), var.log(), mean, var, reward, termination=termination)
+
+
+def last_state_value(last: torch.Tensor) -> torch.Tensor:
+    return torch.full(last.shape[:-1], 10.0)
+
+
+def test_an_imagined_end_is_credited_once_and_nothing_after_it_counts():
+    reward = torch.ones(3, 2, 4)  # [E, P, H]
+    ends = torch.zeros(3, 2, 4)
+    ends[:, 0, 1] = 1.0  # trajectory 0 ends at its second step; trajectory 1 runs on
+    feef = FEEF(expl_scale=1.0)
+    with_ends = feef(rollout_with(reward, ends), terminal_value=last_state_value)
+    without = feef(rollout_with(reward, None), terminal_value=last_state_value)
+    # Steps 0 and 1 rewarded, no terminal value; the other trajectory as without ends.
+    assert with_ends.extrinsic[0].item() == pytest.approx(2.0)
+    assert with_ends.extrinsic[1].item() == pytest.approx(without.extrinsic[1].item())
+    assert without.extrinsic[0].item() == pytest.approx(4.0 + 10.0)
+    # The gain of the steps after the end is not counted, and it stays non-negative.
+    assert 0 <= with_ends.info_gain[0] < without.info_gain[0]
+    assert with_ends.info_gain[1].item() == pytest.approx(without.info_gain[1].item())
+
+
+def test_an_end_probability_discounts_the_steps_after_it():
+    reward = torch.ones(1, 1, 3)
+    ends = torch.full((1, 1, 3), 0.5)
+    terms = FEEF(expl_scale=0.0)(
+        rollout_with(reward, ends, members=1), terminal_value=last_state_value
+    )
+    # 1 + 0.5 + 0.25 of reward, and V weighted by the 0.125 still running after the last step.
+    assert terms.extrinsic.item() == pytest.approx(1.75 + 1.25)
+
+
+def test_termination_of_another_shape_is_refused():
+    with pytest.raises(ValueError, match="termination must be"):
+        FEEF()(rollout_with(torch.ones(3, 2, 4), torch.zeros(3, 2, 3)))
+
+
+def transitions(n: int = 64, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(n, 3, generator=g)
+    nxt = obs + 0.1 * torch.randn(n, 3, generator=g)
+    # The episode ends where the next state's first feature passes 1: a rule the model can learn.
+    terminated = (nxt[:, :1] > 1.0).clone()
+    return TensorDict(
+        {
+            "observation": obs,
+            "action": torch.rand(n, 2, generator=g) * 2 - 1,
+            "next": {
+                "observation": nxt,
+                "reward": torch.randn(n, 1, generator=g),
+                "terminated": terminated,
+            },
+        },
+        batch_size=[n],
+    )
+
+
+def test_the_loss_fits_the_termination_model_to_the_flags():
+    torch.manual_seed(0)
+    ensemble = ProbabilisticEnsemble(3, 2, ensemble_size=2, hidden_size=16)
+    ends = TerminationModel(3, 2, hidden_size=32, inputs=["next_obs"])
+    loss = WorldModelLoss(ensemble, RewardModel(3, 2, hidden_size=16), termination_model=ends)
+    data = transitions(256)
+    assert "loss_termination" in loss.out_keys and ("next", "terminated") in loss.in_keys
+    before = loss(data)["loss_termination"].item()
+    fit_world_model(
+        loss,
+        data,
+        max_steps=300,
+        batch_size=64,
+        holdout_fraction=0.0,
+        generator=torch.Generator().manual_seed(0),
+    )
+    after = loss(data)["loss_termination"].item()
+    assert after < 0.5 * before
+    with torch.no_grad():
+        p = ends(data["observation"], data["action"], data["next", "observation"])
+    flags = data["next", "terminated"].reshape(-1)
+    assert ((p >= 0) & (p <= 1)).all() and p[flags].mean() > 0.5 > p[~flags].mean()
+
+
+def test_the_loss_names_the_missing_flags():
+    ensemble = ProbabilisticEnsemble(3, 2, ensemble_size=2, hidden_size=8)
+    loss = WorldModelLoss(
+        ensemble,
+        RewardModel(3, 2, hidden_size=8),
+        termination_model=TerminationModel(3, 2, hidden_size=8),
+    )
+    data = transitions(8)
+    del data["next", "terminated"]
+    with pytest.raises(ValueError, match="terminated"):
+        loss(data)
+    with pytest.raises(ValueError, match="TerminationModel"):
+        WorldModelLoss(ensemble, termination_model=RewardModel(3, 2, hidden_size=8))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_the_planning_copy_imagines_the_same_ends(dtype):
+    torch.manual_seed(0)
+    model = WorldModel(
+        ProbabilisticEnsemble(3, 2, ensemble_size=3, hidden_size=16),
+        RewardModel(3, 2, hidden_size=16),
+        TerminationModel(3, 2, hidden_size=16),
+    )
+    obs, actions = torch.randn(5, 3), torch.rand(5, 4, 2) * 2 - 1
+    with torch.no_grad():
+        reference = model.imagine(obs, actions, sample=False)
+        packed = PackedWorldModel(model, dtype).imagine(obs, actions, sample=False)
+    assert reference.termination.shape == (3, 5, 4)
+    tolerance = 1e-5 if dtype == torch.float32 else 0.05
+    torch.testing.assert_close(packed.termination, reference.termination, atol=tolerance, rtol=0)
+    assert WorldModel(model.ensemble, model.reward).imagine(obs, actions).termination is None
