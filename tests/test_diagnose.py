@@ -1,10 +1,12 @@
 """recipes/airl/diagnose.py's measures that need no run folder."""
 
+import math
+
 import torch
 from tensordict import TensorDict
 
 from recipes.airl.diagnose import past_termination
-from torchrl_airl.modules import ProbabilisticEnsemble, RewardModel
+from torchrl_airl.modules import ProbabilisticEnsemble, RewardModel, TerminationModel
 
 
 def transitions(n: int, ended: list[int], succeeded: list[int]) -> TensorDict:
@@ -47,3 +49,20 @@ def test_past_termination_without_an_end_reports_the_counts_alone():
         ensemble, RewardModel(3, 2, hidden_size=8), None, transitions(5, [], []), 3
     )
     assert report == {"terminations": 0, "successes": 0, "steps": 3}
+
+
+def test_past_termination_weights_the_steps_after_an_end_by_the_termination_model():
+    torch.manual_seed(0)
+    ensemble = ProbabilisticEnsemble(3, 2, ensemble_size=3, hidden_size=8)
+    reward_model, ends = RewardModel(3, 2, hidden_size=8), TerminationModel(3, 2, hidden_size=8)
+    data = transitions(10, [4, 9], [9])
+    report = past_termination(ensemble, reward_model, None, data, 3, ends)
+    assert 0 <= report["termination_probability"]["at_ends"] <= 1
+    for outcome in ("success", "failure"):
+        plain, weighted = (
+            report["reward_after_sum"][outcome],
+            report["reward_after_weighted_sum"][outcome],
+        )
+        # Scaled by probabilities below 1: not the plain sum, and finite.
+        assert math.isfinite(weighted)
+        assert weighted != plain

@@ -124,9 +124,8 @@ def main() -> None:
     }
     if args.refit is None:
         ensemble, reward_model = make_world_model(cfg, env)
-        make_loss_module(cfg, ensemble, reward_model, torch.Generator()).load_state_dict(
-            state["loss"]
-        )
+        loss = make_loss_module(cfg, ensemble, reward_model, torch.Generator())
+        loss.load_state_dict(state["loss"])
     else:
         cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(args.refit))
         torch.manual_seed(0)
@@ -138,6 +137,7 @@ def main() -> None:
         )
         report["refit"] = {"overrides": args.refit, "steps": info["steps"]}
 
+    ends = loss.termination_model  # where imagined episodes end, with world_model.termination
     data = buffer[: len(buffer)]
     # The push measures read the object's plane x, which only the push tasks have.
     if OBJECT_PART in getattr(env.base_env._env.unwrapped, "state_parts", {}):
@@ -153,7 +153,7 @@ def main() -> None:
     if args.past_termination:
         value = run_value(run_cfg, env, state) if "value_loss" in state else None
         report["past_termination"] = past_termination(
-            ensemble, reward_model, value, data, args.past_termination
+            ensemble, reward_model, value, data, args.past_termination, ends
         )
     env.close()
     print(json.dumps(report))
@@ -196,8 +196,11 @@ def push_measures(ensemble, env, data, loc, scale, args) -> dict:
     return out
 
 
-def past_termination(ensemble, reward_model, value, data, steps: int) -> dict:
-    """``--past-termination``: see the module's docstring."""
+def past_termination(ensemble, reward_model, value, data, steps: int, termination=None) -> dict:
+    """``--past-termination``: see the module's docstring. With the run's ``termination``
+    model, also its probability of an end at the real ends and elsewhere, and the imagined
+    rewards after an end weighted by the probability that the episode still runs, as the
+    planner weights them."""
     ended = data["next", "terminated"].reshape(-1).bool()
     success = data["next", "is_success"].reshape(-1).bool()[ended]
     report = {"terminations": int(ended.sum()), "successes": int(success.sum()), "steps": steps}
@@ -218,14 +221,27 @@ def past_termination(ensemble, reward_model, value, data, steps: int) -> dict:
         # scores them (the members' mean of the reward, and of the value).
         states = ensemble.imagine(last, action[:, None].expand(-1, steps, -1), sample=False).states
         act = action.expand(states.shape[0], -1, -1)
-        after = []  # per imagined step: {outcome: mean reward}
+        after, weighted = [], []  # per imagined step: {outcome: mean reward}
+        running = torch.ones(states.shape[:2])  # [E, terminations]: after the real end
+        if termination is not None:
+            running = 1 - termination(obs, action, last).expand_as(running)
+            p = termination(data["observation"], data["action"], data["next", "observation"])
+            report["termination_probability"] = {
+                "at_ends": round(p.reshape(-1)[ended].mean().item(), 3),
+                "elsewhere": round(p.reshape(-1)[~ended].mean().item(), 4),
+            }
         for k in range(steps):
-            step = reward_model(states[:, :, k], act, states[:, :, k + 1]).mean(0)
-            after.append(by_outcome(step))
+            step = reward_model(states[:, :, k], act, states[:, :, k + 1])  # [E, terminations]
+            after.append(by_outcome(step.mean(0)))
+            weighted.append((step * running).mean(0))
+            if termination is not None:
+                running = running * (1 - termination(states[:, :, k], act, states[:, :, k + 1]))
         report["reward_after"] = {k: [a[k] for a in after] for k in groups}
         report["reward_after_sum"] = {
             k: None if v[0] is None else round(sum(v), 3) for k, v in report["reward_after"].items()
         }
+        if termination is not None:
+            report["reward_after_weighted_sum"] = by_outcome(torch.stack(weighted).sum(0))
         if value is not None:
             report["value_at_termination"] = by_outcome(value(last))
             report["value_after"] = by_outcome(value(states[:, :, -1]).mean(0))
