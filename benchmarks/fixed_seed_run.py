@@ -2,7 +2,8 @@
 
 Runs a method's recipe at its defaults (``--method``, :data:`CASES`: ``airl`` 8 episodes of
 PushBall with dense reward; ``sac`` the same task, 14 episodes, the last 4 of them learning;
-``airl-shear`` and ``sac-shear`` ScrewNut with the signed shear; seed 0, no evaluation, one
+``airl-shear`` and ``sac-shear`` ScrewNut with the signed shear; ``airl-vreset`` and
+``airl-shear-vreset`` those with the value refitted each episode; seed 0, no evaluation, one
 thread) in a temporary folder, reads its ``episodes.csv`` and compares every logged value of
 the case's columns with ``benchmarks/reference/<method>_fixed_seed.json``. Prints ONE JSON object:
 ``match`` (all equal), ``differences`` (the first episode and column that differ, with both
@@ -19,7 +20,7 @@ matches: the commits whose default path is known to compute what the reference's
 and today's are both among them. ``--checkout DIR`` runs the recipe of another checkout (a
 ``git worktree`` of an earlier commit) against this checkout's reference.
 
-Usage: ``python benchmarks/fixed_seed_run.py [--method airl|airl-shear|sac|sac-shear]
+Usage: ``python benchmarks/fixed_seed_run.py [--method METHOD]
 [--record | --mark] [--checkout DIR] [--episodes N]``.
 """
 
@@ -62,6 +63,15 @@ SHEAR = ("env.name=ScrewNut", "env.kwargs.reward_type=dense", "seed=0", "eval.ev
 CASES = {
     "airl": ("airl", OVERRIDES, COLUMNS, 8),
     "airl-shear": ("airl", (*SHEAR, *method_overrides("airl-shear", "ScrewNut")), COLUMNS, 8),
+    # The value refitted each episode (the runs of recipes.compare's airl-vreset methods): a
+    # path the defaults do not take.
+    "airl-vreset": ("airl", (*OVERRIDES, *method_overrides("airl-vreset", "PushBall")), COLUMNS, 8),
+    "airl-shear-vreset": (
+        "airl",
+        (*SHEAR, *method_overrides("airl-shear-vreset", "ScrewNut")),
+        COLUMNS,
+        8,
+    ),
     "sac": ("sac", OVERRIDES, SAC_COLUMNS, 14),
     "sac-shear": ("sac", (*SHEAR, *method_overrides("sac-shear", "ScrewNut")), SAC_COLUMNS, 14),
 }

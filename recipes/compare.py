@@ -84,9 +84,9 @@ NOT_RUN_CODE = (
 )
 # The fixed-seed reference runs (benchmarks/fixed_seed_run.py --method M): a run of such a
 # method whose commit's code and today's both matched its reference counts as today's code
-# (matched_reference).
+# (matched_reference). The vreset methods have their own: their path is not the defaults'.
 FIXED_SEED_REFERENCES = ROOT / "benchmarks" / "reference"  # <method>_fixed_seed.json
-FIXED_SEED_METHODS = ("airl", "airl-shear", "sac", "sac-shear")
+FIXED_SEED_METHODS = ("airl", "airl-shear", "sac", "sac-shear", "airl-vreset", "airl-shear-vreset")
 WINDOW = 10  # paper: sliding window of 10 episodes
 HOLD_WINDOW = 20  # "holds": the success rate over a run's last 20 episodes, the skill kept
 SUCCESS_LEVEL = 0.8
@@ -126,6 +126,14 @@ METHODS = {
     "airl-vobj": ("airl", ["value.input_dims=[reward]"], "-vobj"),
     "airl-vreset": ("airl", VALUE_RESET, "-vreset"),
     "airl-shear-vreset": ("airl", VALUE_RESET, "-shear-vreset"),
+    # And where imagined episodes end (world_model.termination): ScrewNut's seat, the push
+    # tasks' low edge.
+    "airl-vreset-ends": ("airl", [*VALUE_RESET, "world_model.termination=true"], "-vreset-ends"),
+    "airl-shear-vreset-ends": (
+        "airl",
+        [*VALUE_RESET, "world_model.termination=true"],
+        "-shear-vreset-ends",
+    ),
     "airl-shear-unbounded": ("airl", ["value.bounded=false"], "-shear-unbounded"),
     # The information gain over the push tasks' object, touch and their relation only.
     "airl-igobj": ("airl", ["planner.info_gain_dims=[object,touch,object_minus_tool]"], "-igobj"),
@@ -219,6 +227,8 @@ DESCRIPTIONS = {
     "airl-shear-unbounded": "airl-shear with the terminal value unclipped; ScrewNut only",
     "airl-shear-vreset": "airl-shear with the terminal value refitted after every episode; "
     "ScrewNut only",
+    "airl-vreset-ends": "airl-vreset that learns where episodes end (world_model.termination)",
+    "airl-shear-vreset-ends": "airl-shear-vreset that learns where episodes end; ScrewNut only",
     "airl-notactile": "airl without tactile features, state only; push tasks only",
     "airl-noig-noreflect": "airl-noig without mirrored transitions",
     "airl-notactile-noreflect": "airl-notactile without mirrored transitions; push tasks only",
@@ -251,6 +261,7 @@ METHOD_TASKS = {
     "airl-shear": ("ScrewNut",),
     "airl-shear-unbounded": ("ScrewNut",),
     "airl-shear-vreset": ("ScrewNut",),
+    "airl-shear-vreset-ends": ("ScrewNut",),
     "airl-unbounded": PUSH_ONLY,
     "airl-vobj": PUSH_ONLY,
     "sac-shear": ("ScrewNut",),
@@ -314,6 +325,7 @@ TASK_OVERRIDES = {
         "airl-shear": [SCREW_SHEAR_FEATURES],
         "airl-shear-unbounded": [SCREW_SHEAR_FEATURES],
         "airl-shear-vreset": [SCREW_SHEAR_FEATURES],
+        "airl-shear-vreset-ends": [SCREW_SHEAR_FEATURES],
         "sac-shear": [SCREW_SHEAR_FEATURES],
     },
 }

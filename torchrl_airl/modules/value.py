@@ -133,9 +133,14 @@ class TerminalValue(nn.Module):
     def bounds(self) -> tuple[Tensor, Tensor]:
         """``[min(r_min, 0), max(r_max, 0)] / (1 - gamma)``: every discounted return of the
         rewards seen lies in it (``[0, 0]`` before any reward)."""
-        horizon = 1.0 / (1.0 - self.discount)
         low, high = self.reward_range
-        return low.clamp(max=0.0) * horizon, high.clamp(min=0.0) * horizon
+        steps = self.effective_horizon
+        return low.clamp(max=0.0) * steps, high.clamp(min=0.0) * steps
+
+    @property
+    def effective_horizon(self) -> float:
+        """``1 / (1 - gamma)``: the discounted sum of a reward of one at every step."""
+        return 1.0 / (1.0 - self.discount)
 
     def scale(self) -> tuple[Tensor, Tensor]:
         """``V = offset + scale * net``: the value of a constant reward, and the reward std's.
@@ -145,9 +150,8 @@ class TerminalValue(nn.Module):
         before its first success) gives exactly the constant ``m / (1 - gamma)``, so the
         planner does not follow an untrained network's slopes.
         """
-        norm = self.reward_normalizer
-        horizon = 1.0 / (1.0 - self.discount)
-        return norm.mean[0] * horizon, norm.var[0].sqrt() * horizon
+        norm, steps = self.reward_normalizer, self.effective_horizon
+        return norm.mean[0] * steps, norm.var[0].sqrt() * steps
 
     def unbounded(self, obs: Tensor) -> Tensor:
         """``V(o)`` as the network gives it, before the clip to :meth:`bounds`: what the TD
@@ -163,4 +167,4 @@ class TerminalValue(nn.Module):
         if not self.bounded:
             return value
         low, high = self.bounds()
-        return torch.minimum(torch.maximum(value, low), high)
+        return value.clamp(low, high)
