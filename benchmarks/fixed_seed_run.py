@@ -3,7 +3,8 @@
 Runs a method's recipe at its defaults (``--method``, :data:`CASES`: ``airl`` 8 episodes of
 PushBall with dense reward; ``sac`` the same task, 14 episodes, the last 4 of them learning;
 ``airl-shear`` and ``sac-shear`` ScrewNut with the signed shear; ``airl-vreset`` and
-``airl-shear-vreset`` those with the value refitted each episode; seed 0, no evaluation, one
+``airl-shear-vreset`` those with the value refitted each episode, ``airl-shear-vreset-ends``
+with the termination model too; seed 0, no evaluation, one
 thread) in a temporary folder, reads its ``episodes.csv`` and compares every logged value of
 the case's columns with ``benchmarks/reference/<method>_fixed_seed.json``. Prints ONE JSON object:
 ``match`` (all equal), ``differences`` (the first episode and column that differ, with both
@@ -69,6 +70,13 @@ CASES = {
     "airl-shear-vreset": (
         "airl",
         (*SHEAR, *method_overrides("airl-shear-vreset", "ScrewNut")),
+        COLUMNS,
+        8,
+    ),
+    # And with where episodes end (world_model.termination): the seat ends ScrewNut's episodes.
+    "airl-shear-vreset-ends": (
+        "airl",
+        (*SHEAR, *method_overrides("airl-shear-vreset-ends", "ScrewNut")),
         COLUMNS,
         8,
     ),

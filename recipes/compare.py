@@ -86,7 +86,15 @@ NOT_RUN_CODE = (
 # method whose commit's code and today's both matched its reference counts as today's code
 # (matched_reference). The vreset methods have their own: their path is not the defaults'.
 FIXED_SEED_REFERENCES = ROOT / "benchmarks" / "reference"  # <method>_fixed_seed.json
-FIXED_SEED_METHODS = ("airl", "airl-shear", "sac", "sac-shear", "airl-vreset", "airl-shear-vreset")
+FIXED_SEED_METHODS = (
+    "airl",
+    "airl-shear",
+    "sac",
+    "sac-shear",
+    "airl-vreset",
+    "airl-shear-vreset",
+    "airl-shear-vreset-ends",
+)
 WINDOW = 10  # paper: sliding window of 10 episodes
 HOLD_WINDOW = 20  # "holds": the success rate over a run's last 20 episodes, the skill kept
 SUCCESS_LEVEL = 0.8
