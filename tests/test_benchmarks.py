@@ -36,3 +36,24 @@ def test_contradicting_or_missing_arguments_are_refused_before_the_run(args, mes
     args = [{".": str(tmp_path), "other": str(other)}.get(a, a) for a in args]
     done = fixed_seed_run(*args)
     assert done.returncode == 2 and message in done.stderr
+
+
+def test_every_method_compare_vouches_for_by_a_reference_has_its_case_and_reference():
+    """recipes.compare counts runs of FIXED_SEED_METHODS as today's by their references: each
+    needs a case that runs the method's overrides and a reference some commit matched."""
+    import json
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import fixed_seed_run
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    from recipes.compare import FIXED_SEED_METHODS, overrides
+
+    for method in FIXED_SEED_METHODS:
+        assert method in fixed_seed_run.CASES, method
+        _, case_overrides, _, _ = fixed_seed_run.CASES[method]
+        task = "ScrewNut" if "env.name=ScrewNut" in case_overrides else "PushBall"
+        assert set(overrides(method, task)) <= set(case_overrides), method
+        reference = json.loads(fixed_seed_run.reference_path(method).read_text())
+        assert reference["matched"], f"{method}: no commit matched its reference"
