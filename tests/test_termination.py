@@ -64,6 +64,37 @@ def test_termination_of_another_shape_is_refused():
         FEEF()(rollout_with(torch.ones(3, 2, 4), torch.zeros(3, 2, 3)))
 
 
+def test_under_a_reward_prior_the_steps_after_an_end_are_dropped_not_scored_as_zero():
+    # A prior preferring reward 1: a reward of 0 after the end would score its (negative)
+    # log-density, not nothing.
+    reward = torch.ones(3, 1, 4)
+    ends = torch.zeros(3, 1, 4)
+    ends[:, 0, 0] = 1.0  # ends at its first step
+    feef = FEEF(expl_scale=0.0, prior_mean=1.0)
+    full = feef(rollout_with(reward, None)).extrinsic.item()
+    one_step = feef(rollout_with(reward, ends)).extrinsic.item()
+    assert one_step == pytest.approx(full / 4)  # the first step's term, and nothing else
+
+
+def test_a_non_finite_end_probability_ranks_its_trajectory_last():
+    reward = torch.ones(3, 2, 4)
+    ends = torch.zeros(3, 2, 4)
+    ends[1, 0, 2] = float("nan")
+    terms = FEEF(expl_scale=1.0)(rollout_with(reward, ends))
+    # As a diverged state is: NaN in every term, which a CEM ranks below everything.
+    assert torch.isnan(terms.value[0]) and torch.isnan(terms.extrinsic[0])
+    assert torch.isfinite(terms.value[1])
+
+
+def test_a_termination_model_in_the_reward_slot_is_refused():
+    ensemble = ProbabilisticEnsemble(3, 2, ensemble_size=2, hidden_size=8)
+    ends = TerminationModel(3, 2, hidden_size=8)
+    with pytest.raises(ValueError, match="pass it as termination="):
+        WorldModel(ensemble, ends)
+    with pytest.raises(ValueError, match="pass it as termination_model="):
+        WorldModelLoss(ensemble, ends)
+
+
 def transitions(n: int = 64, seed: int = 0) -> TensorDict:
     g = torch.Generator().manual_seed(seed)
     obs = torch.randn(n, 3, generator=g)

@@ -445,6 +445,7 @@ def extrinsic_value(
     reward_var: Tensor | None = None,
     prior_mean: float | None = None,
     prior_std: float = 1.0,
+    weight: Tensor | None = None,
 ) -> Tensor:
     """Extrinsic value, the paper's term ``-E_q(o,theta)[ KL( q(r | o, theta) || p^Phi(r) ) ]``.
 
@@ -459,6 +460,9 @@ def extrinsic_value(
         reward_var: optional ``[E, ...]`` predictive variance of the reward.
         prior_mean: mean of the Gaussian reward prior; ``None`` for the expected reward.
         prior_std: standard deviation of the reward prior.
+        weight: optional ``[E, ...]`` weight of each member's term before the mean over
+            members (the probability that the imagined episode still runs): a weight of 0
+            drops the term, whatever the prior makes of a reward of 0.
 
     Returns:
         ``[...]``.
@@ -476,19 +480,21 @@ def extrinsic_value(
         raise ValueError("reward must be [E, ...]")
     if torch.isnan(reward).any():
         raise ValueError("reward contains NaN")
+    if weight is not None and weight.shape != reward.shape:
+        raise ValueError(f"weight shape {weight.shape} != reward shape {reward.shape}")
     if prior_mean is None:
-        return reward.mean(0)
+        return (reward if weight is None else reward * weight).mean(0)
     if prior_std <= 0:
         raise ValueError(f"prior_std must be positive, got {prior_std}")
     prior_var = prior_std**2
     sq = (reward - prior_mean) ** 2
     if reward_var is None:
         log_density = -0.5 * sq / prior_var - 0.5 * math.log(2 * math.pi * prior_var)
-        return log_density.mean(0)
+        return (log_density if weight is None else log_density * weight).mean(0)
     if reward_var.shape != reward.shape:
         raise ValueError(f"reward_var shape {reward_var.shape} != reward shape {reward.shape}")
     kl = 0.5 * (math.log(prior_var) - torch.log(reward_var) + (reward_var + sq) / prior_var - 1.0)
-    return -kl.mean(0)
+    return -(kl if weight is None else kl * weight).mean(0)
 
 
 class FEEF(nn.Module):
@@ -580,10 +586,17 @@ class FEEF(nn.Module):
                 f"info_gain_dims {dims} name a feature beyond the model's {num_features}"
             )
 
-    def extrinsic(self, reward: Tensor, reward_var: Tensor | None = None) -> Tensor:
-        """Unweighted extrinsic value per step, ``[E, ...] -> [...]``."""
+    def extrinsic(
+        self, reward: Tensor, reward_var: Tensor | None = None, weight: Tensor | None = None
+    ) -> Tensor:
+        """Unweighted extrinsic value per step, ``[E, ...] -> [...]`` (``weight``: each
+        member's, see :func:`extrinsic_value`)."""
         return extrinsic_value(
-            reward, reward_var=reward_var, prior_mean=self.prior_mean, prior_std=self.prior_std
+            reward,
+            reward_var=reward_var,
+            prior_mean=self.prior_mean,
+            prior_std=self.prior_std,
+            weight=weight,
         )
 
     def info_gain(
@@ -668,7 +681,13 @@ class FEEF(nn.Module):
                 f"reward must be [E, P, H] matching mean [E, P, H, D]; got {reward.shape} "
                 f"and {rollout.mean.shape}"
             )
-        diverged = diverged_trajectories(states, rollout.mean, rollout.var, reward)
+        ends = rollout.termination
+        if ends is not None and ends.shape != reward.shape:
+            raise ValueError(
+                f"termination must be [E, P, H] like reward {reward.shape}, got {ends.shape}"
+            )
+        # A non-finite probability of an end is a diverged trajectory as a non-finite state is.
+        diverged = diverged_trajectories(states, rollout.mean, rollout.var, reward, ends)
         if rollout.in_range is not None and not bool(rollout.in_range.all()):
             diverged = ~rollout.in_range if diverged is None else diverged | ~rollout.in_range
         if diverged is not None:
@@ -679,24 +698,19 @@ class FEEF(nn.Module):
         # after the last: an imagined end (Rollout.termination) is credited once, and nothing
         # after it counts (c_0 = 1, c_t+1 = c_t (1 - p_t)).
         running = last_running = None
-        if rollout.termination is not None:
-            ends = rollout.termination
-            if ends.shape != reward.shape:
-                raise ValueError(
-                    f"termination must be [E, P, H] like reward {reward.shape}, got {ends.shape}"
-                )
+        if ends is not None:
             if diverged is not None:
                 ends = ends.masked_fill(diverged[None, :, None], 0.0)
             after = torch.cumprod(1.0 - ends, dim=-1)
             running = torch.cat([torch.ones_like(after[..., :1]), after[..., :-1]], -1)
             last_running = after[..., -1]
-            reward = reward * running
         # Each sum over the horizon runs along the axis the backend stores outermost, so every
         # reduction adds contiguous rows (the packed backend keeps H outside P).
         if reward.stride(1) < reward.stride(2):
-            extrinsic = self.extrinsic(reward.transpose(1, 2)).sum(0)
+            weight = None if running is None else running.transpose(1, 2)
+            extrinsic = self.extrinsic(reward.transpose(1, 2), weight=weight).sum(0)
         else:
-            extrinsic = self.extrinsic(reward).sum(-1)
+            extrinsic = self.extrinsic(reward, weight=running).sum(-1)
         if terminal_value is not None:
             last = states[:, :, -1]  # [E, P, D]
             value_h = terminal_value(last)

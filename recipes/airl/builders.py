@@ -62,8 +62,9 @@ def make_loss_module(
     cfg: DictConfig, ensemble, reward_model, generator: torch.Generator
 ) -> WorldModelLoss:
     """The world model's loss; with ``world_model.termination`` it holds a termination model
-    (``loss.termination_model``, the reward model's inputs and size), made after the others so
-    that their initial weights are what they are without it."""
+    (``loss.termination_model``, the reward model's inputs and size), made after the ensemble
+    and the reward model so that their initial weights are what they are without it (what is
+    drawn from torch's generator after it, the terminal value's and the prior's, is not)."""
     wm = cfg.world_model
     termination = None
     if wm.termination:

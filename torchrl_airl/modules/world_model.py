@@ -51,6 +51,10 @@ class WorldModel(nn.Module):
             raise ValueError(f"ensemble must be a ProbabilisticEnsemble, got {type(ensemble)}")
         if not callable(reward):
             raise ValueError(f"reward must be a RewardModel or a callable, got {type(reward)}")
+        if isinstance(reward, TerminationModel):
+            # A TerminationModel is a RewardModel's network read as a logit: in the reward's
+            # place it would be fitted and read as a reward without a word.
+            raise ValueError("reward is a TerminationModel: pass it as termination=")
         if termination is not None and not isinstance(termination, TerminationModel):
             raise ValueError(f"termination must be a TerminationModel, got {type(termination)}")
         self.ensemble = ensemble

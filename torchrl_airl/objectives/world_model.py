@@ -47,7 +47,8 @@ def read_checked(
 
 
 class WorldModelLoss(LossModule):
-    """Gaussian NLL per ensemble member plus reward MSE, read straight from transitions.
+    """Gaussian NLL per ensemble member plus reward MSE (and, with a ``termination_model``,
+    the binary cross-entropy of where episodes end), read straight from transitions.
 
     Reads a ``[B]`` (or any-shaped, it is flattened) tensordict of transitions as a TorchRL
     replay buffer samples it. With ``bootstrap=True`` each member trains on its own resample
@@ -144,6 +145,8 @@ class WorldModelLoss(LossModule):
             raise ValueError(
                 f"termination_model must be a TerminationModel, got {type(termination_model)}"
             )
+        if isinstance(reward_model, TerminationModel):
+            raise ValueError("reward_model is a TerminationModel: pass it as termination_model=")
         if not 0.0 <= nll_beta <= 1.0:
             raise ValueError(f"nll_beta must be in [0, 1], got {nll_beta}")
         if int(rollout_steps) != rollout_steps or rollout_steps < 1:
