@@ -142,6 +142,13 @@ METHODS = {
         [*VALUE_RESET, "world_model.termination=true"],
         "-shear-vreset-ends",
     ),
+    # With the gain of the steps after an imagined end kept at its rate (FEEF's
+    # info_gain_after_end="rate"), not dropped.
+    "airl-shear-vreset-ends-rate": (
+        "airl",
+        [*VALUE_RESET, "world_model.termination=true", "planner.info_gain_after_end=rate"],
+        "-shear-vreset-ends-rate",
+    ),
     "airl-shear-unbounded": ("airl", ["value.bounded=false"], "-shear-unbounded"),
     # The information gain over the push tasks' object, touch and their relation only.
     "airl-igobj": ("airl", ["planner.info_gain_dims=[object,touch,object_minus_tool]"], "-igobj"),
@@ -237,6 +244,8 @@ DESCRIPTIONS = {
     "ScrewNut only",
     "airl-vreset-ends": "airl-vreset that learns where episodes end (world_model.termination)",
     "airl-shear-vreset-ends": "airl-shear-vreset that learns where episodes end; ScrewNut only",
+    "airl-shear-vreset-ends-rate": "airl-shear-vreset-ends, the gain after an end kept at its "
+    "rate; ScrewNut only",
     "airl-notactile": "airl without tactile features, state only; push tasks only",
     "airl-noig-noreflect": "airl-noig without mirrored transitions",
     "airl-notactile-noreflect": "airl-notactile without mirrored transitions; push tasks only",
@@ -270,6 +279,7 @@ METHOD_TASKS = {
     "airl-shear-unbounded": ("ScrewNut",),
     "airl-shear-vreset": ("ScrewNut",),
     "airl-shear-vreset-ends": ("ScrewNut",),
+    "airl-shear-vreset-ends-rate": ("ScrewNut",),
     "airl-unbounded": PUSH_ONLY,
     "airl-vobj": PUSH_ONLY,
     "sac-shear": ("ScrewNut",),

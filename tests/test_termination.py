@@ -3,6 +3,8 @@ end once."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -57,6 +59,27 @@ def test_an_end_probability_discounts_the_steps_after_it():
     )
     # 1 + 0.5 + 0.25 of reward, and V weighted by the 0.125 still running after the last step.
     assert terms.extrinsic.item() == pytest.approx(1.75 + 1.25)
+
+
+@pytest.mark.parametrize("after_end", ["drop", "rate"])
+def test_the_gain_after_an_end_is_dropped_or_kept_at_its_rate(after_end):
+    reward = torch.ones(3, 2, 4)  # [E, P, H]
+    ends = torch.zeros(3, 2, 4)
+    ends[:, 0, 1] = 1.0  # trajectory 0 ends at its second step
+    feef = FEEF(expl_scale=1.0, info_gain_after_end=after_end)
+    rollout = rollout_with(reward, ends)
+    steps = feef.info_gain(rollout.mean, rollout.var, log_var=rollout.log_var)  # [P, H]
+    terms = feef(rollout_with(reward, ends))
+    expected = steps[0, :2].sum() * (2.0 if after_end == "rate" else 1.0)  # 4 steps over 2
+    assert terms.info_gain[0].item() == pytest.approx(expected.item(), rel=1e-5)
+    assert terms.info_gain[1].item() == pytest.approx(steps[1].sum().item(), rel=1e-5)
+    # Either way within the estimator's range: [0, log E] nats a step, over H steps.
+    assert 0 <= terms.info_gain.min() and terms.info_gain.max() <= 4 * math.log(3) + 1e-6
+
+
+def test_an_unknown_rule_for_the_gain_after_an_end_names_the_choices():
+    with pytest.raises(ValueError, match="'drop', 'rate'"):
+        FEEF(info_gain_after_end="keep")
 
 
 def test_termination_of_another_shape_is_refused():

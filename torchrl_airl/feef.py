@@ -31,6 +31,7 @@ __all__ = [
     "ESTIMATORS",
     "FEEF",
     "FEEFTerms",
+    "INFO_GAIN_AFTER_END",
     "extrinsic_value",
     "gaussian_entropy",
     "information_gain",
@@ -497,6 +498,11 @@ def extrinsic_value(
     return -(kl if weight is None else kl * weight).mean(0)
 
 
+# FEEF(info_gain_after_end=): the gain of the imagined steps after an end dropped, or the
+# gain per running step kept over the whole horizon.
+INFO_GAIN_AFTER_END = ("drop", "rate")
+
+
 class FEEF(nn.Module):
     """Negative FEEF of imagined trajectories: ``reward_scale * extrinsic + expl_scale * IG``.
 
@@ -526,6 +532,13 @@ class FEEF(nn.Module):
             state): a plan whose end the members disagree on is credited less, so that the
             search cannot pick end states for the model's error there. 0 (the default) is the
             members' mean.
+        info_gain_after_end: what a rollout's ``termination`` does to the information gain.
+            ``"drop"`` (the default): each step's gain weighted by the probability that the
+            episode still runs, as the reward is; a plan that ends early forgoes the gain of
+            the steps it skips, so exploration shuns ends. ``"rate"``: the gain per step the
+            episode runs, times the horizon, ``H * sum_t c_t IG_t / sum_t c_t``: the
+            experiment goes on after an end, in the next episode, so an end costs no gain. The
+            two are one where no episode ends.
 
     Shapes (the package's imagined-rollout order ``[E, P, H, D]``: members, trajectories,
     horizon, features): a :class:`~torchrl_airl.modules.Rollout` -> value, extrinsic,
@@ -555,8 +568,15 @@ class FEEF(nn.Module):
         info_gain_dims: Sequence[int] | None = None,
         resolution: float = DEFAULT_RESOLUTION,
         value_pessimism: float = 0.0,
+        info_gain_after_end: str = "drop",
     ) -> None:
         super().__init__()
+        if info_gain_after_end not in INFO_GAIN_AFTER_END:
+            raise ValueError(
+                f"unknown info_gain_after_end {info_gain_after_end!r}; expected one of "
+                f"{INFO_GAIN_AFTER_END}"
+            )
+        self.info_gain_after_end = info_gain_after_end
         if not math.isfinite(value_pessimism) or value_pessimism < 0:
             raise ValueError(f"value_pessimism must be finite and >= 0, got {value_pessimism}")
         self.value_pessimism = float(value_pessimism)
@@ -728,6 +748,9 @@ class FEEF(nn.Module):
         # Nothing is learnt in an episode that has ended: each step's gain weighted by the
         # members' mean probability that it still runs.
         weight = None if running is None else running.mean(0)  # [P, H]
+        if weight is not None and self.info_gain_after_end == "rate":
+            # c_0 = 1, so the sum is at least 1: a plan that ends at once keeps its first step.
+            weight = weight * (weight.shape[-1] / weight.sum(-1, keepdim=True))
         if mean.stride(-1) == 1:
             steps = self.info_gain(mean, var, generator, log_var, workspace, rollout.changing)
             info_gain = (steps if weight is None else steps * weight).sum(-1)

@@ -153,6 +153,12 @@ planner:
   # choice, [object, touch, object_minus_tool] (36, 22, 47: airl-gaussian); with the Gaussian
   # over the whole state it had sent the tool to the workspace's corners.
   info_gain_dims: null
+  # With world_model.termination: the information gain of the imagined steps after an end
+  # dropped, as their reward is (drop), or kept at the rate of the steps before it (rate:
+  # the next episode goes on learning). Dropped, a plan that ends the episode forgoes the gain
+  # of the steps it skips, and where the gain outweighs the reward (ScrewNut sparse seed 0 of
+  # airl-shear-vreset-ends) the plans shun the seat (torchrl_airl.feef.FEEF).
+  info_gain_after_end: drop
   # Matmul dtype of the candidates' scoring: auto is bf16 where bf16 matmul is fast (AMX, bf16
   # GPUs), else fp32 (docs/method.md, "Planning precision").
   precision: auto

@@ -47,6 +47,7 @@ from recipes.common.run import (
 )
 from recipes.common.seeding import episode_seed, eval_seed, rng_state, set_rng_state, set_seed
 from recipes.common.timing import Timer
+from torchrl_airl.feef import INFO_GAIN_AFTER_END
 from torchrl_airl.trainers import fit_policy_prior, fit_terminal_value, fit_world_model
 
 # Observation-feature lists that may name the task's parts (recipes.common.envs.resolve_parts),
@@ -74,6 +75,10 @@ RULES = {
     "world_model.holdout_fraction": (lambda v: 0 <= v < 1, "in [0, 1)"),
     "value.pessimism": (lambda v: 0 <= v < float("inf"), "a finite number >= 0"),
     "value.reset_each_episode": (lambda v: isinstance(v, bool), "true or false"),
+    "planner.info_gain_after_end": (
+        lambda v: v in INFO_GAIN_AFTER_END,
+        f"one of {', '.join(INFO_GAIN_AFTER_END)}",
+    ),
     "prior.num_samples": (is_int(1), "an integer >= 1, below planner.num_candidates - 1"),
 }
 

@@ -44,7 +44,11 @@ RESUMABLE_CHANGES = (
 )
 # Settings added to the recipes after runs were made, each with the value that computes what the
 # code before it did: a saved config that lacks one is read as holding that value.
-ADDED_AS_BEFORE = {"value.reset_each_episode": False, "world_model.termination": False}
+ADDED_AS_BEFORE = {
+    "value.reset_each_episode": False,
+    "world_model.termination": False,
+    "planner.info_gain_after_end": "drop",
+}
 # Files of a pickle, which TorchRL's buffer loads would unpickle.
 PICKLE_SUFFIXES = (".pkl", ".pickle")
 
