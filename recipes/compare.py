@@ -344,6 +344,7 @@ TASK_OVERRIDES = {
         "airl-shear-unbounded": [SCREW_SHEAR_FEATURES],
         "airl-shear-vreset": [SCREW_SHEAR_FEATURES],
         "airl-shear-vreset-ends": [SCREW_SHEAR_FEATURES],
+        "airl-shear-vreset-ends-rate": [SCREW_SHEAR_FEATURES],
         "sac-shear": [SCREW_SHEAR_FEATURES],
     },
 }

@@ -517,6 +517,13 @@ def test_the_shear_methods_add_the_signed_shear_on_screwnut_only(tmp_path):
             compare.command(method, "PushBall", "dense", 0, 5, tmp_path, [])
 
 
+@pytest.mark.parametrize("method", [m for m in compare.METHODS if "-shear" in m])
+def test_every_method_named_for_the_shear_reads_it_on_screwnut_alone(method, tmp_path):
+    line = compare.overrides(method, "ScrewNut")
+    assert compare.SCREW_SHEAR_FEATURES in line
+    assert compare.METHOD_TASKS.get(method) == ("ScrewNut",)
+
+
 @pytest.mark.parametrize("method", list(compare.METHODS))
 def test_no_task_override_undoes_an_override_of_the_method(method, tmp_path):
     # A Hydra override given twice holds its last value, and the task's come after the
