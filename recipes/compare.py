@@ -62,7 +62,7 @@ import yaml
 from hydra.core.override_parser.overrides_parser import OverridesParser
 
 from recipes.common.plots import sliding_mean
-from recipes.common.run import config_changes, git_commit
+from recipes.common.run import COMMITS_FILE, config_changes, git_commit, run_commits
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"  # where --write-docs writes the report
@@ -640,7 +640,9 @@ def read_run(path: Path) -> dict | None:
         "episodes": len(rows),
         "wall_s": float(rows[-1]["wall_s"]),
         "finished": bool(summary),
-        "commit": summary.get("commit"),
+        # A run stopped before its end has no summary; its starts' commits are noted as it goes.
+        "commit": summary.get("commit")
+        or (run_commits(path) if (path / COMMITS_FILE).exists() else None),
         "config": config,
     }
 
