@@ -116,6 +116,7 @@ LEVERS_OFF = ["prior.enabled=false", "value.enabled=false"]
 # preference for imagined end states into the next (docs/method.md).
 VALUE_RESET = ["value.reset_each_episode=true", "value.steps=500"]
 OPTIMISTIC_VALUE = ["value.expectile=0.8", "value.pessimism=0"]
+RETURN_LCB = "value.pessimism_over=return"
 METHODS = {
     "airl": ("airl", [], ""),
     # The world model fitted on the transitions as they are (no mirrored copies).
@@ -149,6 +150,10 @@ METHODS = {
         [*VALUE_RESET, "world_model.termination=true", "planner.info_gain_after_end=rate"],
         "-shear-vreset-ends-rate",
     ),
+    # The members' lower confidence bound over each one's whole imagined return (the rewards
+    # over the horizon and V), not over V alone (FEEF's pessimism_over="return").
+    "airl-vreset-retlcb": ("airl", [*VALUE_RESET, RETURN_LCB], "-vreset-retlcb"),
+    "airl-shear-vreset-retlcb": ("airl", [*VALUE_RESET, RETURN_LCB], "-shear-vreset-retlcb"),
     "airl-shear-unbounded": ("airl", ["value.bounded=false"], "-shear-unbounded"),
     # The information gain over the push tasks' object, touch and their relation only.
     "airl-igobj": ("airl", ["planner.info_gain_dims=[object,touch,object_minus_tool]"], "-igobj"),
@@ -246,6 +251,10 @@ DESCRIPTIONS = {
     "airl-shear-vreset-ends": "airl-shear-vreset that learns where episodes end; ScrewNut only",
     "airl-shear-vreset-ends-rate": "airl-shear-vreset-ends, the gain after an end kept at its "
     "rate; ScrewNut only",
+    "airl-vreset-retlcb": "airl-vreset, the members' lower bound over their whole imagined "
+    "return (value.pessimism_over=return)",
+    "airl-shear-vreset-retlcb": "airl-shear-vreset, the lower bound over the whole return; "
+    "ScrewNut only",
     "airl-notactile": "airl without tactile features, state only; push tasks only",
     "airl-noig-noreflect": "airl-noig without mirrored transitions",
     "airl-notactile-noreflect": "airl-notactile without mirrored transitions; push tasks only",
@@ -280,6 +289,7 @@ METHOD_TASKS = {
     "airl-shear-vreset": ("ScrewNut",),
     "airl-shear-vreset-ends": ("ScrewNut",),
     "airl-shear-vreset-ends-rate": ("ScrewNut",),
+    "airl-shear-vreset-retlcb": ("ScrewNut",),
     "airl-unbounded": PUSH_ONLY,
     "airl-vobj": PUSH_ONLY,
     "sac-shear": ("ScrewNut",),
@@ -345,6 +355,7 @@ TASK_OVERRIDES = {
         "airl-shear-vreset": [SCREW_SHEAR_FEATURES],
         "airl-shear-vreset-ends": [SCREW_SHEAR_FEATURES],
         "airl-shear-vreset-ends-rate": [SCREW_SHEAR_FEATURES],
+        "airl-shear-vreset-retlcb": [SCREW_SHEAR_FEATURES],
         "sac-shear": [SCREW_SHEAR_FEATURES],
     },
 }

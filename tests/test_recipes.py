@@ -352,9 +352,11 @@ def test_out_of_range_settings_are_refused_by_name_before_the_run_starts(tmp_pat
         "collector.episodes=-1",
         "checkpoint.every=0",
         "value.pessimism=-1",
+        "value.pessimism_over=members",
     )
     assert "collector.episodes=-1: must be an integer >= 0" in out
     assert "value.pessimism=-1: must be a finite number >= 0" in out
+    assert "value.pessimism_over='members': must be one of value, return" in out
     assert "checkpoint.every=0: must be an integer >= 1" in out
     assert not (tmp_path / "airl" / "episodes.csv").exists()
     out = failed_run("sac", tmp_path / "sac", "network.activation=gelu")

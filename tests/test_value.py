@@ -14,6 +14,7 @@ from torchrl_airl.modules import (
     PackedWorldModel,
     ProbabilisticEnsemble,
     RewardModel,
+    Rollout,
     TerminalValue,
     WorldModel,
 )
@@ -348,6 +349,74 @@ def test_value_pessimism_subtracts_the_members_spread_of_the_terminal_value():
         FEEF(value_pessimism=2.0)(agreeing(), terminal_value=value).extrinsic,
         FEEF()(agreeing(), terminal_value=value).extrinsic,
     )
+
+
+@pytest.mark.parametrize("packed", [False, True])
+def test_return_pessimism_bounds_each_members_whole_return(packed):
+    # pessimism_over="return": the members' mean of (their rewards summed over the horizon plus
+    # their V), less kappa times the std of that sum, not of V alone. With kappa 0 it is the
+    # plain FEEF; the bound never exceeds the mean, and the gain is untouched.
+    model = world_model(0, hidden=32)
+    obs, actions = start_and_actions(0)
+
+    def rollout():
+        with torch.no_grad():
+            if packed:
+                return PackedWorldModel(model, torch.float32).imagine(obs, actions, sample=False)
+            return model.imagine(obs, actions, sample=False)
+
+    def value(o):
+        return o[..., 0]
+
+    ref = rollout()
+    returns = ref.reward.sum(-1) + ref.states[:, :, -1, 0]  # [E, P]
+    with torch.no_grad():
+        plain = FEEF(value_pessimism=2.0)(rollout(), terminal_value=value)
+        bound = FEEF(value_pessimism=2.0, pessimism_over="return")(rollout(), terminal_value=value)
+        mean = FEEF(value_pessimism=0.0, pessimism_over="return")(rollout(), terminal_value=value)
+        rewards_only = FEEF(value_pessimism=2.0, pessimism_over="return")(rollout())
+    torch.testing.assert_close(mean.extrinsic, returns.mean(0))
+    torch.testing.assert_close(bound.extrinsic, returns.mean(0) - 2.0 * returns.std(0, correction=0))
+    torch.testing.assert_close(
+        rewards_only.extrinsic,
+        ref.reward.sum(-1).mean(0) - 2.0 * ref.reward.sum(-1).std(0, correction=0),
+    )
+    assert (bound.extrinsic <= mean.extrinsic + 1e-6).all()
+    # The spread of the return is not the spread of V: the two bounds differ.
+    assert (bound.extrinsic - plain.extrinsic).abs().max() > 1e-3
+    torch.testing.assert_close(bound.info_gain, plain.info_gain)
+
+
+def test_return_pessimism_weights_each_members_steps_by_its_chance_to_run():
+    # With imagined ends, each member's return is its own weighted rewards plus its weighted V.
+    torch.manual_seed(0)
+    reward = torch.rand(3, 4, 5)  # [E, P, H]
+    ends = torch.rand(3, 4, 5) * 0.5
+    states = torch.randn(3, 4, 6, 2)
+    mean, var = torch.randn(3, 4, 5, 2), torch.ones(3, 4, 5, 2)
+
+    def rollout():
+        return Rollout(
+            states=states.clone(),
+            delta_mean=mean.clone(),
+            log_var=var.log(),
+            mean=mean.clone(),
+            var=var.clone(),
+            reward=reward.clone(),
+            termination=ends.clone(),
+        )
+
+    after = torch.cumprod(1 - ends, -1)
+    running = torch.cat([torch.ones_like(after[..., :1]), after[..., :-1]], -1)
+    returns = (reward * running).sum(-1) + after[..., -1] * states[:, :, -1, 0]
+    feef = FEEF(expl_scale=0.0, value_pessimism=1.5, pessimism_over="return")
+    got = feef(rollout(), terminal_value=lambda o: o[..., 0]).extrinsic
+    torch.testing.assert_close(got, returns.mean(0) - 1.5 * returns.std(0, correction=0))
+
+
+def test_an_unknown_pessimism_target_is_refused_naming_the_choices():
+    with pytest.raises(ValueError, match="unknown pessimism_over 'members'.*'value', 'return'"):
+        FEEF(pessimism_over="members")
 
 
 @pytest.mark.parametrize("kappa", [-1.0, float("nan"), float("inf")])

@@ -447,6 +447,7 @@ def extrinsic_value(
     prior_mean: float | None = None,
     prior_std: float = 1.0,
     weight: Tensor | None = None,
+    per_member: bool = False,
 ) -> Tensor:
     """Extrinsic value, the paper's term ``-E_q(o,theta)[ KL( q(r | o, theta) || p^Phi(r) ) ]``.
 
@@ -464,9 +465,11 @@ def extrinsic_value(
         weight: optional ``[E, ...]`` weight of each member's term before the mean over
             members (the probability that the imagined episode still runs): a weight of 0
             drops the term, whatever the prior makes of a reward of 0.
+        per_member: return each member's term, ``[E, ...]``, not their mean (a lower
+            confidence bound over the members' returns needs them apart).
 
     Returns:
-        ``[...]``.
+        ``[...]`` (``[E, ...]`` with ``per_member``).
 
     Example:
         >>> import torch
@@ -483,24 +486,30 @@ def extrinsic_value(
         raise ValueError("reward contains NaN")
     if weight is not None and weight.shape != reward.shape:
         raise ValueError(f"weight shape {weight.shape} != reward shape {reward.shape}")
+    def members_mean(term: Tensor) -> Tensor:
+        return term if per_member else term.mean(0)
+
     if prior_mean is None:
-        return (reward if weight is None else reward * weight).mean(0)
+        return members_mean(reward if weight is None else reward * weight)
     if prior_std <= 0:
         raise ValueError(f"prior_std must be positive, got {prior_std}")
     prior_var = prior_std**2
     sq = (reward - prior_mean) ** 2
     if reward_var is None:
         log_density = -0.5 * sq / prior_var - 0.5 * math.log(2 * math.pi * prior_var)
-        return (log_density if weight is None else log_density * weight).mean(0)
+        return members_mean(log_density if weight is None else log_density * weight)
     if reward_var.shape != reward.shape:
         raise ValueError(f"reward_var shape {reward_var.shape} != reward shape {reward.shape}")
     kl = 0.5 * (math.log(prior_var) - torch.log(reward_var) + (reward_var + sq) / prior_var - 1.0)
-    return -(kl if weight is None else kl * weight).mean(0)
+    return -members_mean(kl if weight is None else kl * weight)
 
 
 # FEEF(info_gain_after_end=): the gain of the imagined steps after an end dropped, or the
 # gain per running step kept over the whole horizon.
 INFO_GAIN_AFTER_END = ("drop", "rate")
+# FEEF(pessimism_over=): what the members' lower confidence bound is taken over, the terminal
+# value at their last imagined states alone or each member's whole imagined return.
+PESSIMISM_OVER = ("value", "return")
 
 
 class FEEF(nn.Module):
@@ -532,6 +541,11 @@ class FEEF(nn.Module):
             state): a plan whose end the members disagree on is credited less, so that the
             search cannot pick end states for the model's error there. 0 (the default) is the
             members' mean.
+        pessimism_over: what ``value_pessimism`` bounds. ``"value"`` (the default): the
+            terminal value alone, as above. ``"return"``: each member's whole imagined return,
+            its extrinsic value summed over the horizon plus its ``V(o_H)`` (where a terminal
+            value is given), ``E_q[R] - kappa * std_q[R]``: a plan whose reward only some
+            members imagine, a seat or a push that the others miss, is credited less too.
         info_gain_after_end: what a rollout's ``termination`` does to the information gain.
             ``"drop"`` (the default): each step's gain weighted by the probability that the
             episode still runs, as the reward is; a plan that ends early forgoes the gain of
@@ -569,8 +583,14 @@ class FEEF(nn.Module):
         resolution: float = DEFAULT_RESOLUTION,
         value_pessimism: float = 0.0,
         info_gain_after_end: str = "drop",
+        pessimism_over: str = "value",
     ) -> None:
         super().__init__()
+        if pessimism_over not in PESSIMISM_OVER:
+            raise ValueError(
+                f"unknown pessimism_over {pessimism_over!r}; expected one of {PESSIMISM_OVER}"
+            )
+        self.pessimism_over = pessimism_over
         if info_gain_after_end not in INFO_GAIN_AFTER_END:
             raise ValueError(
                 f"unknown info_gain_after_end {info_gain_after_end!r}; expected one of "
@@ -607,16 +627,21 @@ class FEEF(nn.Module):
             )
 
     def extrinsic(
-        self, reward: Tensor, reward_var: Tensor | None = None, weight: Tensor | None = None
+        self,
+        reward: Tensor,
+        reward_var: Tensor | None = None,
+        weight: Tensor | None = None,
+        per_member: bool = False,
     ) -> Tensor:
         """Unweighted extrinsic value per step, ``[E, ...] -> [...]`` (``weight``: each
-        member's, see :func:`extrinsic_value`)."""
+        member's; ``per_member``: ``[E, ...]``, see :func:`extrinsic_value`)."""
         return extrinsic_value(
             reward,
             reward_var=reward_var,
             prior_mean=self.prior_mean,
             prior_std=self.prior_std,
             weight=weight,
+            per_member=per_member,
         )
 
     def info_gain(
@@ -682,7 +707,8 @@ class FEEF(nn.Module):
                 trajectories are zeroed in place in its tensors before they are scored.
             terminal_value: ``V(o) -> [...]`` (a :class:`~torchrl_airl.modules.TerminalValue`)
                 evaluated at each member's last imagined state, in reward units, and
-                aggregated over the members as ``value_pessimism`` says. With a reward
+                aggregated over the members as ``value_pessimism`` and ``pessimism_over``
+                say. With a reward
                 prior (``prior_mean``) the extrinsic term is a KL, to which adding ``V`` is not
                 meaningful.
             generator: random source of the ``"knn"`` estimator.
@@ -724,13 +750,18 @@ class FEEF(nn.Module):
             after = torch.cumprod(1.0 - ends, dim=-1)
             running = torch.cat([torch.ones_like(after[..., :1]), after[..., :-1]], -1)
             last_running = after[..., -1]
+        members = reward.shape[0]
+        kappa = self.value_pessimism if members > 1 else 0.0
+        # The members' returns apart ([E, P]) where the bound is over them, else their mean.
+        per_member = kappa > 0 and self.pessimism_over == "return"
         # Each sum over the horizon runs along the axis the backend stores outermost, so every
         # reduction adds contiguous rows (the packed backend keeps H outside P).
         if reward.stride(1) < reward.stride(2):
             weight = None if running is None else running.transpose(1, 2)
-            extrinsic = self.extrinsic(reward.transpose(1, 2), weight=weight).sum(0)
+            steps = self.extrinsic(reward.transpose(1, 2), weight=weight, per_member=per_member)
+            extrinsic = steps.sum(1 if per_member else 0)
         else:
-            extrinsic = self.extrinsic(reward, weight=running).sum(-1)
+            extrinsic = self.extrinsic(reward, weight=running, per_member=per_member).sum(-1)
         if terminal_value is not None:
             last = states[:, :, -1]  # [E, P, D]
             value_h = terminal_value(last)
@@ -740,13 +771,19 @@ class FEEF(nn.Module):
                 )
             if last_running is not None:
                 value_h = value_h * last_running
-            # [E, P] -> [P]: the members' mean, less kappa of their spread (value_pessimism).
-            extrinsic = extrinsic + value_h.mean(0)
-            if self.value_pessimism > 0 and value_h.shape[0] > 1:
-                extrinsic = extrinsic - self.value_pessimism * value_h.std(0, correction=0)
+            if per_member:
+                extrinsic = extrinsic + value_h
+            else:
+                # [E, P] -> [P]: the members' mean, less kappa of their spread.
+                extrinsic = extrinsic + value_h.mean(0)
+                if kappa > 0:
+                    extrinsic = extrinsic - kappa * value_h.std(0, correction=0)
+        if per_member:  # [E, P] -> [P]: the members' returns' mean, less kappa of their spread
+            extrinsic = extrinsic.mean(0) - kappa * extrinsic.std(0, correction=0)
         mean, var, log_var = rollout.mean, rollout.var, rollout.log_var
-        # Nothing is learnt in an episode that has ended: each step's gain weighted by the
-        # members' mean probability that it still runs.
+        # Each step's gain weighted by the members' mean probability that the episode still
+        # runs (info_gain_after_end "drop": nothing is learnt in an episode that has ended), or
+        # that weight rescaled to the horizon's length ("rate": the gain per running step).
         weight = None if running is None else running.mean(0)  # [P, H]
         if weight is not None and self.info_gain_after_end == "rate":
             # c_0 = 1, so the sum is at least 1: a plan that ends at once keeps its first step.

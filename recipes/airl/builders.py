@@ -231,6 +231,7 @@ def make_planner(
             info_gain_dims=p.info_gain_dims,
             resolution=p.resolution,
             value_pessimism=cfg.value.pessimism,
+            pessimism_over=cfg.value.pessimism_over,
             info_gain_after_end=p.info_gain_after_end,
         ),
         env.action_spec_unbatched,

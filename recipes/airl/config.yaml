@@ -183,6 +183,11 @@ value:
   # their std (FEEF(value_pessimism=)): an end state the members disagree on is where the
   # model errs, and a search would pick it for that.
   pessimism: 1.0
+  # What that bound is over: `value`, V at the members' last imagined states; `return`, each
+  # member's whole imagined return (its rewards over the horizon plus its V), so that a seat or
+  # a push only some members imagine is credited less too (FEEF(pessimism_over=)). Applied with
+  # value.enabled false as well (the rewards alone).
+  pessimism_over: value
   # V clipped to the discounted range of the rewards seen (TerminalValue(bounded=)): fitted by
   # TD it drifted out of it and the planner chased its extrapolations (ScrewNut dense seed 2:
   # V of 300-500 at the plans' end states where no return exceeds 10).

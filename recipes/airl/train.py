@@ -47,7 +47,7 @@ from recipes.common.run import (
 )
 from recipes.common.seeding import episode_seed, eval_seed, rng_state, set_rng_state, set_seed
 from recipes.common.timing import Timer
-from torchrl_airl.feef import INFO_GAIN_AFTER_END
+from torchrl_airl.feef import INFO_GAIN_AFTER_END, PESSIMISM_OVER
 from torchrl_airl.trainers import fit_policy_prior, fit_terminal_value, fit_world_model
 
 # Observation-feature lists that may name the task's parts (recipes.common.envs.resolve_parts),
@@ -78,6 +78,10 @@ RULES = {
     "planner.info_gain_after_end": (
         lambda v: v in INFO_GAIN_AFTER_END,
         f"one of {', '.join(INFO_GAIN_AFTER_END)}",
+    ),
+    "value.pessimism_over": (
+        lambda v: v in PESSIMISM_OVER,
+        f"one of {', '.join(PESSIMISM_OVER)}",
     ),
     "prior.num_samples": (is_int(1), "an integer >= 1, below planner.num_candidates - 1"),
 }

@@ -48,6 +48,7 @@ ADDED_AS_BEFORE = {
     "value.reset_each_episode": False,
     "world_model.termination": False,
     "planner.info_gain_after_end": "drop",
+    "value.pessimism_over": "value",
 }
 # Files of a pickle, which TorchRL's buffer loads would unpickle.
 PICKLE_SUFFIXES = (".pkl", ".pickle")

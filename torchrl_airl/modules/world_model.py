@@ -116,10 +116,9 @@ class WorldModel(nn.Module):
     def imagine_flops(self, num_trajectories: int, horizon: int) -> int:
         """Matmul FLOPs of one :meth:`imagine` call (dynamics plus a learned reward model)."""
         flops = self.ensemble.rollout_flops(num_trajectories, horizon)
+        rows = self.ensemble.ensemble_size * num_trajectories * horizon
         if self.learned_reward:
-            rows = self.ensemble.ensemble_size * num_trajectories * horizon
             flops += self.reward.matmul_flops(rows)
         if self.termination is not None:
-            rows = self.ensemble.ensemble_size * num_trajectories * horizon
             flops += self.termination.matmul_flops(rows)
         return flops

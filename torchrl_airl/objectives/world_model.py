@@ -250,16 +250,27 @@ class WorldModelLoss(LossModule):
         One-step on a ``[B]`` (or flattened) input; with ``rollout_steps`` > 1 and a ``[B, K]``
         input, the ``K``-step rollout NLL of the class docstring.
         """
+        windows = self._windows(tensordict)
+        return self._dynamics_nll(self.read_transitions(tensordict), windows, bootstrap)
+
+    def _windows(self, tensordict: TensorDictBase) -> int | None:
+        """The number of ``rollout_steps`` windows in ``tensordict`` (None: a flat batch)."""
         steps = self.rollout_steps
         if steps > 1 and tensordict.batch_dims == 2 and tensordict.shape[-1] == steps:
-            return self._rollout_nll(tensordict, bootstrap)
+            return tensordict.shape[0]
         if steps > 1 and tensordict.batch_dims >= 2:
             raise ValueError(
                 f"WorldModelLoss(rollout_steps={steps}) reads [B, {steps}] windows of consecutive "
                 f"transitions (or a flat [B] batch, one-step), got batch shape "
                 f"{tuple(tensordict.shape)}"
             )
-        data = self.read_transitions(tensordict)
+        return None
+
+    def _dynamics_nll(
+        self, data: dict[str, Tensor], windows: int | None, bootstrap: bool | None
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        if windows is not None:
+            return self._rollout_nll(windows, data, bootstrap)
         obs, action, next_obs = data["observation"], data["action"], data["next_observation"]
         bootstrap = self.bootstrap if bootstrap is None else bootstrap
         idx = self._member_indices(obs.shape[0], obs.device) if bootstrap else None
@@ -291,10 +302,9 @@ class WorldModelLoss(LossModule):
         }
 
     def _rollout_nll(
-        self, tensordict: TensorDictBase, bootstrap: bool | None
+        self, windows: int, data: dict[str, Tensor], bootstrap: bool | None
     ) -> tuple[Tensor, dict[str, Tensor]]:
-        windows, steps = tensordict.shape
-        data = self.read_transitions(tensordict)  # flattened [B * K, *], window-major
+        steps = self.rollout_steps  # data: flattened [B * K, *], window-major
         windowed = {
             k: data[k].reshape(windows, steps, -1)
             for k in ("observation", "action", "next_observation")
@@ -355,7 +365,9 @@ class WorldModelLoss(LossModule):
         """MSE of the reward model in normalised reward units."""
         if self.reward_model is None:
             raise ValueError("WorldModelLoss has no reward model")
-        data = self.read_transitions(tensordict)
+        return self._reward_loss(self.read_transitions(tensordict))
+
+    def _reward_loss(self, data: dict[str, Tensor]) -> Tensor:
         pred = self.reward_model.normalized(
             data["observation"], data["action"], data["next_observation"]
         )
@@ -366,7 +378,9 @@ class WorldModelLoss(LossModule):
         """Binary cross-entropy of the termination model against the ``terminated`` flags."""
         if self.termination_model is None:
             raise ValueError("WorldModelLoss has no termination model")
-        data = self.read_transitions(tensordict)
+        return self._termination_loss(self.read_transitions(tensordict))
+
+    def _termination_loss(self, data: dict[str, Tensor]) -> Tensor:
         logits = self.termination_model.logits(
             data["observation"], data["action"], data["next_observation"]
         )
@@ -374,14 +388,17 @@ class WorldModelLoss(LossModule):
         return F.binary_cross_entropy_with_logits(logits, target)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        nll, meta = self.dynamics_nll(tensordict)
+        # The batch is read and checked once; each term takes its tensors from that read.
+        windows = self._windows(tensordict)
+        data = self.read_transitions(tensordict)
+        nll, meta = self._dynamics_nll(data, windows, None)
         out = {
             "loss_dynamics": nll.sum(),
             "loss_logvar_bounds": self.logvar_bound_loss(),
             **meta,
         }
         if self.reward_model is not None:
-            out["loss_reward"] = self.reward_loss(tensordict)
+            out["loss_reward"] = self._reward_loss(data)
         if self.termination_model is not None:
-            out["loss_termination"] = self.termination_loss(tensordict)
+            out["loss_termination"] = self._termination_loss(data)
         return TensorDict(out, batch_size=[])
