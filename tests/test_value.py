@@ -376,7 +376,9 @@ def test_return_pessimism_bounds_each_members_whole_return(packed):
         mean = FEEF(value_pessimism=0.0, pessimism_over="return")(rollout(), terminal_value=value)
         rewards_only = FEEF(value_pessimism=2.0, pessimism_over="return")(rollout())
     torch.testing.assert_close(mean.extrinsic, returns.mean(0))
-    torch.testing.assert_close(bound.extrinsic, returns.mean(0) - 2.0 * returns.std(0, correction=0))
+    torch.testing.assert_close(
+        bound.extrinsic, returns.mean(0) - 2.0 * returns.std(0, correction=0)
+    )
     torch.testing.assert_close(
         rewards_only.extrinsic,
         ref.reward.sum(-1).mean(0) - 2.0 * ref.reward.sum(-1).std(0, correction=0),
