@@ -486,6 +486,7 @@ def extrinsic_value(
         raise ValueError("reward contains NaN")
     if weight is not None and weight.shape != reward.shape:
         raise ValueError(f"weight shape {weight.shape} != reward shape {reward.shape}")
+
     def members_mean(term: Tensor) -> Tensor:
         return term if per_member else term.mean(0)
 
