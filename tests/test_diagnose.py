@@ -5,13 +5,15 @@ import math
 import torch
 from tensordict import TensorDict
 
-from recipes.airl.diagnose import past_termination
+from recipes.airl.diagnose import auc, member_returns, past_termination
 from torchrl_airl.modules import ProbabilisticEnsemble, RewardModel, TerminationModel
 
 
 def transitions(n: int, ended: list[int], succeeded: list[int]) -> TensorDict:
     terminated = torch.zeros(n, 1, dtype=torch.bool)
     terminated[ended] = True
+    reward = torch.zeros(n, 1)
+    reward[succeeded] = 1.0
     success = torch.zeros(n, 1, dtype=torch.bool)
     success[succeeded] = True
     return TensorDict(
@@ -21,6 +23,8 @@ def transitions(n: int, ended: list[int], succeeded: list[int]) -> TensorDict:
             "next": {
                 "observation": torch.randn(n, 3),
                 "terminated": terminated,
+                "done": terminated.clone(),
+                "reward": reward,
                 "is_success": success,
             },
         },
@@ -66,3 +70,39 @@ def test_past_termination_weights_the_steps_after_an_end_by_the_termination_mode
         # Scaled by probabilities below 1: not the plain sum, and finite.
         assert math.isfinite(weighted)
         assert weighted != plain
+
+
+def test_auc_is_the_chance_that_a_high_draw_beats_a_low_one():
+    assert auc(torch.tensor([2.0, 3.0]), torch.tensor([0.0, 1.0])) == 1.0
+    assert auc(torch.tensor([0.0]), torch.tensor([1.0])) == 0.0
+    assert auc(torch.tensor([1.0, 1.0]), torch.tensor([1.0])) == 0.5  # ties count half
+    assert auc(torch.tensor([1.0]), torch.tensor([])) is None
+
+
+def test_member_returns_scores_the_windows_that_end_an_episode():
+    # Episodes end at 2, 9 and 14 (the last two succeed), 3, 7 and 5 transitions long: a
+    # window of 3 fits in each, one of 5 in the last two, one of 6 in the second, 8 in none.
+    torch.manual_seed(0)
+    ensemble = ProbabilisticEnsemble(3, 2, ensemble_size=3, hidden_size=8)
+    reward_model = RewardModel(3, 2, hidden_size=8)
+    data = transitions(15, [2, 9, 14], [9, 14])
+    report = member_returns(ensemble, reward_model, None, data, 3, 1.0)
+    assert (report["episodes"], report["successes"], report["diverged"]) == (3, 2, 0)
+    assert report["real_reward"] == {"success": 1.0, "failure": 0.0}
+    for outcome in ("success", "failure"):
+        # The bounds lie below the members' mean; the return's std is their gap at kappa 1.
+        mean, bound = report["mean"][outcome], report["return_bound"][outcome]
+        assert bound <= mean + 1e-6
+        assert abs((mean - bound) - report["return_std"][outcome]) < 2e-3
+        assert report["value_bound"][outcome] == mean  # no terminal value: nothing to bound
+    assert 0 <= report["mean"]["auc"] <= 1
+    assert member_returns(ensemble, reward_model, None, data, 5, 1.0)["episodes"] == 2
+    six = member_returns(ensemble, reward_model, None, data, 6, 1.0)
+    assert (six["episodes"], six["successes"], six["mean"]["auc"]) == (1, 1, None)
+    assert member_returns(ensemble, reward_model, None, data, 8, 1.0) == {
+        "episodes": 0,
+        "steps": 8,
+        "kappa": 1.0,
+    }
+    last = member_returns(ensemble, reward_model, None, data, 3, 1.0, episodes=1)
+    assert (last["episodes"], last["successes"]) == (1, 1)

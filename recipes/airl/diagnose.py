@@ -51,6 +51,19 @@ members' mean as the planner scores them, each averaged over the terminations th
 successes and over those that were not. The real episode earns nothing
 after it ends; a reward model that credits the imagined steps beyond gives a plan that reaches
 the end sooner, well or not, that much more.
+
+``--member-returns K`` asks whether a lower bound over the members tells the episodes that
+failed from those that succeeded, before a plan is chosen for it. For each of the buffer's
+last ``--episodes`` episodes it takes the last ``K`` decisions before the episode's end and
+scores their real actions, imagined from the real state ``K`` decisions before, with the
+run's FEEF without exploration:
+the members' mean return (rewards plus ``V`` at the end, weighted by where the run's
+termination model says the episode ends), the bound over ``V`` alone (``value.pessimism_over:
+value``) and over each member's whole return (``return``), at the run's ``value.pessimism``
+(1 where it is 0). Per outcome: each score's mean, the members' std of the return, and the real
+reward over those decisions; and per score, ``auc``: the chance that a succeeded episode scores
+above a failed one (0.5: the score cannot tell them apart). A plan picks what scores highest,
+so a score that rates the failures as the successes lets it pick them.
 """
 
 from __future__ import annotations
@@ -75,6 +88,8 @@ from recipes.airl.builders import (
 from recipes.common.envs import episode_frames, make_env, relative_position_features
 from tactile_airl_envs.push import GOAL_X, GOAL_Y
 from torchrl_airl.envs import StateLayout
+from torchrl_airl.feef import FEEF
+from torchrl_airl.modules import WorldModel
 from torchrl_airl.trainers import fit_terminal_value, fit_world_model
 
 PUSHED_M = 0.02  # object displacement per decision that counts as pushed
@@ -106,9 +121,16 @@ def main() -> None:
     parser.add_argument(
         "--past-termination", type=int, default=0, help="decisions imagined past each real end"
     )
+    parser.add_argument(
+        "--member-returns", type=int, default=0, help="decisions before each end to score"
+    )
     args = parser.parse_args()
-    if args.value_members < 0 or args.value_steps < 1 or args.past_termination < 0:
-        parser.error("--value-members and --past-termination must be >= 0 and --value-steps >= 1")
+    counts = (args.value_members, args.past_termination, args.member_returns)
+    if min(counts) < 0 or args.value_steps < 1:
+        parser.error(
+            "--value-members, --past-termination and --member-returns must be >= 0 and "
+            "--value-steps >= 1"
+        )
     torch.set_num_threads(1)
 
     cfg, state, buffer = load_run(args.run_dir)
@@ -156,6 +178,12 @@ def main() -> None:
         value = run_value(run_cfg, env, state) if "value_loss" in state else None
         report["past_termination"] = past_termination(
             ensemble, reward_model, value, data, args.past_termination, ends
+        )
+    if args.member_returns:
+        value = run_value(run_cfg, env, state) if "value_loss" in state else None
+        kappa = run_cfg.value.pessimism or 1.0
+        report["member_returns"] = member_returns(
+            ensemble, reward_model, value, data, args.member_returns, kappa, ends, args.episodes
         )
     env.close()
     print(json.dumps(report))
@@ -247,6 +275,72 @@ def past_termination(ensemble, reward_model, value, data, steps: int, terminatio
         if value is not None:
             report["value_at_termination"] = by_outcome(value(last))
             report["value_after"] = by_outcome(value(states[:, :, -1]).mean(0))
+    return report
+
+
+def auc(high: torch.Tensor, low: torch.Tensor) -> float | None:
+    """The chance that a draw of ``high`` exceeds one of ``low`` (ties half): 1 separates them."""
+    if not len(high) or not len(low):
+        return None
+    diff = high[:, None] - low[None, :]
+    return round(((diff > 0).float() + 0.5 * (diff == 0).float()).mean().item(), 3)
+
+
+def member_returns(
+    ensemble,
+    reward_model,
+    value,
+    data,
+    steps: int,
+    kappa: float,
+    termination=None,
+    episodes: int | None = None,
+) -> dict:
+    """``--member-returns``: see the module's docstring (``episodes``: the last ones, None
+    all)."""
+    done = data["next", "done"].reshape(-1).bool()
+    ends = [int(e) for e in done.nonzero().reshape(-1)]
+    ends = ends[-episodes:] if episodes else ends
+    # The windows of `steps` transitions that end an episode and lie within it.
+    ends = [e for e in ends if e + 1 >= steps and not done[e + 1 - steps : e].any()]
+    report = {"episodes": len(ends), "steps": steps, "kappa": kappa}
+    if not ends:
+        return report
+    window = torch.stack([torch.arange(e + 1 - steps, e + 1) for e in ends])  # [N, K]
+    success = data["next", "is_success"].reshape(-1).bool()[window[:, -1]]
+    report["successes"] = int(success.sum())
+    model = WorldModel(ensemble, reward_model, termination)
+    start, actions = data["observation"][window[:, 0]], data["action"][window]  # [N, D], [N, K, A]
+    scores = {
+        "mean": FEEF(expl_scale=0.0),
+        "value_bound": FEEF(expl_scale=0.0, value_pessimism=kappa),
+        "return_bound": FEEF(expl_scale=0.0, value_pessimism=kappa, pessimism_over="return"),
+    }
+    out = {}
+    with torch.no_grad():
+        for name, feef in scores.items():
+            rollout = model.imagine(start, actions, sample=False)
+            out[name] = feef(rollout, terminal_value=value).extrinsic  # [N], NaN: diverged
+        # The members' spread of their own whole returns, the bound's std.
+        spread = out["mean"] - out["return_bound"]
+    groups = {"success": success, "failure": ~success}
+    real = data["next", "reward"].reshape(-1)[window].sum(-1)
+
+    def by_outcome(x: torch.Tensor) -> dict:
+        return {
+            k: round(x[g & x.isfinite()].mean().item(), 3) if (g & x.isfinite()).any() else None
+            for k, g in groups.items()
+        }
+
+    report["real_reward"] = by_outcome(real)
+    report["return_std"] = by_outcome(spread / kappa)
+    report["diverged"] = int((~out["mean"].isfinite()).sum())
+    for name, score in out.items():
+        finite = score.isfinite()
+        report[name] = {
+            **by_outcome(score),
+            "auc": auc(score[finite & success], score[finite & ~success]),
+        }
     return report
 
 
