@@ -117,6 +117,9 @@ LEVERS_OFF = ["prior.enabled=false", "value.enabled=false"]
 VALUE_RESET = ["value.reset_each_episode=true", "value.steps=500"]
 OPTIMISTIC_VALUE = ["value.expectile=0.8", "value.pessimism=0"]
 RETURN_LCB = "value.pessimism_over=return"
+# The value reads the object's distance to the goal and the tool's place about it seen from the
+# goal (torchrl_airl.modules.GoalFrame): a far start's diagonal push is then the central one.
+GOAL_FRAME = "value.features=goal_frame"
 METHODS = {
     "airl": ("airl", [], ""),
     # The world model fitted on the transitions as they are (no mirrored copies).
@@ -154,6 +157,7 @@ METHODS = {
     # over the horizon and V), not over V alone (FEEF's pessimism_over="return").
     "airl-vreset-retlcb": ("airl", [*VALUE_RESET, RETURN_LCB], "-vreset-retlcb"),
     "airl-shear-vreset-retlcb": ("airl", [*VALUE_RESET, RETURN_LCB], "-shear-vreset-retlcb"),
+    "airl-vreset-goal": ("airl", [*VALUE_RESET, GOAL_FRAME], "-vreset-goal"),
     "airl-shear-unbounded": ("airl", ["value.bounded=false"], "-shear-unbounded"),
     # The information gain over the push tasks' object, touch and their relation only.
     "airl-igobj": ("airl", ["planner.info_gain_dims=[object,touch,object_minus_tool]"], "-igobj"),
@@ -255,6 +259,8 @@ DESCRIPTIONS = {
     "return (value.pessimism_over=return)",
     "airl-shear-vreset-retlcb": "airl-shear-vreset, the lower bound over the whole return; "
     "ScrewNut only",
+    "airl-vreset-goal": "airl-vreset, the value reading the object's distance to the goal and "
+    "the tool's place about it seen from the goal (value.features=goal_frame); push tasks only",
     "airl-notactile": "airl without tactile features, state only; push tasks only",
     "airl-noig-noreflect": "airl-noig without mirrored transitions",
     "airl-notactile-noreflect": "airl-notactile without mirrored transitions; push tasks only",

@@ -831,3 +831,32 @@ def test_the_prior_clones_the_successful_episodes_up_to_their_end():
     data = torch.cat([batch(None, None), batch(3, 3), batch(1, 1)])
     assert success_weights(data, 4).tolist() == [0] * 4 + [1] * 4 + [1, 1, 0, 0]
     assert success_weights(batch(None, None), 4) is None
+
+
+def test_the_goal_frame_value_reads_the_push_task_and_is_refused_on_a_task_without_a_goal(
+    tmp_path,
+):
+    from omegaconf import OmegaConf
+
+    from recipes.common.envs import goal_frame, make_env
+
+    cfg = OmegaConf.load(ROOT / "recipes" / "airl" / "config.yaml").env
+    cfg.name = "PushBox"
+    cfg.id = "TactileAIRL/PushBox-v0"
+    env = make_env(cfg, seed=0)
+    try:
+        obs = env.reset()["observation"]
+        norm = env.transform[-1]  # the ObservationNorm, last
+        raw = obs * norm.scale + norm.loc
+        obj, tool = raw[6:8], raw[0:2]  # envs/push.py state_parts
+        to_goal = torch.tensor([0.6, 0.0]) - obj
+        features = goal_frame(env)(obs)
+        assert features[0].item() == pytest.approx(to_goal.norm().item(), abs=1e-5)
+        along = ((tool - obj) * to_goal / to_goal.norm()).sum()
+        assert features[1].item() == pytest.approx(along.item(), abs=1e-5)
+    finally:
+        env.close()
+    out = failed_run("airl", tmp_path / "screw", "env.name=ScrewNut", "value.features=goal_frame")
+    assert "value.features=goal_frame needs a task that declares a goal_position" in out
+    assert "ScrewNutEnv declares no goal_position" in out
+    assert not (tmp_path / "screw").exists()

@@ -12,7 +12,7 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import SoftUpdate
 
-from recipes.common.envs import observation_reflection, relative_position_features
+from recipes.common.envs import goal_frame, observation_reflection, relative_position_features
 from recipes.common.evaluation import first_episode
 from recipes.common.run import config_changes, load_checkpoint, run_commits
 from torchrl_airl.feef import FEEF
@@ -157,13 +157,18 @@ def make_reflection(cfg: DictConfig, env) -> Reflection | None:
 
 def make_value_loss(cfg: DictConfig, env) -> tuple[TerminalValueLoss, SoftUpdate] | None:
     """The terminal value's loss (its ``.value`` is the planner's) and the Polyak update of its
-    target network (``value.tau`` per step), ``None`` when ``value.enabled`` is off."""
+    target network (``value.tau`` per step), ``None`` when ``value.enabled`` is off.
+    ``value.features``: ``dims``, ``V`` reads ``value.input_dims``; ``goal_frame``, the
+    object's distance to the goal and the tool's place about it seen from the goal
+    (:func:`recipes.common.envs.goal_frame`)."""
     v = cfg.value
     if not v.enabled:
         return None
+    frame = v.features == "goal_frame"
     value = TerminalValue(
         env.observation_spec["observation"].shape[-1],
-        input_dims=v.input_dims,
+        input_dims=None if frame else v.input_dims,
+        feature_map=goal_frame(env) if frame else None,
         discount=v.discount,
         bounded=v.bounded,
         hidden_size=v.hidden_size,

@@ -173,6 +173,11 @@ planner:
 value:
   enabled: true
   input_dims: [reward, object_minus_tool]  # push tasks: object x, y and object minus tool
+  # dims: V reads input_dims. goal_frame: the object's distance to the task's goal and the
+  # tool's offset from the object along and across the direction to the goal
+  # (torchrl_airl.modules.GoalFrame; tasks with a goal_position and a relative object and tool),
+  # so that the tool behind the object is one place from every start, not one offset per start.
+  features: dims
   hidden_size: 200
   num_hidden_layers: 2
   discount: 0.9               # per decision: ~10 decisions, one horizon, beyond it

@@ -34,7 +34,13 @@ from recipes.airl.builders import (
     success_weights,
 )
 from recipes.common.checks import COMMON_RULES, check_config, is_int, warn_if_all_random
-from recipes.common.envs import episode_frames, make_collector, make_env, resolve_parts
+from recipes.common.envs import (
+    check_goal_frame,
+    episode_frames,
+    make_collector,
+    make_env,
+    resolve_parts,
+)
 from recipes.common.evaluation import episode_outcome, evaluate
 from recipes.common.log import EpisodeLog, episode_bar
 from recipes.common.run import (
@@ -50,6 +56,8 @@ from recipes.common.timing import Timer
 from torchrl_airl.feef import INFO_GAIN_AFTER_END, PESSIMISM_OVER
 from torchrl_airl.trainers import fit_policy_prior, fit_terminal_value, fit_world_model
 
+# What the terminal value reads (builders.make_value_loss).
+VALUE_FEATURES = ("dims", "goal_frame")
 # Observation-feature lists that may name the task's parts (recipes.common.envs.resolve_parts),
 # each null for every feature.
 PART_KEYS = (
@@ -83,6 +91,7 @@ RULES = {
         lambda v: v in PESSIMISM_OVER,
         f"one of {', '.join(PESSIMISM_OVER)}",
     ),
+    "value.features": (lambda v: v in VALUE_FEATURES, f"one of {', '.join(VALUE_FEATURES)}"),
     "prior.num_samples": (is_int(1), "an integer >= 1, below planner.num_candidates - 1"),
 }
 
@@ -93,6 +102,8 @@ def main(cfg: DictConfig) -> dict:
     with refusals_leave_no_folder(run_dir):
         check_config(cfg, RULES)
         resolve_parts(cfg, *part_keys(cfg))
+        if cfg.value.enabled and cfg.value.features == "goal_frame":
+            check_goal_frame(cfg.env)
         buffer = make_replay_buffer(cfg)
         lock, state = open_run(cfg, run_dir, buffer)
     warn_if_all_random(cfg, "collector.seed_episodes", "planner")

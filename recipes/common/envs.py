@@ -32,7 +32,7 @@ from torchrl.envs.gym_like import BaseInfoDictReader
 import tactile_airl_envs  # noqa: F401  (registers the TactileAIRL/* ids)
 from recipes.common.checks import task_kwargs
 from torchrl_airl.envs import StateLayout
-from torchrl_airl.modules import DerivedFeatures
+from torchrl_airl.modules import DerivedFeatures, GoalFrame
 from torchrl_airl.symmetry import Reflection
 from torchrl_airl.tactile import COLUMN_FLIP_CENTRES, FEATURE_NORMALIZATION
 from torchrl_airl.transforms import ActionRepeat, RelativePosition, TactileFeatures
@@ -209,6 +209,57 @@ def relative_position_features(env: TransformedEnv) -> DerivedFeatures | None:
         return None
     norm = next(t for t in env.transform if isinstance(t, ObservationNorm))
     return relative.derived_features(norm.loc, norm.scale)
+
+
+def goal_frame_refusal(name: str, goal, pairs) -> str | None:
+    """Why a task cannot give the value its :class:`~torchrl_airl.modules.GoalFrame`, or
+    ``None``: it needs a ``goal_position`` and its object's and tool's plane positions (two
+    ``env.relative_position`` pairs)."""
+    if goal is not None and len(pairs) == 2:
+        return None
+    return (
+        "value.features=goal_frame needs a task that declares a goal_position and the plane "
+        f"positions of its object and tool (env.relative_position, two pairs); {name} declares "
+        f"{'no goal_position' if goal is None else 'a goal_position'} and {len(pairs)} "
+        "relative pair(s). Use value.features=dims on it"
+    )
+
+
+def check_goal_frame(cfg: DictConfig) -> None:
+    """:func:`goal_frame_refusal` for the task ``env.id`` (``cfg`` is ``env``), read from a
+    bare instance before anything is built: a refusal is a config error (``SystemExit``)."""
+    env = gym.make(cfg.id, **task_kwargs(cfg))
+    try:
+        task = env.unwrapped
+        pairs = relative_pairs(cfg, StateLayout.from_env(env)) or []
+        refusal = goal_frame_refusal(
+            type(task).__name__, getattr(task, "goal_position", None), pairs
+        )
+    finally:
+        env.close()
+    if refusal:
+        raise SystemExit(f"config error: {refusal}")
+
+
+def goal_frame(env: TransformedEnv) -> GoalFrame:
+    """The value's :class:`~torchrl_airl.modules.GoalFrame` on :func:`make_env`'s normalised
+    ``observation``: the object and tool of the task's ``relative`` positions and the
+    ``goal_position`` the task declares (:func:`goal_frame_refusal` else)."""
+    task = env.base_env._env.unwrapped
+    goal = getattr(task, "goal_position", None)
+    pairs = relative_position_pairs(env)
+    refusal = goal_frame_refusal(type(task).__name__, goal, pairs)
+    if refusal:
+        raise ValueError(refusal)
+    norm = next(t for t in env.transform if isinstance(t, ObservationNorm))
+    return GoalFrame(
+        env.observation_spec["observation"].shape[-1],
+        object_dims=[a for a, _ in pairs],
+        tool_dims=[b for _, b in pairs],
+        goal=torch.as_tensor(goal, dtype=torch.float32),
+        loc=norm.loc.detach().cpu(),
+        scale=norm.scale.detach().cpu(),
+    )
 
 
 def observation_reflection(

@@ -49,6 +49,7 @@ ADDED_AS_BEFORE = {
     "world_model.termination": False,
     "planner.info_gain_after_end": "drop",
     "value.pessimism_over": "value",
+    "value.features": "dims",
 }
 # Files of a pickle, which TorchRL's buffer loads would unpickle.
 PICKLE_SUFFIXES = (".pkl", ".pickle")

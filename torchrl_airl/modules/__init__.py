@@ -8,12 +8,14 @@
 - :mod:`~torchrl_airl.modules.world_model`: :class:`WorldModel`, ensemble plus reward.
 - :mod:`~torchrl_airl.modules.packed`: :class:`PackedWorldModel`, the planner's bf16/fp32 backend.
 - :mod:`~torchrl_airl.modules.value`: :class:`TerminalValue`.
+- :mod:`~torchrl_airl.modules.goal_frame`: :class:`GoalFrame`, the value's view from the goal.
 - :mod:`~torchrl_airl.modules.policy`: :class:`PolicyPrior`, the planner's proposals.
 
 None of these imports the FEEF (:mod:`torchrl_airl.feef`): a model imagines, the FEEF scores.
 """
 
 from torchrl_airl.modules.ensemble import DerivedFeatures, ProbabilisticEnsemble
+from torchrl_airl.modules.goal_frame import GoalFrame
 from torchrl_airl.modules.layers import ACTIVATIONS, StackedMLP, get_activation
 from torchrl_airl.modules.normalizers import NORMALIZER_MIN_STD, RunningNormalizer
 from torchrl_airl.modules.packed import (
@@ -44,6 +46,7 @@ __all__ = [
     "PRIOR_LOG_STD_BOUNDS",
     "REWARD_INPUTS",
     "DerivedFeatures",
+    "GoalFrame",
     "PackedMLP",
     "PackedWorldModel",
     "PolicyPrior",

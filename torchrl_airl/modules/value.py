@@ -46,6 +46,9 @@ class TerminalValue(nn.Module):
             object's position and the object-minus-tool offset say how far the reward is;
             velocities and the touch, imagined at the horizon's end, are where the model is
             least reliable.
+        feature_map: a module ``[..., D] -> [..., F]`` with an ``out_features`` attribute
+            (:class:`~torchrl_airl.modules.GoalFrame`) whose features ``V`` reads instead of
+            ``input_dims``' entries (passing both is refused).
         discount: ``gamma`` per transition of the buffer (one decision with action repeat).
         bounded: clip ``V`` to the discounted range of the rewards seen,
             ``[min(r_min, 0), max(r_max, 0)] / (1 - gamma)``: no return of such rewards lies
@@ -74,6 +77,7 @@ class TerminalValue(nn.Module):
         obs_dim: int,
         *,
         input_dims: Sequence[int] | None = None,
+        feature_map: nn.Module | None = None,
         discount: float = 0.9,
         bounded: bool = True,
         hidden_size: int = 200,
@@ -89,7 +93,17 @@ class TerminalValue(nn.Module):
         self.discount = float(discount)
         self.bounded = bool(bounded)
         self.input_dims = check_feature_indices("input_dims", input_dims, obs_dim)
-        width = obs_dim if self.input_dims is None else len(self.input_dims)
+        if feature_map is not None and self.input_dims is not None:
+            raise ValueError("pass input_dims or feature_map, not both: V reads one of them")
+        if feature_map is not None and not isinstance(
+            getattr(feature_map, "out_features", None), int
+        ):
+            raise ValueError("feature_map must have an integer out_features attribute")
+        self.feature_map = feature_map
+        if feature_map is not None:
+            width = feature_map.out_features
+        else:
+            width = obs_dim if self.input_dims is None else len(self.input_dims)
         kw = {"device": device, "dtype": dtype}
         self.net = StackedMLP(1, width, 1, hidden_size, num_hidden_layers, activation, **kw)
         self.input_normalizer = RunningNormalizer(width, **kw)
@@ -109,6 +123,8 @@ class TerminalValue(nn.Module):
 
     def features(self, obs: Tensor) -> Tensor:
         check_last_dim("obs", obs, self.obs_dim)
+        if self.feature_map is not None:
+            return self.feature_map(obs)
         return obs if self.input_dims is None else obs[..., self.input_dims]
 
     @torch.no_grad()
