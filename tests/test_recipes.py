@@ -860,3 +860,14 @@ def test_the_goal_frame_value_reads_the_push_task_and_is_refused_on_a_task_witho
     assert "value.features=goal_frame needs a task that declares a goal_position" in out
     assert "ScrewNutEnv declares no goal_position" in out
     assert not (tmp_path / "screw").exists()
+
+
+def test_a_part_the_task_lacks_is_a_config_error_that_leaves_no_run_folder(tmp_path):
+    out = failed_run("airl", tmp_path / "airl", "world_model.reward_input_dims=[goal]")
+    assert "config error: world_model.reward_input_dims names a part 'goal'" in out
+    assert "object_position [6, 7]" in out  # the parts the task declares
+    assert "Traceback" not in out
+    assert not (tmp_path / "airl").exists()
+    out = failed_run("sac", tmp_path / "sac", "env.relative_position=[tool_position,goal]")
+    assert "config error: env.relative_position names a part 'goal'" in out
+    assert not (tmp_path / "sac").exists()

@@ -39,7 +39,7 @@ from recipes.common.envs import (
     episode_frames,
     make_collector,
     make_env,
-    resolve_parts,
+    resolve_config_parts,
 )
 from recipes.common.evaluation import episode_outcome, evaluate
 from recipes.common.log import EpisodeLog, episode_bar
@@ -101,7 +101,7 @@ def main(cfg: DictConfig) -> dict:
     run_dir = run_folder(cfg)
     with refusals_leave_no_folder(run_dir):
         check_config(cfg, RULES)
-        resolve_parts(cfg, *part_keys(cfg))
+        resolve_config_parts(cfg, *part_keys(cfg))
         if cfg.value.enabled and cfg.value.features == "goal_frame":
             check_goal_frame(cfg.env)
         buffer = make_replay_buffer(cfg)

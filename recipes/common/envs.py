@@ -382,6 +382,18 @@ def resolve_parts(
     return layout
 
 
+def resolve_config_parts(
+    cfg: DictConfig, keys: tuple[str, ...] = (), exact: tuple[str, ...] = ()
+) -> StateLayout:
+    """:func:`resolve_parts` for a recipe's config: a part the task lacks, or an index outside
+    its observation, is a config error (``SystemExit``, naming the key and the task's parts),
+    so that the recipe stops before anything is built and leaves no run folder."""
+    try:
+        return resolve_parts(cfg, keys, exact)
+    except ValueError as error:
+        raise SystemExit(f"config error: {error}") from None
+
+
 def episode_frames(env, action_repeat: int) -> int:
     """Decisions per episode: the task's time limit over the action repeat."""
     return math.ceil(env.base_env._env.spec.max_episode_steps / action_repeat)

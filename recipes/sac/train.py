@@ -18,7 +18,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import RandomPolicy
 
 from recipes.common.checks import COMMON_RULES, check_config, is_int, warn_if_all_random
-from recipes.common.envs import episode_frames, make_collector, make_env, resolve_parts
+from recipes.common.envs import episode_frames, make_collector, make_env, resolve_config_parts
 from recipes.common.evaluation import episode_outcome, evaluate
 from recipes.common.log import EpisodeLog, episode_bar
 from recipes.common.run import (
@@ -51,7 +51,7 @@ def main(cfg: DictConfig) -> dict:
     run_dir = run_folder(cfg)
     with refusals_leave_no_folder(run_dir):
         check_config(cfg, RULES)
-        resolve_parts(cfg)
+        resolve_config_parts(cfg)
         buffer = make_replay_buffer(cfg)
         lock, state = open_run(cfg, run_dir, buffer)
     warn_if_all_random(cfg, "collector.init_random_episodes", "policy")
