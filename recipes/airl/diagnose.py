@@ -238,10 +238,8 @@ def past_termination(ensemble, reward_model, value, data, steps: int, terminatio
         return report
     groups = {"success": success, "failure": ~success}
 
-    def by_outcome(x: torch.Tensor, digits: int = 3) -> dict:
-        return {
-            k: round(x[g].mean().item(), digits) if g.any() else None for k, g in groups.items()
-        }
+    def by_outcome(x: torch.Tensor) -> dict:
+        return mean_by_outcome(x, groups)
 
     obs, action = data["observation"][ended], data["action"][ended]
     last = data["next", "observation"][ended]
@@ -276,6 +274,15 @@ def past_termination(ensemble, reward_model, value, data, steps: int, terminatio
             report["value_at_termination"] = by_outcome(value(last))
             report["value_after"] = by_outcome(value(states[:, :, -1]).mean(0))
     return report
+
+
+def mean_by_outcome(x: torch.Tensor, groups: dict[str, torch.Tensor], digits: int = 3) -> dict:
+    """``{outcome: mean of x}`` over each group's finite entries (``None`` where it has none):
+    a trajectory the model diverged on is left out, and counted where the report says."""
+    return {
+        k: round(x[g & x.isfinite()].mean().item(), digits) if (g & x.isfinite()).any() else None
+        for k, g in groups.items()
+    }
 
 
 def auc(high: torch.Tensor, low: torch.Tensor) -> float | None:
@@ -316,21 +323,17 @@ def member_returns(
         "value_bound": FEEF(expl_scale=0.0, value_pessimism=kappa),
         "return_bound": FEEF(expl_scale=0.0, value_pessimism=kappa, pessimism_over="return"),
     }
-    out = {}
     with torch.no_grad():
-        for name, feef in scores.items():
-            rollout = model.imagine(start, actions, sample=False)
-            out[name] = feef(rollout, terminal_value=value).extrinsic  # [N], NaN: diverged
+        rollout = model.imagine(start, actions, sample=False)  # one rollout, three scores
+        # [N] each, NaN: diverged
+        out = {name: feef(rollout, terminal_value=value).extrinsic for name, feef in scores.items()}
         # The members' spread of their own whole returns, the bound's std.
         spread = out["mean"] - out["return_bound"]
     groups = {"success": success, "failure": ~success}
     real = data["next", "reward"].reshape(-1)[window].sum(-1)
 
     def by_outcome(x: torch.Tensor) -> dict:
-        return {
-            k: round(x[g & x.isfinite()].mean().item(), 3) if (g & x.isfinite()).any() else None
-            for k, g in groups.items()
-        }
+        return mean_by_outcome(x, groups)
 
     report["real_reward"] = by_outcome(real)
     report["return_std"] = by_outcome(spread / kappa)
