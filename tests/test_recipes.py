@@ -222,7 +222,8 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     assert first[:, 7].abs().max() <= 0.4 and first[:, 7].std() > 0.01
     out = subprocess.run(
         module("airl.starts", str(run_dir))
-        + ["--after", "0", "--edges", "0", "0.2", "0.41", "--plot", str(tmp_path / "starts.png")],
+        + ["--after", "0", "--edges", "0", "0.2", "0.41", "--plot", str(tmp_path / "starts.png")]
+        + ["--ends"],
         cwd=tmp_path,
         env=ENV,
         capture_output=True,
@@ -236,6 +237,14 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     moved = sum((b["moved"] or 0) * b["episodes"] for b in report["pooled"])
     assert moved == pytest.approx(float((farthest >= MOVED_M).sum()))
     assert (tmp_path / "starts.png").stat().st_size > 1000
+    # How the far starts (the last bin) ended: at rest in the goal region exactly when they
+    # succeeded, and where the run's model imagines their actions take the object.
+    ends = report["ends"][str(run_dir)]
+    assert ends["episodes"] == int((first[:, 7].abs() >= 0.2).sum())
+    for e in ends["per_episode"]:
+        assert abs(e["y0"]) >= 0.2 and e["imagined_error_m"] >= 0
+        assert (e["to_goal_region_m"] == 0) == bool(e["success"])
+    assert ends["failures"] == sum(1 - e["success"] for e in ends["per_episode"])
 
 
 @pytest.mark.parametrize("fit_while_acting", [False, True])

@@ -2,6 +2,7 @@
 
     python -m recipes.airl.starts runs/airl/PushBall-dense/seed0 runs/airl/PushBall-dense/seed1
     python -m recipes.airl.starts RUN ... --after 40 --edges 0 0.13 0.27 0.4
+    python -m recipes.airl.starts RUN ... --after 50 --ends
 
 The push tasks start the tool and the object at one lateral position y0 ~ U(-0.4, 0.4) m, and
 the goal region spans |y| <= 0.1 (envs/push.py): a start far to the side needs a diagonal push.
@@ -13,6 +14,13 @@ by |y0| at ``--edges`` (metres; the default splits U(-0.4, 0.4) into thirds).
 Prints one JSON object: per run and pooled over the runs, the episodes, the success rate and
 the fraction of episodes whose object moved at all (1 cm or more from its start) in each bin;
 ``--plot PATH`` also draws the success rates (bars: pooled, dots: each run).
+
+``--ends``: how the episodes of the last bin (the far starts) ended. Per episode, where the
+object really came to rest, where the run's last checkpoint imagines it from the episode's real
+start and actions (open loop, the members' mean rollout), how far the rest is from the goal
+region, and the episode's logged ``charts/extrinsic`` and ``charts/info_gain`` (the chosen
+plans' means); per run, their medians by outcome and the failures within ``NEAR_GOAL_M`` of
+the region.
 """
 
 from __future__ import annotations
@@ -24,8 +32,10 @@ from pathlib import Path
 
 import torch
 
-from recipes.airl.builders import load_run
+from recipes.airl.builders import load_run, make_loss_module, make_world_model
 from recipes.airl.diagnose import OBJECT_X
+from recipes.common.envs import make_env
+from tactile_airl_envs.push import GOAL_X, GOAL_Y
 
 OBJECT_Y = OBJECT_X + 1  # state index of the object's plane y in the push tasks
 
@@ -104,6 +114,73 @@ def outcome_by_bin(y0, success, farthest, edges: list[float]) -> list[dict]:
     return [{**row, "moved": m["moved"]} for row, m in zip(rows, moved, strict=True)]
 
 
+# A rest this close to the goal region (metres) is a push that nearly landed.
+NEAR_GOAL_M = 0.025
+
+
+def to_goal_region(xy: torch.Tensor) -> torch.Tensor:
+    """``[..., 2] -> [...]``: the plane distance from ``xy`` to the goal region (0 inside)."""
+    dx = (GOAL_X[0] - xy[..., 0]).clamp_min(0) + (xy[..., 0] - GOAL_X[1]).clamp_min(0)
+    dy = (GOAL_Y[0] - xy[..., 1]).clamp_min(0) + (xy[..., 1] - GOAL_Y[1]).clamp_min(0)
+    return torch.hypot(dx, dy)
+
+
+def far_ends(run_dir: Path, after: int, lo: float) -> dict:
+    """``--ends`` for one run: the episodes from ``after`` whose start has ``|y0| >= lo``."""
+    cfg, state, buffer = load_run(run_dir)
+    loc, scale = state["obs_loc"], state["obs_scale"]
+    env = make_env(cfg.env, 0, loc, scale)
+    try:
+        ensemble, reward_model = make_world_model(cfg, env)
+    finally:
+        env.close()
+    make_loss_module(cfg, ensemble, reward_model, torch.Generator()).load_state_dict(state["loss"])
+    data = buffer[:]
+    first = torch.nonzero(data["step_count"].squeeze(-1) == 0).squeeze(-1).tolist()
+    bounds = list(zip(first, [*first[1:], len(data)], strict=True))
+    with (run_dir / "episodes.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    xy = slice(OBJECT_X, OBJECT_Y + 1)
+    episodes = []
+    for i, (a, b) in enumerate(bounds[: len(rows)]):
+        start = data["observation"][a]
+        y0 = float(start[OBJECT_Y] * scale[OBJECT_Y] + loc[OBJECT_Y])
+        if i < after or abs(y0) < lo:
+            continue
+        with torch.no_grad():  # [E, 1, T + 1, D]
+            states = ensemble.imagine(start[None], data["action"][a:b][None], sample=False).states
+        imagined = (states[:, 0, -1] * scale + loc)[:, xy].mean(0)
+        end = (data["next", "observation"][b - 1] * scale + loc)[xy]
+        episodes.append(
+            {
+                "episode": i + 1,
+                "y0": round(y0, 3),
+                "success": int(rows[i]["success"]),
+                "end": [round(v, 3) for v in end.tolist()],
+                "imagined_end": [round(v, 3) for v in imagined.tolist()],
+                "imagined_error_m": round((imagined - end).norm().item(), 3),
+                "to_goal_region_m": round(to_goal_region(end).item(), 3),
+                "extrinsic": float(rows[i]["charts/extrinsic"] or "nan"),
+                "info_gain": float(rows[i]["charts/info_gain"] or "nan"),
+            }
+        )
+
+    def median(key: str, outcome: int | None = None) -> float | None:
+        v = [e[key] for e in episodes if outcome is None or e["success"] == outcome]
+        return round(float(torch.tensor(v).median()), 3) if v else None
+
+    failures = [e for e in episodes if not e["success"]]
+    return {
+        "episodes": len(episodes),
+        "failures": len(failures),
+        "failures_near_goal": sum(e["to_goal_region_m"] <= NEAR_GOAL_M for e in failures),
+        "imagined_error_m": median("imagined_error_m"),
+        "extrinsic": {"success": median("extrinsic", 1), "failure": median("extrinsic", 0)},
+        "info_gain": {"success": median("info_gain", 1), "failure": median("info_gain", 0)},
+        "per_episode": episodes,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dirs", type=Path, nargs="+")
@@ -111,6 +188,9 @@ def main() -> None:
     parser.add_argument("--edges", type=float, nargs="+", default=THIRDS)
     parser.add_argument("--plot", type=Path, default=None, help="PNG of the success rates")
     parser.add_argument("--title", default=None)
+    parser.add_argument(
+        "--ends", action="store_true", help="how the last bin's episodes ended (model imagined)"
+    )
     args = parser.parse_args()
     if len(args.edges) < 2 or sorted(args.edges) != args.edges:
         parser.error(f"--edges must be at least two increasing values, got {args.edges}")
@@ -126,6 +206,8 @@ def main() -> None:
     report["pooled"] = outcome_by_bin(
         *(torch.cat(p) for p in zip(*pooled, strict=True)), args.edges
     )
+    if args.ends:
+        report["ends"] = {str(r): far_ends(r, args.after, args.edges[-2]) for r in args.run_dirs}
     print(json.dumps(report))
     if args.plot is not None:
         plot(report, args.plot, args.title)
