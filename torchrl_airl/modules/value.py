@@ -77,7 +77,7 @@ class TerminalValue(nn.Module):
         obs_dim: int,
         *,
         input_dims: Sequence[int] | None = None,
-        feature_map: nn.Module | None = None,
+        feature_map: torch.nn.Module | None = None,
         discount: float = 0.9,
         bounded: bool = True,
         hidden_size: int = 200,
