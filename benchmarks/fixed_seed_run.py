@@ -33,7 +33,6 @@ import argparse
 import csv
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -43,6 +42,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the recipes are run from the repository root, not installed
 
+from recipes.compare import cpu_model
 from recipes.compare import overrides as method_overrides
 
 REFERENCES = ROOT / "benchmarks" / "reference"  # <method>_fixed_seed.json
@@ -87,18 +87,6 @@ CASES = {
 
 def reference_path(method: str) -> Path:
     return REFERENCES / f"{method}_fixed_seed.json"
-
-
-def cpu_model() -> str:
-    """The CPU model as ``lscpu`` names it (``platform.processor()`` where it is missing)."""
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return platform.processor()
-    for line in out.splitlines():
-        if line.startswith("Model name:"):
-            return line.split(":", 1)[1].strip()
-    return platform.processor()
 
 
 def commit(checkout: Path = ROOT) -> str:
