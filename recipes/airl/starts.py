@@ -40,22 +40,36 @@ from tactile_airl_envs.push import GOAL_X, GOAL_Y
 OBJECT_Y = OBJECT_X + 1  # state index of the object's plane y in the push tasks
 
 
+def stored_episodes(data) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Each stored episode's first and last transition index, and whether it ends done: when
+    an episode ends early (the object fell off the slope) its collector batch runs on into a
+    reset that is stored but never logged as an episode
+    (:func:`recipes.common.evaluation.episode_outcome`), and only those that end done are."""
+    first = torch.nonzero(data["step_count"].squeeze(-1) == 0).squeeze(-1)
+    last = torch.cat([first[1:], torch.tensor([len(data)])]) - 1
+    return first, last, data["next", "done"].squeeze(-1)[last]
+
+
+def check_one_start_per_episode(run_dir: Path, starts: int, logged: int) -> None:
+    if starts != logged:
+        raise ValueError(
+            f"{run_dir}: the replay buffer holds {starts} episode starts but episodes.csv "
+            f"logs {logged} episodes; this script needs one start per logged episode"
+        )
+
+
 def read_episodes(run_dir: Path) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Every episode's first observation in env units ``[episodes, obs_dim]``, its success,
     and how far its object got from where it started (the largest plane distance over the
     episode's steps, metres).
 
-    A start whose steps do not end done is skipped: when an episode ends early (the object
-    fell off the slope) its collector batch runs on into a reset that is stored but never
-    logged as an episode (:func:`recipes.common.evaluation.episode_outcome`). Fails with a
+    A start whose steps do not end done is skipped (:func:`stored_episodes`). Fails with a
     message when the buffer still does not hold one start per logged episode (a buffer that
     wrapped around).
     """
     _, state, buffer = load_run(run_dir)
     data = buffer[:]
-    first = torch.nonzero(data["step_count"].squeeze(-1) == 0).squeeze(-1)
-    last = torch.cat([first[1:], torch.tensor([len(data)])]) - 1
-    finished = data["next", "done"].squeeze(-1)[last]
+    first, _, finished = stored_episodes(data)
     scale, loc = state["obs_scale"], state["obs_loc"]
     first_obs = data["observation"][first] * scale + loc  # [episodes stored, obs_dim]
     starts = first_obs[finished]
@@ -66,11 +80,7 @@ def read_episodes(run_dir: Path) -> tuple[torch.Tensor, torch.Tensor, torch.Tens
     farthest = torch.zeros(len(first)).scatter_reduce(0, episode, away, "amax")[finished]
     with (run_dir / "episodes.csv").open() as f:
         success = torch.tensor([int(row["success"]) for row in csv.DictReader(f)])
-    if len(starts) != len(success):
-        raise ValueError(
-            f"{run_dir}: the replay buffer holds {len(starts)} episode starts but episodes.csv "
-            f"logs {len(success)} episodes; this script needs one start per logged episode"
-        )
+    check_one_start_per_episode(run_dir, len(starts), len(success))
     return starts, success, farthest
 
 
@@ -136,13 +146,14 @@ def far_ends(run_dir: Path, after: int, lo: float) -> dict:
         env.close()
     make_loss_module(cfg, ensemble, reward_model, torch.Generator()).load_state_dict(state["loss"])
     data = buffer[:]
-    first = torch.nonzero(data["step_count"].squeeze(-1) == 0).squeeze(-1).tolist()
-    bounds = list(zip(first, [*first[1:], len(data)], strict=True))
+    first, last, finished = stored_episodes(data)
+    bounds = list(zip(first[finished].tolist(), (last[finished] + 1).tolist(), strict=True))
     with (run_dir / "episodes.csv").open() as f:
         rows = list(csv.DictReader(f))
+    check_one_start_per_episode(run_dir, len(bounds), len(rows))
     xy = slice(OBJECT_X, OBJECT_Y + 1)
     episodes = []
-    for i, (a, b) in enumerate(bounds[: len(rows)]):
+    for i, (a, b) in enumerate(bounds):
         start = data["observation"][a]
         y0 = float(start[OBJECT_Y] * scale[OBJECT_Y] + loc[OBJECT_Y])
         if i < after or abs(y0) < lo:
