@@ -42,7 +42,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the recipes are run from the repository root, not installed
 
-from recipes.compare import cpu_model
+from recipes.common.run import cpu_model
 from recipes.compare import overrides as method_overrides
 
 REFERENCES = ROOT / "benchmarks" / "reference"  # <method>_fixed_seed.json

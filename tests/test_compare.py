@@ -35,6 +35,14 @@ def test_a_run_stopped_before_its_end_names_the_commits_it_started_from(tmp_path
     (tmp_path / "run" / "commits.txt").write_text("abc1234\ndef5678\n")
     info = compare.read_run(tmp_path / "run")
     assert info["commit"] == "abc1234+def5678" and info["finished"] is False
+    assert info["machine"] is None  # a run of the code before runs noted their machine
+    (tmp_path / "run" / "machines.txt").write_text(
+        "CPU A (x86_64, 2 CPUs)\nCPU B (x86_64, 8 CPUs)\n"
+    )
+    assert (
+        compare.read_run(tmp_path / "run")["machine"]
+        == "CPU A (x86_64, 2 CPUs)+CPU B (x86_64, 8 CPUs)"
+    )
 
 
 def report(runs: Path, out: Path, *args: str) -> None:

@@ -120,6 +120,11 @@ def test_a_resumed_sac_run_continues_as_an_uninterrupted_one(tmp_path):
     starts = (tmp_path / "resumed" / "commits.txt").read_text().split()
     summary = json.loads((tmp_path / "resumed" / "summary.json").read_text())
     assert len(starts) == 2 and summary["commit"] == "+".join(dict.fromkeys(starts))
+    # And the machine of each: this one twice, named once.
+    from recipes.common.run import machine
+
+    machines = (tmp_path / "resumed" / "machines.txt").read_text().splitlines()
+    assert machines == [machine(), machine()] and summary["machine"] == machine()
 
 
 def test_airl_recipe_learns_where_episodes_end_with_world_model_termination(tmp_path):

@@ -1,4 +1,5 @@
-"""The run folder: its lock, checkpoints, resume, the commits it ran, and its end.
+"""The run folder: its lock, checkpoints, resume, the commits and machines it ran on, and its
+end.
 
 A run folder (``logger.run_dir``) holds one run. :func:`open_run` locks it for the process
 (:class:`RunLock`), refuses to start it over, and resumes it only with the settings it ran with
@@ -15,6 +16,7 @@ import fcntl
 import json
 import os
 import pickle
+import platform
 import shutil
 import subprocess
 import warnings
@@ -28,6 +30,7 @@ from recipes.common.plots import learning_curve_table, plot_learning_curve
 
 LOCK_FILE = "run.lock"
 COMMITS_FILE = "commits.txt"
+MACHINES_FILE = "machines.txt"  # a line per start, as COMMITS_FILE
 CHECKPOINT_FILE = "checkpoint.pt"
 # What Hydra writes into a run folder before the recipe starts (hydra.run.dir), and the lock.
 NOT_A_RUN = ("hydra", LOCK_FILE)
@@ -280,23 +283,51 @@ def git_commit() -> str:
         return "unknown"
 
 
-def record_commit(run_dir: Path, resume: bool) -> None:
-    """Note the code a run (or its resumed part) starts with: one line per start.
+def cpu_model() -> str:
+    """The CPU model as ``lscpu`` names it (``platform.processor()`` where it is missing)."""
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return platform.processor()
+    for line in out.splitlines():
+        if line.startswith("Model name:"):
+            return line.split(":", 1)[1].strip()
+    return platform.processor()
 
-    The summary's ``commit`` is read from here at the end, so that a run during which the
-    repository moved on still names the code it ran.
+
+def machine() -> str:
+    """This machine as a run records it: the CPU model and the CPUs the process may use."""
+    # The CPUs this process may run on (a container's or taskset's share), where the OS says.
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{cpu_model()} ({platform.machine()}, {cpus} CPUs)"
+
+
+def record_start(run_dir: Path, resume: bool) -> None:
+    """Note the code a run (or its resumed part) starts with and the machine it starts on: one
+    line per start in :data:`COMMITS_FILE` and :data:`MACHINES_FILE`.
+
+    The summary's ``commit`` and ``machine`` are read from here at the end, so that a run during
+    which the repository moved on still names the code it ran, and a run resumed elsewhere
+    names both machines.
     """
-    path = Path(run_dir) / COMMITS_FILE
-    with path.open("a" if resume else "w") as f:
-        f.write(git_commit() + "\n")
+    for name, value in ((COMMITS_FILE, git_commit()), (MACHINES_FILE, machine())):
+        with (Path(run_dir) / name).open("a" if resume else "w") as f:
+            f.write(value + "\n")
+
+
+def noted_starts(run_dir: Path, name: str) -> str | None:
+    """The distinct lines of a start record (:data:`COMMITS_FILE`, :data:`MACHINES_FILE`) in
+    order, joined by ``+``; None where the run folder has none."""
+    path = Path(run_dir) / name
+    if not path.exists():
+        return None
+    unique = list(dict.fromkeys(line for line in path.read_text().splitlines() if line))
+    return "+".join(unique) or None
 
 
 def run_commits(run_dir: Path) -> str:
     """The commits a run started from, in order, joined by ``+`` (today's when none noted)."""
-    path = Path(run_dir) / COMMITS_FILE
-    lines = path.read_text().split() if path.exists() else []
-    unique = list(dict.fromkeys(lines))
-    return "+".join(unique) if unique else git_commit()
+    return noted_starts(run_dir, COMMITS_FILE) or git_commit()
 
 
 def finish_run(
@@ -311,6 +342,7 @@ def finish_run(
         "frames": frames,
         "wall_s": wall_s,
         "commit": run_commits(run_dir),
+        "machine": noted_starts(run_dir, MACHINES_FILE) or machine(),
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     print(learning_curve_table(run_dir))

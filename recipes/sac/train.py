@@ -24,7 +24,7 @@ from recipes.common.log import EpisodeLog, episode_bar
 from recipes.common.run import (
     finish_run,
     open_run,
-    record_commit,
+    record_start,
     refusals_leave_no_folder,
     run_folder,
     save_checkpoint,
@@ -83,7 +83,7 @@ def main(cfg: DictConfig) -> dict:
     fields += ["losses/actor", "losses/qvalue", "losses/alpha", "charts/alpha"]
     log = EpisodeLog(run_dir, cfg, fields, resume_episode=start_episode if resume else None)
     OmegaConf.save(cfg, run_dir / "config.yaml")
-    record_commit(run_dir, resume)
+    record_start(run_dir, resume)
 
     random_collector = make_collector(env, RandomPolicy(env.action_spec), frames_per_episode)
     policy_collector = make_collector(env, model[0], frames_per_episode)
