@@ -134,6 +134,8 @@ def test_airl_recipe_learns_where_episodes_end_with_world_model_termination(tmp_
     state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     assert any(k.startswith("termination_model.") for k in state["loss"])
     assert episodes(run_dir)[2]["charts/extrinsic"] != ""  # planned with it
+    # The termination model's held-out loss is logged after each fit, a cross-entropy (>= 0).
+    assert float(episodes(run_dir)[2]["losses/val_termination_bce"]) >= 0
 
 
 def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):

@@ -162,6 +162,24 @@ def test_the_loss_fits_the_termination_model_to_the_flags():
     assert ((p >= 0) & (p <= 1)).all() and p[flags].mean() > 0.5 > p[~flags].mean()
 
 
+def test_the_fit_reports_the_held_out_termination_loss():
+    torch.manual_seed(0)
+    ensemble = ProbabilisticEnsemble(3, 2, ensemble_size=2, hidden_size=16)
+    ends = TerminationModel(3, 2, hidden_size=32, inputs=["next_obs"])
+    loss = WorldModelLoss(ensemble, RewardModel(3, 2, hidden_size=16), termination_model=ends)
+    data = transitions(256)
+    g = torch.Generator().manual_seed(0)
+    short = fit_world_model(loss, data, max_steps=1, batch_size=64, generator=g)
+    longer = fit_world_model(loss, data, max_steps=300, batch_size=64, patience=300, generator=g)
+    # A binary cross-entropy: non-negative, and it falls as the model learns the flags.
+    assert 0 <= longer["val_termination_bce"] < 0.5 * short["val_termination_bce"]
+    # None where there is no termination model, or nothing held out to score it on.
+    no_ends = WorldModelLoss(ensemble, RewardModel(3, 2, hidden_size=16))
+    assert fit_world_model(no_ends, data, max_steps=1, generator=g)["val_termination_bce"] is None
+    unscored = fit_world_model(loss, data, max_steps=1, holdout_fraction=0.0, generator=g)
+    assert unscored["val_termination_bce"] is None
+
+
 def test_the_loss_names_the_missing_flags():
     ensemble = ProbabilisticEnsemble(3, 2, ensemble_size=2, hidden_size=8)
     loss = WorldModelLoss(

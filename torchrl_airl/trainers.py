@@ -115,7 +115,10 @@ def fit_world_model(
 
     Returns:
         a dict with ``epochs``, ``steps``, ``train_loss`` (per epoch), ``val_nll`` (``[E]`` best
-        held-out NLL, empty without held-out data) and ``val_reward_mse``.
+        held-out NLL, empty without held-out data), ``val_reward_mse`` and
+        ``val_termination_bce`` (the termination model's held-out binary cross-entropy with the
+        weights it ends on; None without a termination model or held-out data). The early
+        stopping reads the first two: a fit does not wait on the termination model.
 
     Example:
         >>> import torch
@@ -275,6 +278,10 @@ def fit_world_model(
                 param.copy_(best_members[name])
         if reward_model is not None:
             reward_model.load_state_dict(best_reward_state)
+    val_termination = None
+    if n_val > 0 and loss.termination_model is not None:
+        with torch.no_grad():
+            val_termination = loss.termination_loss(val).item()
     loss.generator = previous_generator
     return {
         "epochs": epochs,
@@ -282,6 +289,7 @@ def fit_world_model(
         "train_loss": history,
         "val_nll": best_nll if best_nll is not None else torch.empty(0),
         "val_reward_mse": best_rew,
+        "val_termination_bce": val_termination,
     }
 
 

@@ -209,6 +209,8 @@ def main(cfg: DictConfig) -> dict:
     fields += ["losses/value", "charts/value", "time/fit_s", "time/act_s"]
     if prior_loss is not None:  # the cloned actions' mean error, in half action ranges
         fields += ["losses/prior_action_error"]
+    if loss.termination_model is not None:
+        fields += ["losses/val_termination_bce"]
     log = EpisodeLog(run_dir, cfg, fields, resume_episode=start_episode if resume else None)
     OmegaConf.save(cfg, run_dir / "config.yaml")
     record_start(run_dir, resume)
@@ -259,6 +261,8 @@ def main(cfg: DictConfig) -> dict:
                     row["losses/val_nll"] = round(info["val_nll"].mean().item(), 4)
                 if info["val_reward_mse"] is not None:
                     row["losses/val_reward_mse"] = round(float(info["val_reward_mse"]), 5)
+                if info.get("val_termination_bce") is not None:
+                    row["losses/val_termination_bce"] = round(info["val_termination_bce"], 5)
                 if "value" in info:
                     row["losses/value"] = round(info["value"]["loss_value"], 5)
                     row["charts/value"] = round(info["value"]["value_mean"], 4)
