@@ -6,20 +6,30 @@ PushBall with dense reward; ``sac`` the same task, 14 episodes, the last 4 of th
 ``airl-shear-vreset`` those with the value refitted each episode, ``airl-shear-vreset-ends``
 with the termination model too; seed 0, no evaluation, one
 thread) in a temporary folder, reads its ``episodes.csv`` and compares every logged value of
-the case's columns with ``benchmarks/reference/<method>_fixed_seed.json``. Prints ONE JSON object:
-``match`` (all equal), ``differences`` (the first episode and column that differ, with both
-values), ``wall_s``, the commit and CPU of this run and of the reference. Exits 1 on a mismatch.
+the case's columns with the method's reference of this machine in ``benchmarks/reference/``.
+Prints ONE JSON object: ``match`` (all equal), ``differences`` (the first episode and column
+that differ, with both values), ``wall_s``, the commit and machine of this run and of the
+reference. Exits 1 on a mismatch.
 
 A refactor that keeps behaviour keeps every value; a change that alters what a run computes
-records a new reference (``--record``), and says so in its commit. The values depend on the CPU
-(``precision="auto"`` plans in bf16 where bf16 matmul is fast, fp32 elsewhere): a reference of
-another CPU model is reported as such (``same_cpu``), not compared blindly.
+records a new reference (``--record``), and says so in its commit. The values depend on the
+machine: ``precision="auto"`` plans in bf16 where bf16 matmul is fast, fp32 elsewhere, and fp32
+kernels sum in another order on another instruction set (two CPUs named ``AMD EPYC``, with and
+without AVX-512, differ from the first planned episode on). So each machine (the CPU model and
+the instruction set ATen dispatches to, :func:`this_machine`) has its own reference:
+``<method>_fixed_seed.json``, the first recorded, and ``<method>_fixed_seed_<machine>.json``
+for each further one, which ``--record`` on that machine writes. A run is compared with its
+machine's, or, where there is none, one of the same CPU model that names no instruction set
+(recorded before they were noted); a reference of another machine is reported as such
+(``same_cpu`` false), not compared blindly.
 
-``--mark`` adds this commit (with its CPU) to the reference's ``matched`` list when the run
+``--mark`` adds this commit (with its machine) to the reference's ``matched`` list when the run
 matches: the commits whose default path is known to compute what the reference's commit did.
 ``recipes/compare.py`` counts a run of the defaults as today's code where its commit's run code
-and today's are both among them. ``--checkout DIR`` runs the recipe of another checkout (a
-``git worktree`` of an earlier commit) against this checkout's reference.
+and today's are both among one reference's. ``--checkout DIR`` runs the recipe of another
+checkout (a ``git worktree`` of an earlier commit) against this checkout's reference. A
+checkout whose only changes are to the references counts as clean, so one checkout marks the
+methods one after another.
 
 Usage: ``python benchmarks/fixed_seed_run.py [--method METHOD]
 [--record | --mark] [--checkout DIR] [--episodes N]``.
@@ -33,6 +43,7 @@ import argparse
 import csv
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -42,10 +53,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # the recipes are run from the repository root, not installed
 
+import torch
+
 from recipes.common.run import cpu_model
 from recipes.compare import overrides as method_overrides
 
-REFERENCES = ROOT / "benchmarks" / "reference"  # <method>_fixed_seed.json
+# <method>_fixed_seed.json, and <method>_fixed_seed_<machine>.json for each further machine
+REFERENCES = ROOT / "benchmarks" / "reference"
 COLUMNS = (
     "return",
     "success",
@@ -85,17 +99,51 @@ CASES = {
 }
 
 
-def reference_path(method: str) -> Path:
-    return REFERENCES / f"{method}_fixed_seed.json"
+def this_machine() -> dict:
+    """What a run's values depend on: the CPU model, and the instruction set ATen's kernels
+    dispatch to (``AVX2``, ``AVX512``, ...), which two CPUs of one model name can differ in."""
+    return {"cpu": cpu_model(), "isa": torch.backends.cpu.get_cpu_capability()}
+
+
+def reference_paths(method: str) -> list[Path]:
+    """The method's references, one per machine: the first one's name, then the others'."""
+    first = REFERENCES / f"{method}_fixed_seed.json"
+    others = sorted(REFERENCES.glob(f"{method}_fixed_seed_*.json"))
+    return [first, *others] if first.exists() else others
+
+
+def reference_for(references: list[tuple[Path, dict]], here: dict) -> tuple[Path, dict] | None:
+    """The reference to compare a run on ``here`` (:func:`this_machine`) with: the one of the same
+    CPU model and instruction set; else one of the same model that names no instruction set (a
+    reference recorded before they were noted); else None."""
+    for isa in (here["isa"], None):
+        for path, ref in references:
+            if ref.get("cpu") == here["cpu"] and ref.get("isa") == isa:
+                return path, ref
+    return None
+
+
+def new_reference_path(method: str, here: dict) -> Path:
+    """Where ``--record`` writes a reference of a machine the method has none of."""
+    first = REFERENCES / f"{method}_fixed_seed.json"
+    if not first.exists():
+        return first
+    slug = re.sub(r"[^a-z0-9]+", "-", f"{here['cpu']} {here['isa']}".lower()).strip("-")
+    return REFERENCES / f"{method}_fixed_seed_{slug}.json"
 
 
 def commit(checkout: Path = ROOT) -> str:
-    out = subprocess.run(
-        ["git", "-C", str(checkout), "describe", "--always", "--dirty"],
-        capture_output=True,
-        text=True,
-    )
-    return out.stdout.strip() or "unknown"
+    """``checkout``'s commit, ``-dirty`` when its tracked files other than the references differ
+    from it (a mark of one method leaves the checkout fit to mark the next)."""
+    git = ["git", "-C", str(checkout)]
+    head = subprocess.run([*git, "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    if head.returncode != 0:
+        return "unknown"
+    status = [*git, "status", "--porcelain", "--untracked-files=no", "--"]
+    changed = subprocess.run(
+        [*status, ".", ":(exclude)benchmarks/reference"], capture_output=True, text=True
+    ).stdout.strip()
+    return head.stdout.strip() + ("-dirty" if changed else "")
 
 
 def run(method: str, episodes: int, checkout: Path = ROOT) -> tuple[list[dict], float]:
@@ -148,15 +196,20 @@ def main() -> None:
         args.episodes = default_episodes
     if not (args.checkout / "recipes" / recipe / "train.py").is_file():
         parser.error(f"--checkout {args.checkout}: no recipes/{recipe}/train.py there")
-    reference = reference_path(args.method)
     if args.record and args.checkout != ROOT:
         parser.error("--record writes this checkout's reference from its own code: no --checkout")
     # The commit before the run: the code it runs, whatever changes beside it meanwhile.
-    here = {"commit": commit(args.checkout), "cpu": cpu_model(), "episodes": args.episodes}
+    here = {"commit": commit(args.checkout), **this_machine(), "episodes": args.episodes}
     if args.mark and here["commit"].endswith("-dirty"):
         parser.error(f"--mark needs a clean checkout: {here['commit']} has changes")
+    references = [(p, json.loads(p.read_text())) for p in reference_paths(args.method)]
+    chosen = reference_for(references, here)
     rows, wall = run(args.method, args.episodes, args.checkout)
     if args.record:
+        # This machine's reference is replaced; another machine's (one that names no
+        # instruction set may be another's) stays beside a new one.
+        exact = chosen is not None and chosen[1].get("isa") == here["isa"]
+        reference = chosen[0] if exact else new_reference_path(args.method, here)
         reference.parent.mkdir(parents=True, exist_ok=True)
         # The recording commit is the first that matches it (``--mark`` adds the others).
         matched = [] if here["commit"].endswith("-dirty") else [dict(here)]
@@ -164,9 +217,10 @@ def main() -> None:
         reference.write_text(json.dumps(record, indent=1))
         print(json.dumps({"recorded": str(reference.relative_to(ROOT)), **here, "wall_s": wall}))
         return
-    if not reference.exists():
-        raise SystemExit(f"no reference at {reference}: record one with --record")
-    ref = json.loads(reference.read_text())
+    if not references:
+        raise SystemExit(f"no reference of {args.method} in {REFERENCES}: record one with --record")
+    # No reference of this machine: compared with the first, reported as of another machine.
+    reference, ref = chosen or references[0]
     expected = ref["rows"][: args.episodes]
     differences = [
         {"episode": i, "column": k, "reference": r[k], "now": n[k]}
@@ -178,16 +232,21 @@ def main() -> None:
         differences.append({"episode": len(expected), "column": "reference has fewer episodes"})
     result = {
         "match": not differences,
-        "same_cpu": ref["cpu"] == here["cpu"],
+        "same_cpu": chosen is not None,
         "differences": differences[:5],
         "returns": [float(r["return"]) for r in rows],
         "wall_s": wall,
         **here,
-        "reference": {"commit": ref["commit"], "cpu": ref["cpu"]},
+        "reference": {
+            "file": str(reference.relative_to(ROOT)),
+            "commit": ref["commit"],
+            "cpu": ref["cpu"],
+            "isa": ref.get("isa"),
+        },
     }
     if args.mark and not differences and result["same_cpu"]:
         matched = [m for m in ref.get("matched", []) if m["commit"] != here["commit"]]
-        ref["matched"] = [*matched, {"commit": here["commit"], "cpu": here["cpu"]}]
+        ref["matched"] = [*matched, {k: here[k] for k in ("commit", "cpu", "isa")}]
         reference.write_text(json.dumps(ref, indent=1))
         result["marked"] = str(reference.relative_to(ROOT))
     print(json.dumps(result))

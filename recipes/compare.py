@@ -432,16 +432,20 @@ def code_changed(commit: str, since: str = "HEAD") -> str | None:
 
 def matched_reference(commit: str, method: str = "airl") -> bool:
     """Whether ``method`` at ``commit`` computes what today's does by its fixed-seed run
-    (``<method>_fixed_seed.json`` in :data:`FIXED_SEED_REFERENCES`): its run code and HEAD's
-    are each that of a commit whose run matched the reference value by value
-    (``benchmarks/fixed_seed_run.py --method METHOD --mark``)."""
-    reference = FIXED_SEED_REFERENCES / f"{method}_fixed_seed.json"
-    if not reference.exists():
-        return False
-    matched = [m["commit"] for m in json.loads(reference.read_text()).get("matched", [])]
-    return any(code_changed(commit, m) is None for m in matched) and any(
-        code_changed(m) is None for m in matched
-    )
+    (``<method>_fixed_seed.json`` in :data:`FIXED_SEED_REFERENCES`, and one
+    ``<method>_fixed_seed_<machine>.json`` per further machine): its run code and HEAD's are each
+    that of a commit whose run matched one reference value by value
+    (``benchmarks/fixed_seed_run.py --method METHOD --mark``). Both in the same reference: two
+    machines' references vouch for nothing between them."""
+    first = FIXED_SEED_REFERENCES / f"{method}_fixed_seed.json"
+    others = FIXED_SEED_REFERENCES.glob(f"{method}_fixed_seed_*.json")
+    for reference in [first, *others] if first.exists() else others:
+        matched = [m["commit"] for m in json.loads(reference.read_text()).get("matched", [])]
+        if any(code_changed(commit, m) is None for m in matched) and any(
+            code_changed(m) is None for m in matched
+        ):
+            return True
+    return False
 
 
 @functools.cache

@@ -246,6 +246,13 @@ def test_the_defaults_of_a_commit_that_matched_the_fixed_seed_run_are_todays(tmp
     assert compare.earlier_because("sac", "PushBall", "dense", 0, earlier, sac) == (
         "run code changed since"
     )
+    # A further machine's reference beside the first: each vouches on its own.
+    other = tmp_path / "airl_fixed_seed_amd-epyc-avx512.json"
+    reference.write_text(json.dumps({"matched": [{"commit": earlier}]}))
+    other.write_text(json.dumps({"matched": [{"commit": head}]}))
+    assert because() == "run code changed since"  # the run's on one machine, today's on another
+    other.write_text(both)
+    assert because() is None
 
 
 def test_a_part_added_since_and_off_today_is_not_a_difference():
