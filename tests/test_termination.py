@@ -138,11 +138,15 @@ def transitions(n: int = 64, seed: int = 0) -> TensorDict:
     )
 
 
-def test_the_loss_fits_the_termination_model_to_the_flags():
+def loss_with_ends() -> tuple[WorldModelLoss, TerminationModel]:
     torch.manual_seed(0)
     ensemble = ProbabilisticEnsemble(3, 2, ensemble_size=2, hidden_size=16)
     ends = TerminationModel(3, 2, hidden_size=32, inputs=["next_obs"])
-    loss = WorldModelLoss(ensemble, RewardModel(3, 2, hidden_size=16), termination_model=ends)
+    return WorldModelLoss(ensemble, RewardModel(3, 2, hidden_size=16), termination_model=ends), ends
+
+
+def test_the_loss_fits_the_termination_model_to_the_flags():
+    loss, ends = loss_with_ends()
     data = transitions(256)
     assert "loss_termination" in loss.out_keys and ("next", "terminated") in loss.in_keys
     before = loss(data)["loss_termination"].item()
@@ -163,10 +167,7 @@ def test_the_loss_fits_the_termination_model_to_the_flags():
 
 
 def test_the_fit_reports_the_held_out_termination_loss():
-    torch.manual_seed(0)
-    ensemble = ProbabilisticEnsemble(3, 2, ensemble_size=2, hidden_size=16)
-    ends = TerminationModel(3, 2, hidden_size=32, inputs=["next_obs"])
-    loss = WorldModelLoss(ensemble, RewardModel(3, 2, hidden_size=16), termination_model=ends)
+    loss, _ = loss_with_ends()
     data = transitions(256)
     g = torch.Generator().manual_seed(0)
     short = fit_world_model(loss, data, max_steps=1, batch_size=64, generator=g)
@@ -174,7 +175,7 @@ def test_the_fit_reports_the_held_out_termination_loss():
     # A binary cross-entropy: non-negative, and it falls as the model learns the flags.
     assert 0 <= longer["val_termination_bce"] < 0.5 * short["val_termination_bce"]
     # None where there is no termination model, or nothing held out to score it on.
-    no_ends = WorldModelLoss(ensemble, RewardModel(3, 2, hidden_size=16))
+    no_ends = WorldModelLoss(loss.ensemble, RewardModel(3, 2, hidden_size=16))
     assert fit_world_model(no_ends, data, max_steps=1, generator=g)["val_termination_bce"] is None
     unscored = fit_world_model(loss, data, max_steps=1, holdout_fraction=0.0, generator=g)
     assert unscored["val_termination_bce"] is None
