@@ -431,21 +431,31 @@ def code_changed(commit: str, since: str = "HEAD") -> str | None:
 
 
 def matched_reference(commit: str, method: str = "airl") -> bool:
-    """Whether ``method`` at ``commit`` computes what today's does by its fixed-seed run
-    (``<method>_fixed_seed.json`` in :data:`FIXED_SEED_REFERENCES`, and one
-    ``<method>_fixed_seed_<machine>.json`` per further machine): its run code and HEAD's are each
-    that of a commit whose run matched one reference value by value
-    (``benchmarks/fixed_seed_run.py --method METHOD --mark``). Both in the same reference: two
-    machines' references vouch for nothing between them."""
+    """Whether ``method`` at ``commit`` computes what today's does by its fixed-seed runs
+    (``benchmarks/fixed_seed_run.py --method METHOD --mark``): its run code and HEAD's are
+    linked by the references' ``matched`` lists (``<method>_fixed_seed.json`` in
+    :data:`FIXED_SEED_REFERENCES`, and ``<method>_fixed_seed_<machine>.json`` per further
+    machine). A reference links the commits whose runs matched it value by value on its
+    machine; two references are linked where a commit of one has the run code of a commit of
+    the other (a change that kept every value on one machine is taken to keep them on another,
+    as its code computes the same sums there as before it)."""
     first = FIXED_SEED_REFERENCES / f"{method}_fixed_seed.json"
-    others = FIXED_SEED_REFERENCES.glob(f"{method}_fixed_seed_*.json")
-    for reference in [first, *others] if first.exists() else others:
-        matched = [m["commit"] for m in json.loads(reference.read_text()).get("matched", [])]
-        if any(code_changed(commit, m) is None for m in matched) and any(
-            code_changed(m) is None for m in matched
-        ):
-            return True
-    return False
+    paths = [first] if first.exists() else []
+    paths += sorted(FIXED_SEED_REFERENCES.glob(f"{method}_fixed_seed_*.json"))
+    groups = [[m["commit"] for m in json.loads(p.read_text()).get("matched", [])] for p in paths]
+
+    def holds(group: list[str], code_of: str) -> bool:
+        return any(code_changed(code_of, m) is None for m in group)
+
+    reached = [g for g in groups if holds(g, commit)]
+    rest = [g for g in groups if g not in reached]
+    grew = True
+    while grew:  # the references reached through a commit of the same run code
+        linked = [g for g in rest if any(holds(g, m) for r in reached for m in r)]
+        rest = [g for g in rest if g not in linked]
+        reached += linked
+        grew = bool(linked)
+    return any(code_changed(m) is None for g in reached for m in g)
 
 
 @functools.cache

@@ -246,13 +246,41 @@ def test_the_defaults_of_a_commit_that_matched_the_fixed_seed_run_are_todays(tmp
     assert compare.earlier_because("sac", "PushBall", "dense", 0, earlier, sac) == (
         "run code changed since"
     )
-    # A further machine's reference beside the first: each vouches on its own.
+    # A further machine's reference beside the first, linked to it by a commit of the same run
+    # code in both; without that commit, nothing links the run's to today's.
     other = tmp_path / "airl_fixed_seed_amd-epyc-avx512.json"
     reference.write_text(json.dumps({"matched": [{"commit": earlier}]}))
     other.write_text(json.dumps({"matched": [{"commit": head}]}))
-    assert because() == "run code changed since"  # the run's on one machine, today's on another
-    other.write_text(both)
+    assert because() == "run code changed since"
+    reference.write_text(json.dumps({"matched": [{"commit": earlier}, {"commit": head}]}))
     assert because() is None
+    reference.write_text(json.dumps({"matched": [{"commit": earlier}]}))
+    other.write_text(both)
+    assert because() is None  # both in the other machine's
+
+
+def test_references_of_two_machines_link_through_a_commit_of_the_same_code(tmp_path, monkeypatch):
+    # Commits by name, and their run code: b and c are one code, d and e another.
+    code = {"a": 1, "b": 2, "c": 2, "d": 3, "e": 3, "HEAD": 3, "z": 4}
+    monkeypatch.setattr(compare, "FIXED_SEED_REFERENCES", tmp_path)
+    monkeypatch.setattr(
+        compare, "code_changed", lambda x, y="HEAD": None if code[x] == code[y] else "changed"
+    )
+
+    def write(name, *commits):
+        matched = [{"commit": c} for c in commits]
+        (tmp_path / name).write_text(json.dumps({"matched": matched}))
+
+    write("airl_fixed_seed.json", "a", "b")  # a and b matched on the first machine
+    write("airl_fixed_seed_other.json", "c", "d")  # c and d on another
+    assert compare.matched_reference("a")  # a ~ b, b's code is c's, c ~ d, d's code is today's
+    assert compare.matched_reference("e")  # today's code itself
+    assert not compare.matched_reference("z")  # in no reference
+    write("airl_fixed_seed_other.json", "d")  # nothing links the two any more
+    assert not compare.matched_reference("a")
+    # Another method's references are not this one's.
+    write("airl-shear_fixed_seed.json", "a", "d")
+    assert not compare.matched_reference("a") and compare.matched_reference("a", "airl-shear")
 
 
 def test_a_part_added_since_and_off_today_is_not_a_difference():
