@@ -26,10 +26,10 @@ machine's, or, where there is none, one of the same CPU model that names no inst
 ``--mark`` adds this commit (with its machine) to the reference's ``matched`` list when the run
 matches: the commits whose default path is known to compute what the reference's commit did.
 ``recipes/compare.py`` counts a run of the defaults as today's code where its commit's run code
-and today's are linked by the references (``recipes.compare.matched_reference``). ``--checkout DIR`` runs the recipe of another
-checkout (a ``git worktree`` of an earlier commit) against this checkout's reference. A
-checkout whose only changes are to the references counts as clean, so one checkout marks the
-methods one after another.
+and today's are linked by the references (``recipes.compare.matched_reference``).
+``--checkout DIR`` runs the recipe of another checkout (a ``git worktree`` of an earlier
+commit) against this checkout's reference. A checkout whose only changes are to the references
+counts as clean, so one checkout marks the methods one after another.
 
 Usage: ``python benchmarks/fixed_seed_run.py [--method METHOD]
 [--record | --mark] [--checkout DIR] [--episodes N]``.
