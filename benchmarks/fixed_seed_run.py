@@ -56,10 +56,10 @@ sys.path.insert(0, str(ROOT))  # the recipes are run from the repository root, n
 import torch
 
 from recipes.common.run import cpu_model
+from recipes.compare import FIXED_SEED_REFERENCES as REFERENCES
+from recipes.compare import fixed_seed_references as reference_paths
 from recipes.compare import overrides as method_overrides
 
-# <method>_fixed_seed.json, and <method>_fixed_seed_<machine>.json for each further machine
-REFERENCES = ROOT / "benchmarks" / "reference"
 COLUMNS = (
     "return",
     "success",
@@ -103,13 +103,6 @@ def this_machine() -> dict:
     """What a run's values depend on: the CPU model, and the instruction set ATen's kernels
     dispatch to (``AVX2``, ``AVX512``, ...), which two CPUs of one model name can differ in."""
     return {"cpu": cpu_model(), "isa": torch.backends.cpu.get_cpu_capability()}
-
-
-def reference_paths(method: str) -> list[Path]:
-    """The method's references, one per machine: the first one's name, then the others'."""
-    first = REFERENCES / f"{method}_fixed_seed.json"
-    others = sorted(REFERENCES.glob(f"{method}_fixed_seed_*.json"))
-    return [first, *others] if first.exists() else others
 
 
 def reference_for(references: list[tuple[Path, dict]], here: dict) -> tuple[Path, dict] | None:

@@ -430,6 +430,14 @@ def code_changed(commit: str, since: str = "HEAD") -> str | None:
     return "run code changed since" if done.returncode == 1 else "a commit git does not know"
 
 
+def fixed_seed_references(method: str) -> list[Path]:
+    """``method``'s fixed-seed references, one per machine: ``<method>_fixed_seed.json`` (the
+    first recorded), then ``<method>_fixed_seed_<machine>.json`` in name order."""
+    first = FIXED_SEED_REFERENCES / f"{method}_fixed_seed.json"
+    others = sorted(FIXED_SEED_REFERENCES.glob(f"{method}_fixed_seed_*.json"))
+    return [first, *others] if first.exists() else others
+
+
 def matched_reference(commit: str, method: str = "airl") -> bool:
     """Whether ``method`` at ``commit`` computes what today's does by its fixed-seed runs
     (``benchmarks/fixed_seed_run.py --method METHOD --mark``): its run code and HEAD's are
@@ -439,10 +447,10 @@ def matched_reference(commit: str, method: str = "airl") -> bool:
     machine; two references are linked where a commit of one has the run code of a commit of
     the other (a change that kept every value on one machine is taken to keep them on another,
     as its code computes the same sums there as before it)."""
-    first = FIXED_SEED_REFERENCES / f"{method}_fixed_seed.json"
-    paths = [first] if first.exists() else []
-    paths += sorted(FIXED_SEED_REFERENCES.glob(f"{method}_fixed_seed_*.json"))
-    groups = [[m["commit"] for m in json.loads(p.read_text()).get("matched", [])] for p in paths]
+    groups = [
+        [m["commit"] for m in json.loads(p.read_text()).get("matched", [])]
+        for p in fixed_seed_references(method)
+    ]
 
     def holds(group: list[str], code_of: str) -> bool:
         return any(code_changed(code_of, m) is None for m in group)
