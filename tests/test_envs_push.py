@@ -15,24 +15,29 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import tactile_airl_envs  # noqa: F401  (registers the ids)
-from tactile_airl_envs.push import BALL_RADIUS, BOX_SIDE
+from tactile_airl_envs.push import BALL_RADIUS
+from tactile_airl_envs.scripted import OBJECT_HALF_SIZE as HALF_SIZE
 from tactile_airl_envs.scripted import ScriptedPusher
 
 PUSH_IDS = ["TactileAIRL/PushBall-v0", "TactileAIRL/PushBox-v0"]
-HALF_SIZE = {"TactileAIRL/PushBall-v0": BALL_RADIUS, "TactileAIRL/PushBox-v0": BOX_SIDE / 2}
 
 
-def run_scripted(env, seed: int):
-    """One scripted episode; returns per-step (obs, reward, info) and whether it ended early."""
-    pusher = ScriptedPusher(HALF_SIZE[env.spec.id])
-    obs, info = env.reset(seed=seed)
+def run_scripted(env, seed: int, repeat: int = 1, held: int | None = None, start_y=None):
+    """One scripted episode, each action held for ``repeat`` steps by a pusher told it is held
+    for ``held`` (default ``repeat``); returns per-step (obs, reward, info)."""
+    pusher = ScriptedPusher(HALF_SIZE[env.spec.id], steps_per_action=held or repeat)
+    obs, info = env.reset(seed=seed, options=None if start_y is None else {"start_y": start_y})
     pusher.reset()
     steps = [(obs, 0.0, info)]
     done = False
     while not done:
-        obs, reward, terminated, truncated, info = env.step(pusher(obs))
-        steps.append((obs, reward, info))
-        done = terminated or truncated
+        action = pusher(obs)
+        for _ in range(repeat):
+            obs, reward, terminated, truncated, info = env.step(action)
+            steps.append((obs, reward, info))
+            done = terminated or truncated
+            if done:
+                break
     return steps
 
 
@@ -110,6 +115,25 @@ def test_scripted_push_short(env_id):
     successes = [run_scripted(env, seed)[-1][2]["is_success"] for seed in (0, 1)]
     assert all(successes)
     env.close()
+
+
+@pytest.mark.parametrize("env_id", PUSH_IDS)
+def test_scripted_push_at_the_recipes_action_repeat_solves_far_starts(env_id):
+    """Held for 4 steps, as the recipes act, the pusher told so solves the starts furthest to
+    the side; the same actions computed for one step overshoot and fail. A far start is then
+    within reach of a learner acting at that rate."""
+    env = gym.make(env_id, reward_type="sparse")
+    starts = (-0.4, -0.3, 0.33, 0.4)
+    told = [run_scripted(env, 0, repeat=4, start_y=y)[-1][2]["is_success"] for y in starts]
+    assert all(told), told
+    untold = [run_scripted(env, 0, 4, held=1, start_y=y)[-1][2]["is_success"] for y in starts]
+    assert not any(untold), untold
+    env.close()
+
+
+def test_scripted_pusher_refuses_a_bad_hold():
+    with pytest.raises(ValueError, match="steps_per_action must be an int >= 1, got 0"):
+        ScriptedPusher(BALL_RADIUS, steps_per_action=0)
 
 
 @pytest.mark.slow

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import math
 import os
 import signal
 import subprocess
@@ -158,7 +159,8 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     # The diagnosis of its world model reads the same folder.
     out = subprocess.run(
         module("airl.diagnose", str(run_dir))
-        + ["--far-starts", "0.35", "--value-members", "2", "--value-steps", "3"],
+        + ["--far-starts", "0.35", "--value-members", "2", "--value-steps", "3"]
+        + ["--scripted", "-0.4"],
         cwd=tmp_path,
         env=ENV,
         capture_output=True,
@@ -183,6 +185,20 @@ def test_airl_recipe_plans_after_the_seed_episodes(tmp_path):
     v = far["value_object_left_there"]
     low, high = v["bounds"]
     assert low <= v["tool_behind"] <= v["best_over_tool_grid"] <= high
+    # The scripted pusher from a far start, which it solves, scored by the planner at each of
+    # its decisions with a horizon of actions left (20 decisions, horizon 3) beside the plan
+    # the planner chooses there: each score is the FEEF's sum of its two terms (expl_scale 1),
+    # the information gain within [0, H log E].
+    [scripted] = report["scripted"]
+    assert scripted["start_y"] == -0.4 and scripted["scripted_success"] is True
+    assert scripted["decisions"] == list(range(18))
+    for plan in (scripted["scripted"], scripted["planner"]):
+        assert all(len(plan[k]) == 18 for k in ("value", "extrinsic", "info_gain"))
+        for v, ex, ig in zip(plan["value"], plan["extrinsic"], plan["info_gain"], strict=True):
+            assert v == pytest.approx(ex + ig, abs=2e-3)
+            assert 0 <= ig <= 3 * math.log(5) + 1e-3
+    assert 0 <= scripted["scripted_better"] <= 1
+    assert isinstance(scripted["planner_success"], bool)
     # Two fresh values on bootstraps, over the episodes that ended outside the goal (all three
     # of a tiny run): each reading's gap of the best far place over the tool behind is within
     # the span of the bounds (a mean less 2 stds within twice that).

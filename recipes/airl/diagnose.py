@@ -42,6 +42,18 @@ and their minimum. For an object outside the goal no such place is worth more th
 from behind; members that disagree where the data has no such object-tool pair would bring
 the pessimistic readings' gap to 0 or below.
 
+``--scripted Y [Y ...]`` (push tasks) asks whether a far start fails in the search or in the
+model. From each lateral start ``Y`` the scripted pusher
+(:class:`tactile_airl_envs.scripted.ScriptedPusher`, told the run's action repeat), which
+solves such starts, pushes one episode in the real env. At each of its decisions that has a
+horizon of its actions left, the run's planner scores those actions with its own FEEF, imagined
+from the real state there, and plans afresh from that state (no warm start): its chosen plan's
+score beside the scripted one's (``value``, with its ``extrinsic`` and ``info_gain`` terms),
+and ``scripted_better``: the share of those decisions at which the scripted actions score
+higher. The planner's own episode from the same start follows (``planner_success``). A
+scripted plan the model scores above the planner's choice is one the search did not find; one
+it scores below is a push the model does not credit.
+
 ``--past-termination K`` asks whether the planner's imagination knows where an episode ends.
 Over the buffer's real terminations (ScrewNut: the nut seated, with or without low shear) it
 reports the reward model's reward at the terminating transition, then imagines ``K`` decisions
@@ -74,6 +86,7 @@ from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
+from tensordict import TensorDict
 from torchrl.objectives.value.functional import reward2go
 
 from recipes.airl.builders import (
@@ -87,6 +100,7 @@ from recipes.airl.builders import (
 )
 from recipes.common.envs import episode_frames, make_env, relative_position_features
 from tactile_airl_envs.push import GOAL_X, GOAL_Y
+from tactile_airl_envs.scripted import OBJECT_HALF_SIZE, ScriptedPusher
 from torchrl_airl.envs import StateLayout
 from torchrl_airl.feef import FEEF
 from torchrl_airl.modules import WorldModel
@@ -115,6 +129,9 @@ def main() -> None:
         "--far-starts", type=float, nargs="*", default=[], help="lateral starts to plan from (m)"
     )
     parser.add_argument(
+        "--scripted", type=float, nargs="*", default=[], help="lateral starts to push from (m)"
+    )
+    parser.add_argument(
         "--value-members", type=int, default=0, help="fresh values on bootstraps to compare"
     )
     parser.add_argument("--value-steps", type=int, default=3000, help="each member's fit steps")
@@ -141,8 +158,10 @@ def main() -> None:
     env = make_env(cfg.env, args.seed, loc, scale)
     # The push measures read the object's plane x, which only the push tasks declare.
     push_task = OBJECT_PART in StateLayout.from_env(env.base_env._env)
-    if not push_task and (args.far_starts or args.value_members):
-        parser.error(f"--far-starts and --value-members need a push task ({OBJECT_PART})")
+    if not push_task and (args.far_starts or args.value_members or args.scripted):
+        parser.error(
+            f"--far-starts, --scripted and --value-members need a push task ({OBJECT_PART})"
+        )
 
     report = {
         "run_dir": str(args.run_dir),
@@ -172,6 +191,10 @@ def main() -> None:
         report["terminal_value"] = value_calibration(run_cfg, env, state, data, args.episodes)
     if args.far_starts:
         report["far_starts"] = far_starts(run_cfg, env, state, ensemble, reward_model, args)
+    if args.scripted:
+        report["scripted"] = scripted_starts(
+            run_cfg, env, state, ensemble, reward_model, args, ends
+        )
     if args.value_members:
         report["value_members"] = value_members(run_cfg, env, state, data, args)
     if args.past_termination:
@@ -397,23 +420,25 @@ def value_calibration(cfg, env, state, data, episodes: int) -> dict:
     }
 
 
-def far_starts(cfg, env, state, ensemble, reward_model, args) -> list[dict]:
-    """One planned episode per start of ``args.far_starts``; see the module's docstring."""
-
+def run_planner(cfg, env, state, ensemble, reward_model, seed: int, ends=None):
+    """The run's planner with its value, prior and termination model as the checkpoint holds
+    them (nothing learns), and the value (``None`` without one)."""
     value = run_value(cfg, env, state) if "value_loss" in state else None
     prior_loss = make_policy_prior(cfg, env)
     if prior_loss is not None and "prior_loss" in state:
         prior_loss.load_state_dict(state["prior_loss"])
     prior = prior_loss.policy if prior_loss is not None else None
-    planner = make_planner(cfg, env, ensemble, reward_model, args.seed, value, prior)
+    return make_planner(cfg, env, ensemble, reward_model, seed, value, prior, ends), value
+
+
+def far_starts(cfg, env, state, ensemble, reward_model, args) -> list[dict]:
+    """One planned episode per start of ``args.far_starts``; see the module's docstring."""
+    planner, value = run_planner(cfg, env, state, ensemble, reward_model, args.seed)
     loc, scale = state["obs_loc"], state["obs_scale"]
     steps = episode_frames(env, cfg.env.action_repeat)
     out = []
     for y in args.far_starts:
-        planner.reset()
-        start = env.reset(options={"start_y": y})
-        with torch.no_grad():
-            rollout = env.rollout(steps, planner, auto_reset=False, tensordict=start)
+        rollout = planned_episode(planner, env, y, steps)
         last = rollout["next", "observation"][-1]
         episode = {
             "start_y": y,
@@ -423,6 +448,75 @@ def far_starts(cfg, env, state, ensemble, reward_model, args) -> list[dict]:
         if value is not None:
             episode["value_object_left_there"] = value_by_tool(value, last, env, loc, scale)
         out.append(episode)
+    return out
+
+
+def planned_episode(planner, env, start_y: float, steps: int):
+    """One episode from the lateral start ``start_y``, planned as the run plans (nothing
+    learns)."""
+    planner.reset()
+    start = env.reset(options={"start_y": start_y})
+    with torch.no_grad():
+        return env.rollout(steps, planner, auto_reset=False, tensordict=start)
+
+
+def scripted_episode(cfg, env, loc, scale, start_y: float, steps: int):
+    """The scripted pusher's episode from ``start_y``: its decisions' observations ``[T, D]``
+    and actions ``[T, A]``, and whether it succeeded."""
+    pusher = ScriptedPusher(OBJECT_HALF_SIZE[cfg.env.id], steps_per_action=cfg.env.action_repeat)
+    td = env.reset(options={"start_y": start_y})
+    observations, actions = [], []
+    for _ in range(steps):
+        observations.append(td["observation"])
+        # The pusher reads plane positions of the unnormalised state, the observation's head.
+        raw = (td["observation"] * scale + loc).double().numpy()
+        actions.append(torch.as_tensor(pusher({"state": raw})))
+        td["action"] = actions[-1]
+        td = env.step(td)["next"]
+        if td["done"].any():
+            break
+    return torch.stack(observations), torch.stack(actions), bool(td["is_success"].all())
+
+
+def scripted_starts(cfg, env, state, ensemble, reward_model, args, ends=None) -> list[dict]:
+    """``--scripted``: see the module's docstring."""
+    planner, _ = run_planner(cfg, env, state, ensemble, reward_model, args.seed, ends)
+    loc, scale = state["obs_loc"], state["obs_scale"]
+    steps = episode_frames(env, cfg.env.action_repeat)
+    horizon = planner.planning_horizon
+    out = []
+    for y in args.scripted:
+        obs, actions, success = scripted_episode(cfg, env, loc, scale, y, steps)
+        decisions = list(range(len(actions) - horizon + 1))
+        windows = torch.stack([actions[t : t + horizon] for t in decisions])  # [P, H, A]
+        chosen = []
+        with torch.no_grad():
+            scripted = planner.score(obs[decisions], windows)
+            for t in decisions:
+                planner.reset()
+                chosen.append(planner(TensorDict({"observation": obs[t]}, [])))
+        chosen = torch.stack(chosen)
+        rollout = planned_episode(planner, env, y, steps)
+
+        def terms(value, extrinsic, info_gain) -> dict:
+            return {
+                "value": [round(v, 3) for v in value.reshape(-1).tolist()],
+                "extrinsic": [round(v, 3) for v in extrinsic.reshape(-1).tolist()],
+                "info_gain": [round(v, 3) for v in info_gain.reshape(-1).tolist()],
+            }
+
+        planned = chosen["feef_value"].reshape(-1)
+        out.append(
+            {
+                "start_y": y,
+                "scripted_success": success,
+                "planner_success": bool(rollout["next", "is_success"][-1].all()),
+                "decisions": decisions,
+                "scripted": terms(scripted.value, scripted.extrinsic, scripted.info_gain),
+                "planner": terms(planned, chosen["feef_extrinsic"], chosen["feef_info_gain"]),
+                "scripted_better": round((scripted.value > planned).float().mean().item(), 3),
+            }
+        )
     return out
 
 
