@@ -2,6 +2,7 @@
 
 import math
 
+import pytest
 import torch
 from tensordict import TensorDict
 
@@ -106,3 +107,30 @@ def test_member_returns_scores_the_windows_that_end_an_episode():
     }
     last = member_returns(ensemble, reward_model, None, data, 3, 1.0, episodes=1)
     assert (last["episodes"], last["successes"]) == (1, 1)
+
+
+def test_plan_with_changes_planning_keys_only_and_names_what_it_refuses(capsys):
+    import argparse
+
+    from omegaconf import OmegaConf
+
+    from recipes.airl.diagnose import planning_config
+
+    cfg = OmegaConf.create(
+        {"planner": {"expl_scale": 1.0, "info_gain_dims": None}, "value": {"pessimism": 1.0}}
+    )
+    parser = argparse.ArgumentParser()
+    changed = planning_config(
+        cfg, ["planner.expl_scale=0", "value.pessimism=0.5", "planner.info_gain_dims=[a]"], parser
+    )
+    assert changed.planner.expl_scale == 0 and changed.value.pessimism == 0.5
+    assert list(changed.planner.info_gain_dims) == ["a"]  # a key whose value was null
+    assert cfg.planner.expl_scale == 1.0  # the run's own config is left as it was
+    for bad, named in [
+        (["world_model.lr=1"], "planner.* and value.pessimism*"),
+        (["planner.expl_scale"], "KEY=VALUE"),
+        (["planner.no_such_key=1"], "no ['planner.no_such_key']"),
+    ]:
+        with pytest.raises(SystemExit):
+            planning_config(cfg, bad, parser)
+        assert named in capsys.readouterr().err

@@ -54,6 +54,11 @@ higher. The planner's own episode from the same start follows (``planner_success
 scripted plan the model scores above the planner's choice is one the search did not find; one
 it scores below is a push the model does not credit.
 
+``--plan-with KEY=VALUE ...`` plans the episodes of ``--far-starts`` and ``--scripted`` with
+the run's planner settings changed (``planner.*`` and ``value.pessimism*``: what the planner
+reads of the config, not what was learnt), so that planning levers are compared on one
+learnt model from the same starts. ``far_starts_success`` counts the planned successes.
+
 ``--past-termination K`` asks whether the planner's imagination knows where an episode ends.
 Over the buffer's real terminations (ScrewNut: the nut seated, with or without low shear) it
 reports the reward model's reward at the terminating transition, then imagines ``K`` decisions
@@ -132,6 +137,9 @@ def main() -> None:
         "--scripted", type=float, nargs="*", default=[], help="lateral starts to push from (m)"
     )
     parser.add_argument(
+        "--plan-with", nargs="*", default=[], help="planner.* and value.pessimism* overrides"
+    )
+    parser.add_argument(
         "--value-members", type=int, default=0, help="fresh values on bootstraps to compare"
     )
     parser.add_argument("--value-steps", type=int, default=3000, help="each member's fit steps")
@@ -154,6 +162,7 @@ def main() -> None:
     if args.value_members and not cfg.value.enabled:
         parser.error("--value-members fits the run's value settings, and its value.enabled is off")
     run_cfg = cfg  # the run's own, whatever --refit changes
+    plan_cfg = planning_config(cfg, args.plan_with, parser)
     loc, scale = state["obs_loc"], state["obs_scale"]
     env = make_env(cfg.env, args.seed, loc, scale)
     # The push measures read the object's plane x, which only the push tasks declare.
@@ -189,11 +198,14 @@ def main() -> None:
         report.update(push_measures(ensemble, env, data, loc, scale, args))
     if "value_loss" in state:  # the run's own value settings, whatever --refit changes
         report["terminal_value"] = value_calibration(run_cfg, env, state, data, args.episodes)
+    if args.plan_with:
+        report["plan_with"] = args.plan_with
     if args.far_starts:
-        report["far_starts"] = far_starts(run_cfg, env, state, ensemble, reward_model, args)
+        report["far_starts"] = far_starts(plan_cfg, env, state, ensemble, reward_model, args)
+        report["far_starts_success"] = sum(e["success"] for e in report["far_starts"])
     if args.scripted:
         report["scripted"] = scripted_starts(
-            run_cfg, env, state, ensemble, reward_model, args, ends
+            plan_cfg, env, state, ensemble, reward_model, args, ends
         )
     if args.value_members:
         report["value_members"] = value_members(run_cfg, env, state, data, args)
@@ -210,6 +222,23 @@ def main() -> None:
         )
     env.close()
     print(json.dumps(report))
+
+
+PLANNING_KEYS = ("planner.", "value.pessimism")  # what the planner reads, not what is learnt
+
+
+def planning_config(cfg, overrides: list[str], parser):
+    """The run's config with ``--plan-with``'s overrides: planning keys of the recipe's only."""
+    bad = [o for o in overrides if "=" not in o or not o.startswith(PLANNING_KEYS)]
+    if bad:
+        parser.error(f"--plan-with takes planner.* and value.pessimism* KEY=VALUE, got {bad}")
+    changed = OmegaConf.merge(cfg, OmegaConf.from_dotlist(overrides))
+    absent = object()
+    keys = [o.split("=")[0] for o in overrides]
+    unknown = [k for k in keys if OmegaConf.select(cfg, k, default=absent) is absent]
+    if unknown:
+        parser.error(f"--plan-with: the run's config has no {unknown}")
+    return changed
 
 
 def push_measures(ensemble, env, data, loc, scale, args) -> dict:
