@@ -954,10 +954,29 @@ def is_earlier(entry: dict) -> bool:
     return any(entry.get("earlier", []))
 
 
+def earliest_to_80() -> int:
+    """The soonest AIRL's defaults can reach 80 %: after their random seed episodes (none
+    succeeding), the successes of a full window at 80 %."""
+    config = yaml.safe_load((ROOT / "recipes" / "airl" / "config.yaml").read_text())
+    needed = int(np.ceil(SUCCESS_LEVEL * WINDOW - 1e-9))
+    return max(WINDOW, config["collector"]["seed_episodes"] + needed)
+
+
+def sac_ratio(airl: int | None, sac: int | None, sac_episodes: int | None) -> str:
+    """SAC's episodes to 80 % over AIRL's; where SAC never got there in its ``sac_episodes``,
+    the ratio is above what they allow (``> x``); - where AIRL never did."""
+    if airl is None:
+        return "-"
+    if sac is None:
+        return f"> {sac_episodes / airl:.1f}" if sac_episodes else "-"
+    return f"{sac / airl:.1f}"
+
+
 def goal_table(results: dict) -> list[str]:
     """Per task and reward type, AIRL's defaults against the goal, per seed: 80 % within
     :data:`GOAL_EPISODES`, the last :data:`HOLD_WINDOW` episodes held at :data:`HOLD_LEVEL`,
-    and SAC's episodes to 80 % over AIRL's (- where either never got there)."""
+    and SAC's episodes to 80 % over AIRL's (:func:`sac_ratio`). Below it, the cells where SAC
+    learns too soon for the goal's ratio to be reachable at all (:func:`earliest_to_80`)."""
 
     def mark(ok: bool | None) -> str:
         return "-" if ok is None else ("yes" if ok else "no")
@@ -967,11 +986,13 @@ def goal_table(results: dict) -> list[str]:
         f"AIRL's defaults per seed: 80 % within {GOAL_EPISODES['dense']} episodes (dense) or "
         f"{GOAL_EPISODES['sparse']} (sparse); holds >= {HOLD_LEVEL} over its last "
         f"{HOLD_WINDOW} episodes; SAC's episodes to 80 % over AIRL's (the goal: "
-        f">= {SAC_RATIO}). `earlier code`: the row is in the second table of its section.",
+        f">= {SAC_RATIO}; `> x` where SAC never reached 80 % in its episodes, which allow no "
+        "less). `earlier code`: the row is in the second table of its section.",
         "",
         "| task, reward | 80 % within | holds | SAC / AIRL to 80 % | code |",
         "|---|---|---|---|---|",
     ]
+    earliest, ceilings = earliest_to_80(), []
     for task, by_reward in results.items():
         airl, sac = headline_pair(task)
         for reward, by_method in by_reward.items():
@@ -986,16 +1007,26 @@ def goal_table(results: dict) -> list[str]:
             held = [mark(None if h is None else h >= HOLD_LEVEL) for h in entry["holds"]]
             baseline = by_method.get(sac, {})
             theirs = baseline.get("episodes_to_80", [])
+            budgets = baseline.get("episodes", [None] * len(theirs))
             ratios = [
-                "-" if a is None or b is None else f"{b / a:.1f}"
-                for a, b in zip(entry["episodes_to_80"], theirs, strict=False)
+                sac_ratio(a, b, n)
+                for a, b, n in zip(entry["episodes_to_80"], theirs, budgets, strict=False)
             ]
+            reached = [b for b in theirs if b is not None]
+            if reached and max(reached) / earliest < SAC_RATIO:
+                ceilings.append(
+                    f"{label}: SAC reached 80 % by episode {max(reached)} in every seed that "
+                    f"did, and AIRL's defaults can reach it no sooner than episode {earliest} "
+                    f"(random seed episodes, then a {WINDOW}-episode window at 80 %): at most "
+                    f"{max(reached) / earliest:.1f} times, short of the goal's {SAC_RATIO}."
+                )
             code = "AIRL " + ("earlier code" if is_earlier(entry) else "today's")
             if baseline:
                 code += ", SAC " + ("earlier code" if is_earlier(baseline) else "today's")
             cells = [label, ", ".join(within), ", ".join(held), ", ".join(ratios) or "-", code]
             lines.append("| " + " | ".join(cells) + " |")
-    return [*lines, ""]
+    lines.append("")
+    return lines + ([*ceilings, ""] if ceilings else [])
 
 
 def goal_plot(results: dict, out: Path) -> bool:

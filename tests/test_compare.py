@@ -631,9 +631,17 @@ def test_every_method_sets_only_keys_its_recipe_has_on_every_task_it_is_defined_
 def test_the_goal_table_checks_each_seed_against_the_goal_and_sac():
     airl = {"episodes_to_80": [40, 60, None], "holds": [0.95, 0.9, 0.2], "earlier": [None] * 3}
     sac = {"episodes_to_80": [400, 250, 300], "earlier": ["run code changed since"] * 3}
+    # SAC learnt the screwing by episode 48 where it did, and never in 1000 episodes in one
+    # seed: its ratio there is more than 1000 / 40; in none can it be 5 (13 episodes at least).
+    screw_sac = {"episodes_to_80": [None, 48, 30], "episodes": [1000, 300, 300]}
     results = {
         "PushBall": {"dense": {"airl": airl, "sac": sac}, "sparse": {"sac": sac}},
-        "ScrewNut": {"dense": {"airl-shear": {**airl, "earlier": ["run code changed since"]}}},
+        "ScrewNut": {
+            "dense": {
+                "airl-shear": {**airl, "earlier": ["run code changed since"]},
+                "sac-shear": screw_sac,
+            }
+        },
     }
     rows = [line for line in compare.goal_table(results) if line.startswith("| PushBall, dense")]
     # 60 episodes is past the dense goal's 50; 0.9 holds; SAC took 10x and 4.2x as many.
@@ -642,8 +650,12 @@ def test_the_goal_table_checks_each_seed_against_the_goal_and_sac():
     assert rows == [row]
     text = "\n".join(compare.goal_table(results))
     assert "| PushBall, sparse | - | - | - | no run of the defaults |" in text
-    screw = "| ScrewNut, dense, signed shear | yes, no, no | yes, yes, no | - | AIRL earlier code |"
-    assert screw in text
+    screw = "| ScrewNut, dense, signed shear | yes, no, no | yes, yes, no | > 25.0, 0.8, - "
+    assert screw + "| AIRL earlier code, SAC today's |" in text
+    assert compare.earliest_to_80() == 13  # 5 random episodes, then 8 of a window of 10
+    ceiling = "ScrewNut, dense, signed shear: SAC reached 80 % by episode 48 in every seed that did"
+    assert ceiling in text and "at most 3.7 times, short of the goal's 5." in text
+    assert "PushBall, dense: SAC reached" not in text  # 400 / 13 allows 5 times
 
 
 def test_the_goal_plot_draws_each_seed_of_the_pair_and_nothing_without_curves(tmp_path):
