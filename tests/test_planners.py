@@ -236,3 +236,75 @@ def test_a_model_that_diverges_everywhere_is_named_and_the_run_goes_on():
         out = planner(TensorDict({"observation": torch.zeros(2)}, []))
     assert out["feef_diverged"].item() == 1.0  # logged, and a bounded action executed
     assert out["action"].abs().max() <= 1.0
+
+
+def unit_reward(obs, action, next_obs):
+    return torch.ones(next_obs.shape[:-1])
+
+
+def test_time_limit_scores_no_step_after_the_episodes_last_decision():
+    """With ``d`` decisions left the imagined steps from ``d`` on are an end: a reward of 1
+    per step and a terminal value of 10 score ``min(d, H)``, plus 10 where the episode goes on
+    past the horizon; the information gain keeps only the steps within the episode."""
+
+    def value(obs):
+        return torch.full(obs.shape[:-1], 10.0)
+
+    planner = make_planner(
+        unit_reward, FEEF(expl_scale=0.0), planning_horizon=4, time_limit=20, terminal_value=value
+    )
+    obs, actions = (
+        torch.zeros(5, 2),
+        torch.rand(5, 4, 2, generator=torch.Generator().manual_seed(0)),
+    )
+    left = torch.tensor([9, 5, 4, 2, 1])
+    terms = planner.score(obs, actions, left)
+    assert terms.extrinsic.tolist() == pytest.approx([14.0, 14.0, 4.0, 2.0, 1.0])
+    assert planner.score(obs, actions).extrinsic.tolist() == pytest.approx([14.0] * 5)
+    gain = make_planner(unit_reward, FEEF(expl_scale=1.0), planning_horizon=4, time_limit=20)
+    one = gain.score(obs, actions, torch.ones(5, dtype=torch.long)).info_gain
+    assert one == pytest.approx(gain.score(obs, actions[:, :1]).info_gain, abs=1e-6)
+    full = gain.score(obs, actions).info_gain
+    assert (one <= full + 1e-6).all() and (one >= 0).all()
+
+
+def test_time_limit_plans_for_what_is_left_of_the_episode():
+    """A terminal value that pays for moving right and a reward that pays for staying: with a
+    whole horizon left the plan moves right, with one decision left it stays."""
+
+    def stay(obs, action, next_obs):
+        return -(next_obs[..., 0] ** 2)
+
+    def right(obs):
+        return 100.0 * obs[..., 0]
+
+    planner = make_planner(stay, FEEF(expl_scale=0.0), time_limit=20, terminal_value=right)
+    assert planner.in_keys == ["observation", "is_init", "step_count"]
+    obs = torch.zeros(1, 2)
+    early = planner(TensorDict({"observation": obs, "step_count": torch.zeros(1, 1)}, [1]))
+    planner.reset()
+    last = planner(TensorDict({"observation": obs, "step_count": torch.full((1, 1), 19)}, [1]))
+    assert early["action"][0, 0] > 0.9 and abs(last["action"][0, 0]) < 0.1
+    with pytest.raises(ValueError, match="reads the decisions taken from 'step_count'"):
+        planner(TensorDict({"observation": obs}, [1]))
+    with pytest.raises(ValueError, match="time_limit must be None or an int >= 1, got 0"):
+        make_planner(stay, time_limit=0)
+
+
+def test_a_time_limited_planner_reads_torchrls_step_count_in_a_collector():
+    from torchrl.envs import Compose, StepCounter
+
+    env = TransformedEnv(PointMassEnv(), Compose(InitTracker(), StepCounter(5)))
+    planner = make_planner(
+        lambda o, a, n: -((n - 1.0) ** 2).sum(-1),
+        planning_horizon=3,
+        optim_steps=2,
+        num_candidates=32,
+        top_k=4,
+        time_limit=5,
+    )
+    collector = Collector(env, planner, frames_per_batch=10, total_frames=10)
+    [batch] = list(collector)
+    collector.shutdown()
+    assert batch["step_count"].reshape(-1).tolist() == [0, 1, 2, 3, 4] * 2
+    assert torch.isfinite(batch["feef_value"]).all()

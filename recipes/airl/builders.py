@@ -12,7 +12,12 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.objectives import SoftUpdate
 
-from recipes.common.envs import goal_frame, observation_reflection, relative_position_features
+from recipes.common.envs import (
+    episode_frames,
+    goal_frame,
+    observation_reflection,
+    relative_position_features,
+)
 from recipes.common.evaluation import first_episode
 from recipes.common.run import config_changes, load_checkpoint, run_commits
 from torchrl_airl.feef import FEEF
@@ -253,6 +258,7 @@ def make_planner(
         sample=p.sample,
         seed=seed,
         precision=p.precision,
+        time_limit=episode_frames(env, cfg.env.action_repeat) if p.time_limit else None,
     )
 
 

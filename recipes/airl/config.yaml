@@ -159,6 +159,11 @@ planner:
   # of the steps it skips, and where the gain outweighs the reward (ScrewNut sparse seed 0 of
   # airl-shear-vreset-ends) the plans shun the seat (torchrl_airl.feef.FEEF).
   info_gain_after_end: drop
+  # End the imagined steps at the episode's last decision (the env's time limit; the decisions
+  # taken are the tensordict's step_count): past it no reward, terminal value or information
+  # gain counts, as none does in the real episode (FEEFPlanner(time_limit=)). Off: a plan in
+  # an episode's second half scores what it would reach after the episode has ended.
+  time_limit: false
   # Matmul dtype of the candidates' scoring: auto is bf16 where bf16 matmul is fast (AMX, bf16
   # GPUs), else fp32 (docs/method.md, "Planning precision").
   precision: auto

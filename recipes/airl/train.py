@@ -83,6 +83,7 @@ RULES = {
     "world_model.holdout_fraction": (lambda v: 0 <= v < 1, "in [0, 1)"),
     "value.pessimism": (lambda v: 0 <= v < float("inf"), "a finite number >= 0"),
     "value.reset_each_episode": (lambda v: isinstance(v, bool), "true or false"),
+    "planner.time_limit": (lambda v: isinstance(v, bool), "true or false"),
     "planner.info_gain_after_end": (
         lambda v: v in INFO_GAIN_AFTER_END,
         f"one of {', '.join(INFO_GAIN_AFTER_END)}",

@@ -32,12 +32,13 @@ from torchrl_airl.modules import (
     PRECISIONS,
     PackedWorldModel,
     PolicyPrior,
+    Rollout,
     WorldModel,
     resolve_precision,
 )
 from torchrl_airl.planners.cem import CEM_MOMENTUM, CEMOptimizer
 
-__all__ = ["FEEF_KEYS", "FEEFPlanner"]
+__all__ = ["FEEF_KEYS", "FEEFPlanner", "end_at_time_limit"]
 
 # Initial search std of a quarter of the action range: mbrl-lib's CEM starts with variance
 # (high - low)^2 / 16.
@@ -45,6 +46,19 @@ INIT_STD_FRACTION_OF_RANGE = 0.25
 # The chosen plan's terms, written beside the action for logging, and the fraction of the
 # decision's candidates that the model diverged on (scored NaN, never chosen).
 FEEF_KEYS = ("feef_value", "feef_extrinsic", "feef_info_gain", "feef_diverged")
+
+
+def end_at_time_limit(rollout: Rollout, decisions_left: Tensor) -> Rollout:
+    """``rollout`` with its trajectories ended at their episode's last decision: for each
+    ``p``, transition ``decisions_left[p] - 1`` ends it (``termination`` 1; with a termination
+    model's ``q``, ``1 - (1 - q)``), none where the horizon ends first."""
+    reward = rollout.reward  # [E, P, H]
+    steps = torch.arange(reward.shape[-1], device=reward.device)
+    last = (steps == (decisions_left[:, None] - 1)).to(reward.dtype)  # [P, H]
+    ends = last.expand_as(reward)
+    if rollout.termination is not None:
+        ends = 1.0 - (1.0 - rollout.termination) * (1.0 - ends)
+    return rollout._replace(termination=ends)
 
 
 class FEEFPlanner(TensorDictModuleBase):
@@ -100,7 +114,14 @@ class FEEFPlanner(TensorDictModuleBase):
             up to summation order), ``"auto"`` (default) picks ``"bf16"`` where bf16 matmul is
             fast (AMX on CPU, bf16 CUDA devices). The copy follows the model's weights
             automatically (version counters); :meth:`sync_model` forces a refresh.
-        observation_key, action_key, is_init_key: tensordict keys.
+        time_limit: decisions per episode, where the env truncates episodes at a fixed length
+            (Gymnasium's ``TimeLimit``): each imagined step after the episode's last decision
+            then counts as an imagined end does (``Rollout.termination``; with a termination
+            model, either ends it), so that no reward, ``V(o_H)`` or information gain past
+            the real episode's end enters the score. Reads the decisions taken so far from
+            ``step_count_key`` (TorchRL's :class:`~torchrl.envs.StepCounter`). ``None``
+            (default): the horizon ignores the episode's end.
+        observation_key, action_key, is_init_key, step_count_key: tensordict keys.
 
     Example:
         >>> import torch
@@ -148,6 +169,8 @@ class FEEFPlanner(TensorDictModuleBase):
         action_key: NestedKey = "action",
         is_init_key: NestedKey = "is_init",
         precision: str = "auto",
+        time_limit: int | None = None,
+        step_count_key: NestedKey = "step_count",
     ) -> None:
         if not isinstance(world_model, WorldModel):
             raise ValueError(f"world_model must be a WorldModel, got {type(world_model).__name__}")
@@ -157,6 +180,8 @@ class FEEFPlanner(TensorDictModuleBase):
             raise ValueError("planning_horizon must be >= 1")
         if precision not in PRECISIONS:
             raise ValueError(f"unknown precision {precision!r}; expected one of {PRECISIONS}")
+        if time_limit is not None and not (isinstance(time_limit, int) and time_limit >= 1):
+            raise ValueError(f"time_limit must be None or an int >= 1, got {time_limit!r}")
         feef.check_features(world_model.obs_dim)
         if policy_prior is not None:
             if not isinstance(policy_prior, PolicyPrior):
@@ -179,8 +204,11 @@ class FEEFPlanner(TensorDictModuleBase):
         # is_init is read where present (TorchRL's InitTracker); the rest of the tensordict of
         # the real env the collector steps is not.
         self.in_keys = [observation_key, is_init_key]
+        if time_limit is not None:
+            self.in_keys.append(step_count_key)
         self.out_keys = [action_key, *FEEF_KEYS]
         self.observation_key, self.is_init_key = observation_key, is_init_key
+        self.time_limit, self.step_count_key = time_limit, step_count_key
         self.world_model = world_model
         self.feef = feef
         self.terminal_value = terminal_value
@@ -231,9 +259,17 @@ class FEEFPlanner(TensorDictModuleBase):
         """Forget the warm start (call on env reset when no ``is_init`` flag is available)."""
         self._mean = None
 
-    def score(self, obs: Tensor, actions: Tensor) -> FEEFTerms:
-        """FEEF of action sequences ``actions [P, H, A]`` from ``obs [P, D]``: ``[P]`` terms."""
+    def score(
+        self, obs: Tensor, actions: Tensor, decisions_left: Tensor | None = None
+    ) -> FEEFTerms:
+        """FEEF of action sequences ``actions [P, H, A]`` from ``obs [P, D]``: ``[P]`` terms.
+
+        ``decisions_left [P]``: the episode's decisions from ``obs`` on, this one included
+        (the planner's ``time_limit``); the imagined steps after the last of them end the
+        episode."""
         rollout = self.backend.imagine(obs, actions, sample=self.sample, generator=self.generator)
+        if decisions_left is not None:
+            rollout = end_at_time_limit(rollout, decisions_left)
         return self.feef(
             rollout,
             terminal_value=self.terminal_value,
@@ -262,6 +298,24 @@ class FEEFPlanner(TensorDictModuleBase):
             next_mean, _ = ensemble.predict_next(state, action)  # [E, B * M, D]
             state = ensemble.derive(next_mean.mean(0))
         return torch.stack(actions, 1).view(batch, m, self.planning_horizon, -1)
+
+    def decisions_left(self, tensordict: TensorDictBase, batch: int) -> Tensor | None:
+        """``[B]`` decisions of the episode from now on, this one included (``None`` without a
+        ``time_limit``); at least 1."""
+        if self.time_limit is None:
+            return None
+        steps = tensordict.get(self.step_count_key, None)
+        if steps is None:
+            raise ValueError(
+                f"FEEFPlanner(time_limit={self.time_limit}) reads the decisions taken from "
+                f"{self.step_count_key!r} (torchrl.envs.StepCounter), which the tensordict lacks"
+            )
+        if steps.numel() != batch:
+            raise ValueError(
+                f"{self.step_count_key!r} must hold one count per env, [*B, 1] for {batch} "
+                f"envs; got {tuple(steps.shape)}"
+            )
+        return (self.time_limit - steps.reshape(batch).to(self.low.device)).clamp(min=1)
 
     def _initial_mean(self, batch: int) -> Tensor:
         centre = 0.5 * (self.low + self.high)
@@ -297,11 +351,13 @@ class FEEFPlanner(TensorDictModuleBase):
         horizon = self.planning_horizon
         # Start states repeated per candidate: row b * N + n, the [E, P, H, D] trajectory order.
         obs_rep = obs.repeat_interleave(n, 0)
+        left = self.decisions_left(tensordict, batch)
+        left_rep = None if left is None else left.repeat_interleave(n, 0)
         cache: list[tuple[Tensor, Tensor]] = []
         diverged = torch.zeros(batch, device=obs.device)
 
         def objective(actions: Tensor) -> Tensor:  # [B, N, H, A] -> [B, N]
-            terms = self.score(obs_rep, actions.reshape(batch * n, horizon, -1))
+            terms = self.score(obs_rep, actions.reshape(batch * n, horizon, -1), left_rep)
             cache.append((terms.extrinsic.view(batch, n), terms.info_gain.view(batch, n)))
             diverged.add_(terms.value.view(batch, n).isnan().sum(1))
             return terms.value.view(batch, n)
@@ -325,7 +381,7 @@ class FEEFPlanner(TensorDictModuleBase):
                 extrinsic, info_gain = (s[result.iteration, rows, result.index] for s in stacked)
                 value = result.value
             else:  # the elite mean was never scored: score it once
-                value, extrinsic, info_gain = self.score(obs, result.actions)
+                value, extrinsic, info_gain = self.score(obs, result.actions, left)
                 if not torch.isfinite(value).all():
                     # A run must go on (the next fit sees this state): the sampling mean is
                     # executed, unscored, and feef_diverged reads 1.
