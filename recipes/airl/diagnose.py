@@ -523,7 +523,9 @@ def scripted_starts(cfg, env, state, ensemble, reward_model, args, ends=None) ->
             scripted = planner.score(obs[decisions], windows)
             for t in decisions:
                 planner.reset()
-                chosen.append(planner(TensorDict({"observation": obs[t]}, [])))
+                # The decisions taken, which a time-limited planner reads (step_count).
+                at = {"observation": obs[t], "step_count": torch.tensor([t])}
+                chosen.append(planner(TensorDict(at, [])))
         chosen = torch.stack(chosen)
         rollout = planned_episode(planner, env, y, steps)
 
