@@ -165,6 +165,9 @@ METHODS = {
     "airl-vreset-retlcb": ("airl", [*VALUE_RESET, RETURN_LCB], "-vreset-retlcb"),
     "airl-shear-vreset-retlcb": ("airl", [*VALUE_RESET, RETURN_LCB], "-shear-vreset-retlcb"),
     "airl-vreset-goal": ("airl", [*VALUE_RESET, GOAL_FRAME], "-vreset-goal"),
+    # The imagined steps after the episode's last decision end it (planner.time_limit).
+    "airl-timelimit": ("airl", ["planner.time_limit=true"], "-timelimit"),
+    "airl-shear-timelimit": ("airl", ["planner.time_limit=true"], "-shear-timelimit"),
     "airl-shear-unbounded": ("airl", ["value.bounded=false"], "-shear-unbounded"),
     # The information gain over the push tasks' object, touch and their relation only.
     "airl-igobj": ("airl", ["planner.info_gain_dims=[object,touch,object_minus_tool]"], "-igobj"),
@@ -268,6 +271,9 @@ DESCRIPTIONS = {
     "ScrewNut only",
     "airl-vreset-goal": "airl-vreset, the value reading the object's distance to the goal and "
     "the tool's place about it seen from the goal (value.features=goal_frame); push tasks only",
+    "airl-timelimit": "airl, the imagined steps after the episode's last decision scored as "
+    "none (planner.time_limit)",
+    "airl-shear-timelimit": "airl-shear with planner.time_limit; ScrewNut only",
     "airl-notactile": "airl without tactile features, state only; push tasks only",
     "airl-noig-noreflect": "airl-noig without mirrored transitions",
     "airl-notactile-noreflect": "airl-notactile without mirrored transitions; push tasks only",
@@ -303,6 +309,7 @@ METHOD_TASKS = {
     "airl-shear-vreset-ends": ("ScrewNut",),
     "airl-shear-vreset-ends-rate": ("ScrewNut",),
     "airl-shear-vreset-retlcb": ("ScrewNut",),
+    "airl-shear-timelimit": ("ScrewNut",),
     "airl-unbounded": PUSH_ONLY,
     "airl-vobj": PUSH_ONLY,
     "sac-shear": ("ScrewNut",),
@@ -370,6 +377,7 @@ TASK_OVERRIDES = {
         "airl-shear-vreset-ends": [SCREW_SHEAR_FEATURES],
         "airl-shear-vreset-ends-rate": [SCREW_SHEAR_FEATURES],
         "airl-shear-vreset-retlcb": [SCREW_SHEAR_FEATURES],
+        "airl-shear-timelimit": [SCREW_SHEAR_FEATURES],
         "sac-shear": [SCREW_SHEAR_FEATURES],
     },
 }
