@@ -165,6 +165,8 @@ METHODS = {
     "airl-vreset-retlcb": ("airl", [*VALUE_RESET, RETURN_LCB], "-vreset-retlcb"),
     "airl-shear-vreset-retlcb": ("airl", [*VALUE_RESET, RETURN_LCB], "-shear-vreset-retlcb"),
     "airl-vreset-goal": ("airl", [*VALUE_RESET, GOAL_FRAME], "-vreset-goal"),
+    # The terminal value read at the members' mean, without the bound below it.
+    "airl-nopess": ("airl", ["value.pessimism=0"], "-nopess"),
     # The imagined steps after the episode's last decision end it (planner.time_limit).
     "airl-timelimit": ("airl", ["planner.time_limit=true"], "-timelimit"),
     "airl-shear-timelimit": ("airl", ["planner.time_limit=true"], "-shear-timelimit"),
@@ -271,6 +273,8 @@ DESCRIPTIONS = {
     "ScrewNut only",
     "airl-vreset-goal": "airl-vreset, the value reading the object's distance to the goal and "
     "the tool's place about it seen from the goal (value.features=goal_frame); push tasks only",
+    "airl-nopess": "airl with the terminal value read at the members' mean "
+    "(value.pessimism=0)",
     "airl-timelimit": "airl, the imagined steps after the episode's last decision scored as "
     "none (planner.time_limit)",
     "airl-shear-timelimit": "airl-shear with planner.time_limit; ScrewNut only",
