@@ -273,8 +273,7 @@ DESCRIPTIONS = {
     "ScrewNut only",
     "airl-vreset-goal": "airl-vreset, the value reading the object's distance to the goal and "
     "the tool's place about it seen from the goal (value.features=goal_frame); push tasks only",
-    "airl-nopess": "airl with the terminal value read at the members' mean "
-    "(value.pessimism=0)",
+    "airl-nopess": "airl with the terminal value read at the members' mean (value.pessimism=0)",
     "airl-timelimit": "airl, the imagined steps after the episode's last decision scored as "
     "none (planner.time_limit)",
     "airl-shear-timelimit": "airl-shear with planner.time_limit; ScrewNut only",
@@ -507,6 +506,7 @@ def earlier_because(method, task, reward_type, seed, commit, saved: dict, extra=
         return "no commit recorded"
     # A resumed run names each start's commit, joined by "+" (recipes.common.run.run_commits):
     # every part it ran must be today's code.
+    vouched = False
     for part in commit.split("+"):
         if part.endswith("-dirty"):
             return "started beside uncommitted changes"
@@ -514,6 +514,7 @@ def earlier_because(method, task, reward_type, seed, commit, saved: dict, extra=
         # The reference is read only for a part whose code changed: it vouches for no other.
         if changed and not (method in FIXED_SEED_METHODS and matched_reference(part, method)):
             return changed
+        vouched = vouched or bool(changed)
     if not saved:
         return "no saved settings"
     # A kept entry holds its first seed's settings only: compared as that seed's.
@@ -523,6 +524,12 @@ def earlier_because(method, task, reward_type, seed, commit, saved: dict, extra=
     # Settings added since the run, of a part that is off today (the policy prior): the run's
     # code had no such part, so it ran without it, as today's does.
     missing = [m for m in missing if today.get(m.split(".", 1)[0], {}).get("enabled") is not False]
+    # Settings added since a run whose code the method's fixed-seed reference vouches for: the
+    # reference's run has today's settings of the method, the added ones at their values, and
+    # computed what the run's code did (an added setting whose value changed that would not
+    # have matched).
+    if vouched:
+        missing = []
     if changes or missing:
         return "settings " + "; ".join([*changes, *(f"without {m}" for m in missing)])
     return None

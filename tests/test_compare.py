@@ -231,6 +231,17 @@ def test_the_defaults_of_a_commit_that_matched_the_fixed_seed_run_are_todays(tmp
     assert because() == "run code changed since"  # today's matched, the run's did not
     reference.write_text(json.dumps({"matched": [{"commit": earlier}, {"commit": head}]}))
     assert because() is None
+    # A setting added since the run's commit: the fixed-seed run had it at today's value and
+    # computed what the run's code did. A setting that differs is still a difference.
+    older = {**saved, "planner": {k: v for k, v in saved["planner"].items() if k != "time_limit"}}
+    assert compare.earlier_because("airl", "PushBall", "dense", 0, earlier, older) is None
+    assert compare.earlier_because("airl", "PushBall", "dense", 0, head, older) == (
+        "settings without planner.time_limit = False"
+    )  # today's code with a setting missing is not what today's command runs
+    other_gain = {**saved, "planner": {**saved["planner"], "expl_scale": 0.0}}
+    assert compare.earlier_because("airl", "PushBall", "dense", 0, earlier, other_gain) == (
+        "settings planner.expl_scale: 0.0 -> 1.0"
+    )
     # The reference runs the defaults: a method with other settings is not vouched for.
     assert because("airl-noig") == "run code changed since"
     reference.write_text(json.dumps({"matched": [{"commit": earlier}]}))
