@@ -131,6 +131,19 @@ def test_scripted_push_at_the_recipes_action_repeat_solves_far_starts(env_id):
     env.close()
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", PUSH_IDS)
+def test_scripted_push_at_four_steps_per_action_over_the_lateral_starts(env_id):
+    """Every lateral start from -0.4 to 0.4 m in steps of 2 cm, each action held 4 steps: the
+    pusher told so solves at least 40 of the 41 (docs/envs.md)."""
+    env = gym.make(env_id, reward_type="sparse")
+    starts = np.round(np.linspace(-0.4, 0.4, 41), 3)
+    solved = [run_scripted(env, 0, 4, start_y=float(y))[-1][2]["is_success"] for y in starts]
+    failed = [float(y) for y, ok in zip(starts, solved, strict=True) if not ok]
+    assert len(failed) <= 1, f"{41 - len(failed)} of 41; failed at {failed}"
+    env.close()
+
+
 def test_scripted_pusher_refuses_a_bad_hold():
     with pytest.raises(ValueError, match="steps_per_action must be an int >= 1, got 0"):
         ScriptedPusher(BALL_RADIUS, steps_per_action=0)
