@@ -68,7 +68,6 @@ from recipes.common.run import (
     git_commit,
     machine,
     noted_starts,
-    run_commits,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -707,8 +706,7 @@ def read_run(path: Path) -> dict | None:
         "wall_s": float(rows[-1]["wall_s"]),
         "finished": bool(summary),
         # A run stopped before its end has no summary; its starts' commits are noted as it goes.
-        "commit": summary.get("commit")
-        or (run_commits(path) if (path / COMMITS_FILE).exists() else None),
+        "commit": summary.get("commit") or noted_starts(path, COMMITS_FILE),
         "machine": summary.get("machine") or noted_starts(path, MACHINES_FILE),
         "config": config,
     }

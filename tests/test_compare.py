@@ -32,6 +32,8 @@ def write_run(path: Path, successes: list[int], finished: bool = True) -> None:
 def test_a_run_stopped_before_its_end_names_the_commits_it_started_from(tmp_path):
     write_run(tmp_path / "run", [0, 1] * 10, finished=False)
     assert compare.read_run(tmp_path / "run")["commit"] is None  # nothing noted: unknown
+    (tmp_path / "run" / "commits.txt").write_text("")
+    assert compare.read_run(tmp_path / "run")["commit"] is None  # not today's commit either
     (tmp_path / "run" / "commits.txt").write_text("abc1234\ndef5678\n")
     info = compare.read_run(tmp_path / "run")
     assert info["commit"] == "abc1234+def5678" and info["finished"] is False
