@@ -166,6 +166,7 @@ METHODS = {
     "airl-vreset-goal": ("airl", [*VALUE_RESET, GOAL_FRAME], "-vreset-goal"),
     # The terminal value read at the members' mean, without the bound below it.
     "airl-nopess": ("airl", ["value.pessimism=0"], "-nopess"),
+    "airl-shear-nopess": ("airl", ["value.pessimism=0"], "-shear-nopess"),
     # The imagined steps after the episode's last decision end it (planner.time_limit).
     "airl-timelimit": ("airl", ["planner.time_limit=true"], "-timelimit"),
     "airl-shear-timelimit": ("airl", ["planner.time_limit=true"], "-shear-timelimit"),
@@ -273,6 +274,7 @@ DESCRIPTIONS = {
     "airl-vreset-goal": "airl-vreset, the value reading the object's distance to the goal and "
     "the tool's place about it seen from the goal (value.features=goal_frame); push tasks only",
     "airl-nopess": "airl with the terminal value read at the members' mean (value.pessimism=0)",
+    "airl-shear-nopess": "airl-shear with value.pessimism=0; ScrewNut only",
     "airl-timelimit": "airl, the imagined steps after the episode's last decision scored as "
     "none (planner.time_limit)",
     "airl-shear-timelimit": "airl-shear with planner.time_limit; ScrewNut only",
@@ -312,6 +314,7 @@ METHOD_TASKS = {
     "airl-shear-vreset-ends-rate": ("ScrewNut",),
     "airl-shear-vreset-retlcb": ("ScrewNut",),
     "airl-shear-timelimit": ("ScrewNut",),
+    "airl-shear-nopess": ("ScrewNut",),
     "airl-unbounded": PUSH_ONLY,
     "airl-vobj": PUSH_ONLY,
     "sac-shear": ("ScrewNut",),
@@ -380,6 +383,7 @@ TASK_OVERRIDES = {
         "airl-shear-vreset-ends-rate": [SCREW_SHEAR_FEATURES],
         "airl-shear-vreset-retlcb": [SCREW_SHEAR_FEATURES],
         "airl-shear-timelimit": [SCREW_SHEAR_FEATURES],
+        "airl-shear-nopess": [SCREW_SHEAR_FEATURES],
         "sac-shear": [SCREW_SHEAR_FEATURES],
     },
 }
