@@ -519,12 +519,15 @@ def scripted_starts(cfg, env, state, ensemble, reward_model, args, ends=None) ->
         decisions = list(range(len(actions) - horizon + 1))
         windows = torch.stack([actions[t : t + horizon] for t in decisions])  # [P, H, A]
         chosen = []
+        # The decisions taken, which a time-limited planner reads (step_count): the scripted
+        # actions are scored with the episode's end where the planner's choice is.
+        taken = TensorDict({"step_count": torch.tensor(decisions)[:, None]}, [len(decisions)])
+        left = planner.decisions_left(taken, len(decisions))
         with torch.no_grad():
-            scripted = planner.score(obs[decisions], windows)
+            scripted = planner.score(obs[decisions], windows, left)
             for t in decisions:
                 planner.reset()
-                # The decisions taken, which a time-limited planner reads (step_count).
-                at = {"observation": obs[t], "step_count": torch.tensor([t])}
+                at = {"observation": obs[t], "step_count": taken["step_count"][t]}
                 chosen.append(planner(TensorDict(at, [])))
         chosen = torch.stack(chosen)
         rollout = planned_episode(planner, env, y, steps)
