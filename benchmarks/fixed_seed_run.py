@@ -4,7 +4,8 @@ Runs a method's recipe at its defaults (``--method``, :data:`CASES`: ``airl`` 8 
 PushBall with dense reward; ``sac`` the same task, 14 episodes, the last 4 of them learning;
 ``airl-shear`` and ``sac-shear`` ScrewNut with the signed shear; ``airl-vreset`` and
 ``airl-shear-vreset`` those with the value refitted each episode, ``airl-shear-vreset-ends``
-with the termination model too; seed 0, no evaluation, one
+with the termination model too, ``airl-nopess`` and ``airl-shear-nopess`` with the terminal
+value at the members' mean; seed 0, no evaluation, one
 thread) in a temporary folder, reads its ``episodes.csv`` and compares every logged value of
 the case's columns with the method's reference of this machine in ``benchmarks/reference/``.
 Prints ONE JSON object: ``match`` (all equal), ``differences`` (the first episode and column
@@ -91,6 +92,14 @@ CASES = {
     "airl-shear-vreset-ends": (
         "airl",
         (*SHEAR, *method_overrides("airl-shear-vreset-ends", "ScrewNut")),
+        COLUMNS,
+        8,
+    ),
+    # The terminal value at the members' mean (value.pessimism=0): the bound's kappa is 0 there.
+    "airl-nopess": ("airl", (*OVERRIDES, *method_overrides("airl-nopess", "PushBall")), COLUMNS, 8),
+    "airl-shear-nopess": (
+        "airl",
+        (*SHEAR, *method_overrides("airl-shear-nopess", "ScrewNut")),
         COLUMNS,
         8,
     ),

@@ -90,7 +90,8 @@ NOT_RUN_CODE = (
 )
 # The fixed-seed reference runs (benchmarks/fixed_seed_run.py --method M): a run of such a
 # method whose commit's code and today's both matched its reference counts as today's code
-# (matched_reference). The vreset methods have their own: their path is not the defaults'.
+# (matched_reference). The vreset and nopess methods have their own: their path is not the
+# defaults'.
 FIXED_SEED_REFERENCES = ROOT / "benchmarks" / "reference"  # <method>_fixed_seed.json
 FIXED_SEED_METHODS = (
     "airl",
@@ -100,6 +101,8 @@ FIXED_SEED_METHODS = (
     "airl-vreset",
     "airl-shear-vreset",
     "airl-shear-vreset-ends",
+    "airl-nopess",
+    "airl-shear-nopess",
 )
 WINDOW = 10  # paper: sliding window of 10 episodes
 HOLD_WINDOW = 20  # "holds": the success rate over a run's last 20 episodes, the skill kept
