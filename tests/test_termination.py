@@ -181,6 +181,35 @@ def test_the_fit_reports_the_held_out_termination_loss():
     assert unscored["val_termination_bce"] is None
 
 
+def test_restore_best_ends_the_termination_model_on_its_best_held_out_snapshot():
+    """With restore_best, each model ends on its best held-out score: the termination model's
+    held-out BCE after the fit is the least of those seen, not the last one. A learning rate
+    that overshoots makes the last weights worse than the best."""
+    data = transitions(256)
+    losses = {}
+    for restore in (True, False):
+        loss, _ = loss_with_ends()
+        seen = []
+        score = loss.termination_loss
+        loss.termination_loss = lambda td, score=score: seen.append(score(td)) or seen[-1]
+        info = fit_world_model(
+            loss,
+            data,
+            max_epochs=40,
+            batch_size=64,
+            lr=0.3,
+            restore_best=restore,
+            patience=40,
+            generator=torch.Generator().manual_seed(0),
+        )
+        losses[restore] = info["val_termination_bce"], seen
+    best, seen = losses[True]
+    scores = [x.item() for x in seen[:-1]]  # the last call scores the weights it ends on
+    assert best == pytest.approx(min(scores), rel=1e-5) and best < scores[-1]
+    last, _ = losses[False]
+    assert best < last
+
+
 def test_the_loss_names_the_missing_flags():
     ensemble = ProbabilisticEnsemble(3, 2, ensemble_size=2, hidden_size=8)
     loss = WorldModelLoss(

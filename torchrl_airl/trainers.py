@@ -87,7 +87,8 @@ def fit_world_model(
     held-out NLL improved by ``min_improvement`` (relative) for ``patience`` epochs, or
     ``max_epochs`` / ``max_steps`` run out. Each member, and the reward model, is then restored to
     its own best held-out snapshot (mbrl-lib's ModelTrainer), unless ``restore_best`` is off;
-    a termination model (``loss.termination_model``) trains with them and keeps its last weights.
+    a termination model (``loss.termination_model``) trains with them and ends on its own best
+    held-out snapshot too, by its binary cross-entropy (the stopping does not wait on it).
 
     Args:
         loss: the :class:`~torchrl_airl.objectives.WorldModelLoss` (its keys say where the
@@ -220,16 +221,24 @@ def fit_world_model(
             rew = loss.reward_loss(val) if reward_model is not None else torch.zeros(())
         return nll, rew
 
+    def termination_bce() -> float:
+        with torch.no_grad():
+            return loss.termination_loss(val).item()
+
     best_nll = best_rew = None
     best_members = best_reward_state = None
     # Snapshots only when they will be restored; the held-out scores drive early stopping anyway.
     snapshot = n_val > 0 and restore_best
+    snapshot_ends = snapshot and termination_model is not None
     if n_val > 0:
         best_nll, best_rew = evaluate()
     if snapshot:
         best_members = {k: v.detach().clone() for k, v in ensemble.named_parameters()}
         if reward_model is not None:
             best_reward_state = copy.deepcopy(reward_model.state_dict())
+    if snapshot_ends:
+        best_ends = termination_bce()
+        best_ends_state = copy.deepcopy(termination_model.state_dict())
     history: list[float] = []
     steps, epochs, stale = 0, 0, 0
     while epochs < max_epochs and (max_steps is None or steps < max_steps):
@@ -269,6 +278,8 @@ def fit_world_model(
             best_rew = rew
             if snapshot:
                 best_reward_state = copy.deepcopy(reward_model.state_dict())
+        if snapshot_ends and (ends := termination_bce()) < best_ends * (1 - min_improvement):
+            best_ends, best_ends_state = ends, copy.deepcopy(termination_model.state_dict())
         stale = 0 if (improved.any() or reward_improved) else stale + 1
         if stale >= patience:
             break
@@ -278,6 +289,8 @@ def fit_world_model(
                 param.copy_(best_members[name])
         if reward_model is not None:
             reward_model.load_state_dict(best_reward_state)
+    if snapshot_ends:
+        termination_model.load_state_dict(best_ends_state)
     val_termination = None
     if n_val > 0 and loss.termination_model is not None:
         with torch.no_grad():

@@ -50,8 +50,23 @@ FEEF_KEYS = ("feef_value", "feef_extrinsic", "feef_info_gain", "feef_diverged")
 
 def end_at_time_limit(rollout: Rollout, decisions_left: Tensor) -> Rollout:
     """``rollout`` with its trajectories ended at their episode's last decision: for each
-    ``p``, transition ``decisions_left[p] - 1`` ends it (``termination`` 1; with a termination
-    model's ``q``, ``1 - (1 - q)``), none where the horizon ends first."""
+    ``p``, transition ``decisions_left[p] - 1`` ends it, none where the horizon ends first.
+    The end ``l`` (1 there, else 0) is composed with a termination model's ``q``: a step ends
+    the episode where either does, ``1 - (1 - q)(1 - l)``.
+
+    Example:
+        >>> import torch
+        >>> from torchrl_airl.modules import Rollout
+        >>> step = torch.zeros(1, 2, 3, 1)  # [E, P, H, D]
+        >>> rollout = Rollout(torch.zeros(1, 2, 4, 1), step, step, step, step, step[..., 0])
+        >>> end_at_time_limit(rollout, torch.tensor([2, 5])).termination[0]  # [P, H]
+        tensor([[0., 1., 0.],
+                [0., 0., 0.]])
+        >>> ends = rollout._replace(termination=torch.full((1, 2, 3), 0.5))
+        >>> end_at_time_limit(ends, torch.tensor([2, 5])).termination[0]
+        tensor([[0.5000, 1.0000, 0.5000],
+                [0.5000, 0.5000, 0.5000]])
+    """
     reward = rollout.reward  # [E, P, H]
     steps = torch.arange(reward.shape[-1], device=reward.device)
     last = (steps == (decisions_left[:, None] - 1)).to(reward.dtype)  # [P, H]
