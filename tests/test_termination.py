@@ -191,7 +191,9 @@ def test_restore_best_ends_the_termination_model_on_its_best_held_out_snapshot()
         loss, _ = loss_with_ends()
         seen = []
         score = loss.termination_loss
-        loss.termination_loss = lambda td, score=score: seen.append(score(td)) or seen[-1]
+        loss.termination_loss = lambda td, score=score, seen=seen: (
+            seen.append(score(td)) or seen[-1]
+        )
         info = fit_world_model(
             loss,
             data,
