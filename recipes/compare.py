@@ -1337,7 +1337,9 @@ def report(args, runs_root: Path, out: Path) -> None:
                 lines += ["", f"![{caption}](img/{name})"]
             lines.append("")
             for m in found:
-                lines += [f"- `{m}` (seed 0; the others change `seed=`): "]
+                # The command is the first seed's run (the seeds a row has may not start at 0).
+                seed = results[t][r][m]["seeds"][0]
+                lines += [f"- `{m}` (seed {seed}; the others change `seed=`): "]
                 lines += [f"  `{results[t][r][m]['command']}`"]
             lines.append("")
     goal = goal_table(results)

@@ -88,6 +88,17 @@ def test_report_nests_results_by_task_reward_and_method(tmp_path):
     assert "| airl | 2 |" in (out / "results.md").read_text()
 
 
+def test_the_command_under_a_table_names_the_seed_it_runs(tmp_path):
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    for seed in (1, 2):  # a row without seed 0
+        write_run(compare.run_dir(runs, "airl", "PushBall", "dense", seed), [1] * 12)
+    report(runs, out, "--reward-types", "dense", "--methods", "airl", "--seeds", "0", "1", "2")
+    text = (out / "results.md").read_text()
+    assert "- `airl` (seed 1; the others change `seed=`)" in text
+    line = text.split("- `airl` (seed 1;")[1].splitlines()[1]
+    assert " seed=1 " in line
+
+
 def test_the_first_figure_compares_the_learners_and_the_second_has_every_method(tmp_path):
     runs, out = tmp_path / "runs", tmp_path / "out"
     for method in ("airl", "airl-noig", "sac"):
