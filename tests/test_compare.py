@@ -214,6 +214,7 @@ def test_the_first_table_holds_only_runs_of_todays_code_and_settings(tmp_path):
     report(runs, out, "--reward-types", "dense", *methods, "--seeds", "0")
     text = (out / "results.md").read_text()
     today, earlier = text.split("Runs of earlier code or settings")
+    today = today.split("## PushBall")[1]  # the task's first table, not the header's command
     assert "| airl | 1 |" in today and "airl-noig" not in today and "airl-h15" not in today
     assert "planner.expl_scale: 0.5 -> 0" in earlier and "a commit git does not know" in earlier
     results = json.loads((out / "results.json").read_text())["results"]["PushBall"]["dense"]
