@@ -58,6 +58,7 @@ import torch
 
 from recipes.common.run import cpu_model
 from recipes.compare import FIXED_SEED_REFERENCES as REFERENCES
+from recipes.compare import METHODS
 from recipes.compare import fixed_seed_references as reference_paths
 from recipes.compare import overrides as method_overrides
 
@@ -76,35 +77,31 @@ OVERRIDES = ("env.name=PushBall", "env.kwargs.reward_type=dense", "seed=0", "eva
 SHEAR = ("env.name=ScrewNut", "env.kwargs.reward_type=dense", "seed=0", "eval.every=0")
 # method -> (recipe, overrides, columns, default episodes). SAC's first 10 episodes are random
 # (collector.init_random_episodes): 14 give 4 of gradient steps, 160 of them.
+
+
+def case(method: str) -> tuple:
+    """``method``'s case: its recipe (recipes.compare's), its task's base overrides (a
+    ``-shear`` method's is ScrewNut's) and the method's own, as recipes.compare runs it."""
+    recipe = METHODS[method][0]
+    task, base = ("ScrewNut", SHEAR) if "-shear" in method else ("PushBall", OVERRIDES)
+    columns, episodes = (SAC_COLUMNS, 14) if recipe == "sac" else (COLUMNS, 8)
+    return recipe, (*base, *method_overrides(method, task)), columns, episodes
+
+
 CASES = {
-    "airl": ("airl", OVERRIDES, COLUMNS, 8),
-    "airl-shear": ("airl", (*SHEAR, *method_overrides("airl-shear", "ScrewNut")), COLUMNS, 8),
+    "airl": case("airl"),
+    "airl-shear": case("airl-shear"),
     # The value refitted each episode (the runs of recipes.compare's airl-vreset methods): a
     # path the defaults do not take.
-    "airl-vreset": ("airl", (*OVERRIDES, *method_overrides("airl-vreset", "PushBall")), COLUMNS, 8),
-    "airl-shear-vreset": (
-        "airl",
-        (*SHEAR, *method_overrides("airl-shear-vreset", "ScrewNut")),
-        COLUMNS,
-        8,
-    ),
+    "airl-vreset": case("airl-vreset"),
+    "airl-shear-vreset": case("airl-shear-vreset"),
     # And with where episodes end (world_model.termination): the seat ends ScrewNut's episodes.
-    "airl-shear-vreset-ends": (
-        "airl",
-        (*SHEAR, *method_overrides("airl-shear-vreset-ends", "ScrewNut")),
-        COLUMNS,
-        8,
-    ),
+    "airl-shear-vreset-ends": case("airl-shear-vreset-ends"),
     # The terminal value at the members' mean (value.pessimism=0): the bound's kappa is 0 there.
-    "airl-nopess": ("airl", (*OVERRIDES, *method_overrides("airl-nopess", "PushBall")), COLUMNS, 8),
-    "airl-shear-nopess": (
-        "airl",
-        (*SHEAR, *method_overrides("airl-shear-nopess", "ScrewNut")),
-        COLUMNS,
-        8,
-    ),
-    "sac": ("sac", OVERRIDES, SAC_COLUMNS, 14),
-    "sac-shear": ("sac", (*SHEAR, *method_overrides("sac-shear", "ScrewNut")), SAC_COLUMNS, 14),
+    "airl-nopess": case("airl-nopess"),
+    "airl-shear-nopess": case("airl-shear-nopess"),
+    "sac": case("sac"),
+    "sac-shear": case("sac-shear"),
 }
 
 

@@ -924,7 +924,8 @@ def main(argv: list[str] | None = None) -> None:
     parser = build_parser()
     args = parser.parse_args(argv)
     # Written into the report, so that it says which command regenerates it.
-    args.command_line = shlex.join(["python", "-m", "recipes.compare", *(argv or sys.argv[1:])])
+    given = sys.argv[1:] if argv is None else argv  # main([]) is no arguments, not sys.argv's
+    args.command_line = shlex.join(["python", "-m", "recipes.compare", *given])
     if args.write_docs and args.out is not None:
         parser.error("--write-docs writes to docs/: give it or --out, not both")
     if args.dry_run and not args.run:
